@@ -21,6 +21,8 @@ import numpy as np
 from .conventions import equirect_row_solid_angle, equirect_uv
 
 SPLAT_MODES = ("bilinear", "nearest")
+#: Points per splatting chunk (bounds temporary memory at ~100 MB).
+SPLAT_CHUNK = 1 << 20
 
 
 def _normalised(v, name):
@@ -114,13 +116,18 @@ class _Projection:
             raise ValueError(f"mode must be one of {SPLAT_MODES}, got {mode!r}")
         d = _as_directions(d)
         w = _as_weights(weight, d.shape[0])
-        x, y, valid = self.to_pixel(d)
-        if not np.all(valid):
-            x, y, w = x[valid], y[valid], w[valid]
-        if mode == "nearest":
-            acc = self._accumulate_nearest(x, y, w)
-        else:
-            acc = self._accumulate_bilinear(x, y, w)
+        acc = self._new_accumulator(mode, w.shape[1:])
+        # Chunks keep the temporaries small (and reused by the allocator) for any N.
+        for s in range(0, d.shape[0], SPLAT_CHUNK):
+            x, y, valid = self.to_pixel(d[s : s + SPLAT_CHUNK])
+            ws = w[s : s + SPLAT_CHUNK]
+            if not np.all(valid):
+                x, y, ws = x[valid], y[valid], ws[valid]
+            if mode == "nearest":
+                self._add_nearest(acc, x, y, ws)
+            else:
+                self._add_bilinear(acc, x, y, ws)
+        acc = self._finish(acc, mode)
         omega = self.solid_angles()
         if acc.ndim == 3:
             omega = omega[..., None]
@@ -128,39 +135,51 @@ class _Projection:
             out = np.where(omega > 0.0, acc / np.where(omega > 0.0, omega, 1.0), 0.0)
         return out
 
-    def _accumulate_nearest(self, x, y, w):
+    def _new_accumulator(self, mode, channels):
         W, H = self.width, self.height
-        c = np.clip(x.astype(np.intp), 0, W - 1)
-        r = np.clip(y.astype(np.intp), 0, H - 1)
-        flat = r * W + c
-        return self._bincount(flat, w, H * W).reshape((H, W) + w.shape[1:])
+        if mode == "nearest":
+            return np.zeros((H * W,) + channels)
+        # Bilinear: pixel rows -1..H and columns -1..W; the border is folded in _finish.
+        return np.zeros((H + 2, W + 2) + channels)
 
-    def _accumulate_bilinear(self, x, y, w):
-        """Tent splat: four bincounts on the dual grid of pixel centres, then fold."""
+    def _finish(self, acc, mode):
+        if mode == "nearest":
+            return acc.reshape((self.height, self.width) + acc.shape[1:])
+        return self._fold(acc)
+
+    def _add_nearest(self, acc, x, y, w):
         W, H = self.width, self.height
-        fx = x - 0.5
-        fy = y - 0.5
-        c0 = np.floor(fx)
-        r0 = np.floor(fy)
-        tx = fx - c0
-        ty = fy - r0
-        # Dual cell index over rows -1..H-1 and columns -1..W-1: (H+1) x (W+1).
-        flat = (r0.astype(np.intp) + 1) * (W + 1) + (c0.astype(np.intp) + 1)
-        del c0, r0, fx, fy
+        flat = np.clip(y.astype(np.intp), 0, H - 1)
+        flat *= W
+        flat += np.clip(x.astype(np.intp), 0, W - 1)
+        acc += self._bincount(flat, w, H * W)
+
+    def _add_bilinear(self, q, x, y, w):
+        """Tent splat: four bincounts on the dual grid of pixel-centre cells."""
+        W, H = self.width, self.height
+        # Valid coordinates are >= 0, so truncation is floor: cp = floor(x - 0.5) + 1 is the
+        # dual-cell column over columns -1..W-1 of the (H+1) x (W+1) grid of centre cells.
+        tx = x + 0.5
+        cp = tx.astype(np.intp)
+        tx -= cp
+        ty = y + 0.5
+        flat = ty.astype(np.intp)
+        ty -= flat
+        flat *= W + 1
+        flat += cp
+        del cp
         if w.ndim == 2:
             tx, ty = tx[:, None], ty[:, None]
         w_bottom = w * ty  # weight going to row r0 + 1
         w_top = w - w_bottom  # >= 0: rounding of w*ty never exceeds w for ty in [0, 1)
         n = (H + 1) * (W + 1)
         shape = (H + 1, W + 1) + w.shape[1:]
-        q = np.zeros((H + 2, W + 2) + w.shape[1:])
+        right = np.empty_like(w_top)
         for wr, dr in ((w_top, 0), (w_bottom, 1)):
-            right = wr * tx
-            left = wr - right
-            q[dr : dr + H + 1, 0 : W + 1] += self._bincount(flat, left, n).reshape(shape)
+            np.multiply(wr, tx, out=right)
             q[dr : dr + H + 1, 1 : W + 2] += self._bincount(flat, right, n).reshape(shape)
-        # q covers pixel rows -1..H and columns -1..W; fold the border onto the image.
-        return self._fold(q)
+            left = np.subtract(wr, right, out=wr)
+            q[dr : dr + H + 1, 0 : W + 1] += self._bincount(flat, left, n).reshape(shape)
 
     @staticmethod
     def _bincount(flat, w, n):
@@ -295,14 +314,16 @@ class EquirectProjection(_Projection):
             False only for non-finite directions.
         """
         d = _as_directions(d)
+        W = self.width
         x = np.arctan2(d[:, 1], d[:, 0])
-        x *= -self.width / (2.0 * np.pi)
-        x += 0.5 * self.width
-        np.mod(x, self.width, out=x)
-        z = np.clip(d[:, 2], -1.0, 1.0)
-        y = np.arccos(z)
+        x *= -W / (2.0 * np.pi)
+        x += 0.5 * W
+        # atan2 lies in [-π, π], so x is in [0, W]; x = W is the seam itself (x = 0).
+        np.minimum(x, np.nextafter(float(W), 0.0), out=x)
+        y = np.clip(d[:, 2], -1.0, 1.0)
+        np.arccos(y, out=y)
         y *= self.height / np.pi
-        valid = np.isfinite(x) & np.isfinite(y)
+        valid = np.isfinite(x + y)
         return x, y, valid
 
     def pixel_to_direction(self, x, y):
@@ -466,6 +487,7 @@ class FisheyeProjection(_Projection):
         self.cx = 0.5 * self.width
         self.cy = 0.5 * self.height
         self._omega = None
+        self._coverage = None
 
     def __repr__(self):
         return f"FisheyeProjection({self.width}, {self.height}, up_azimuth_rad={self.up_azimuth_rad!r})"
@@ -512,10 +534,18 @@ class FisheyeProjection(_Projection):
             self._omega = self.coverage() * (2.0 / self.radius_px**2)
         return self._omega.copy()
 
-    def _accumulate_bilinear(self, x, y, w):
+    def _new_accumulator(self, mode, channels):
+        return np.zeros((self.height * self.width,) + channels)
+
+    def _finish(self, acc, mode):
+        return acc.reshape((self.height, self.width) + acc.shape[1:])
+
+    def _add_bilinear(self, acc, x, y, w):
         """Per-point tent weights × coverage, renormalised over the four neighbours."""
         W, H = self.width, self.height
-        cov = self.coverage()
+        if self._coverage is None:
+            self._coverage = self.coverage()
+        cov = self._coverage
         fx = x - 0.5
         fy = y - 0.5
         c0 = np.floor(fx).astype(np.intp)
@@ -532,10 +562,7 @@ class FisheyeProjection(_Projection):
                 total += t
                 corners.append((r * W + c, t))
         keep = total > 0.0
-        total = np.where(keep, total, 1.0)
-        scale = np.where(keep, 1.0, 0.0) / total
-        acc = np.zeros((H * W,) + w.shape[1:])
+        scale = np.where(keep, 1.0, 0.0) / np.where(keep, total, 1.0)
         for flat, t in corners:
             f = t * scale
             acc += self._bincount(flat, w * (f[:, None] if w.ndim == 2 else f), H * W)
-        return acc.reshape((H, W) + w.shape[1:])
