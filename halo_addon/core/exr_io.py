@@ -1,0 +1,276 @@
+"""Float32 OpenEXR files with named channels and string header attributes.
+
+Two back ends, chosen at call time:
+
+- the ``OpenEXR`` Python module (3.x, ``OpenEXR.File`` API) — used whenever it imports;
+- ``OpenImageIO`` — Blender bundles it (Blender does not bundle ``OpenEXR``), so inside
+  Blender the same calls work without extra wheels.
+
+Files are single-part scanline images, ZIP compressed (lossless, 16-line blocks), every
+channel ``FLOAT`` (32-bit). Values round-trip bit for bit, NaN payloads and −0 included.
+
+Channel order: OpenEXR stores channels sorted by name (byte order), whatever order they are
+written in, so :func:`read_exr` returns them in that sorted order. Use names, never
+positions. Header: only string attributes are written and read back; the format's own
+attributes (``channels``, ``compression``, windows, …) and the bookkeeping OpenImageIO adds
+(``DateTime``/``capDate``, ``oiio:*``, ``openexr:*``) are not returned. One back-end
+difference: OpenImageIO's reader drops attributes whose value is the empty string.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+#: Attribute names the EXR format or a back end owns (OpenImageIO stamps ``capDate`` on
+#: every file it writes); user headers cannot use them and reads do not return them.
+RESERVED_HEADER_KEYS = frozenset(
+    {
+        "channels",
+        "compression",
+        "dataWindow",
+        "displayWindow",
+        "lineOrder",
+        "pixelAspectRatio",
+        "screenWindowCenter",
+        "screenWindowWidth",
+        "type",
+        "tiles",
+        "name",
+        "version",
+        "chunkCount",
+        "DateTime",
+        "capDate",
+    }
+)
+_OIIO_BOOKKEEPING_PREFIXES = ("oiio:", "openexr:", "exr:")
+BACKENDS = ("openexr", "openimageio")
+
+
+def _import_backend(backend=None):
+    """Return ``(name, module)`` of the EXR back end to use."""
+    if backend not in (None,) + BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS} or None, got {backend!r}")
+    errors = []
+    if backend in (None, "openexr"):
+        try:
+            import OpenEXR
+
+            if hasattr(OpenEXR, "File"):
+                return "openexr", OpenEXR
+            errors.append("OpenEXR is too old (need the 3.x OpenEXR.File API)")
+        except ImportError as exc:
+            errors.append(f"OpenEXR: {exc}")
+    if backend in (None, "openimageio"):
+        try:
+            import OpenImageIO
+
+            return "openimageio", OpenImageIO
+        except ImportError as exc:
+            errors.append(f"OpenImageIO: {exc}")
+    raise ImportError(
+        "EXR I/O needs the 'OpenEXR' Python module (pip install OpenEXR>=3.2) or Blender's "
+        "bundled 'OpenImageIO'; neither could be imported (" + "; ".join(errors) + ")"
+    )
+
+
+def _check_channels(channels):
+    if not isinstance(channels, dict) or not channels:
+        raise ValueError("channels must be a non-empty dict of name -> (H, W) array")
+    shape = None
+    out = {}
+    for name, values in channels.items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"channel names must be non-empty strings, got {name!r}")
+        a = np.asarray(values)
+        if a.ndim != 2 or 0 in a.shape:
+            raise ValueError(f"channel {name!r} must be a non-empty 2-D (H, W) array, got shape {a.shape}")
+        if shape is None:
+            shape = a.shape
+        elif a.shape != shape:
+            raise ValueError(f"channel {name!r} has shape {a.shape}, other channels have {shape}")
+        if a.dtype.kind not in "fiu":
+            raise ValueError(f"channel {name!r} must be numeric, got dtype {a.dtype}")
+        out[name] = np.ascontiguousarray(a, dtype=np.float32)
+    return out
+
+
+def _check_header(header):
+    header = {} if header is None else header
+    if not isinstance(header, dict):
+        raise ValueError("header must be a dict of str -> str")
+    for key, value in header.items():
+        if not isinstance(key, str) or not key:
+            raise ValueError(f"header keys must be non-empty strings, got {key!r}")
+        if key in RESERVED_HEADER_KEYS:
+            raise ValueError(f"header key {key!r} is reserved by the EXR format")
+        if not isinstance(value, str):
+            raise ValueError(f"header[{key!r}] must be a str, got {type(value).__name__}")
+    return dict(header)
+
+
+def write_exr(path, channels, header=None, *, backend=None):
+    """Write a float32, ZIP-compressed scanline EXR.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file; written to a temporary file in the same folder and renamed into place,
+        so a failed write leaves no partial file.
+    channels : dict of str -> array_like, each shape (H, W)
+        Channel name to values; converted to float32.
+    header : dict of str -> str, optional
+        Extra string attributes (e.g. ``halo.scene``, ``halo.units``).
+    backend : {"openexr", "openimageio"}, optional
+        Force a back end (tests); default: ``OpenEXR`` if importable, else ``OpenImageIO``.
+
+    Raises
+    ------
+    ValueError
+        Bad channels or header.
+    ImportError
+        Neither back end is available.
+    """
+    chans = _check_channels(channels)
+    hdr = _check_header(header)
+    name, module = _import_backend(backend)
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(suffix=".exr", prefix=".tmp-", dir=folder)
+    os.close(fd)
+    try:
+        if name == "openexr":
+            _write_openexr(module, tmp, chans, hdr)
+        else:
+            _write_oiio(module, tmp, chans, hdr)
+        os.chmod(tmp, 0o666 & ~_current_umask())  # mkstemp makes 0600; honour the umask
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _current_umask():
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _write_openexr(OpenEXR, path, chans, hdr):
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header.update(hdr)
+    # OpenEXR.File converts the dicts it is given in place: hand it copies.
+    with OpenEXR.File(dict(header), dict(chans)) as f:
+        f.write(path)
+
+
+def _write_oiio(oiio, path, chans, hdr):
+    names = list(chans)
+    h, w = chans[names[0]].shape
+    spec = oiio.ImageSpec(w, h, len(names), "float")
+    spec.channelnames = tuple(names)
+    spec.attribute("compression", "zip")
+    for key, value in hdr.items():
+        spec.attribute(key, value)
+    out = oiio.ImageOutput.create(path)
+    if out is None:
+        raise OSError(f"OpenImageIO cannot create {path!r}: {oiio.geterror()}")
+    try:
+        if not out.open(path, spec):
+            raise OSError(f"OpenImageIO cannot open {path!r} for writing: {out.geterror()}")
+        pixels = np.stack([chans[n] for n in names], axis=-1)
+        if not out.write_image(pixels):
+            raise OSError(f"OpenImageIO failed writing {path!r}: {out.geterror()}")
+    finally:
+        out.close()
+
+
+def read_exr(path, *, backend=None):
+    """Read every channel of an EXR file as float32, with its string attributes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    backend : {"openexr", "openimageio"}, optional
+        As in :func:`write_exr`.
+
+    Returns
+    -------
+    channels : dict of str -> ndarray, shape (H, W), float32
+        In the file's (sorted by name) channel order.
+    header : dict of str -> str
+        String attributes, without the format's and back ends' own attributes.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no such EXR file: {path!r}")
+    name, module = _import_backend(backend)
+    if name == "openexr":
+        return _read_openexr(module, path)
+    return _read_oiio(module, path)
+
+
+def _read_openexr(OpenEXR, path):
+    with OpenEXR.File(path, separate_channels=True) as f:
+        header = {k: v for k, v in f.header().items() if isinstance(v, str) and k not in RESERVED_HEADER_KEYS}
+        channels = {}
+        for cname, ch in f.channels().items():
+            channels[cname] = np.ascontiguousarray(ch.pixels, dtype=np.float32)
+    return channels, header
+
+
+def _read_oiio(oiio, path):
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise OSError(f"OpenImageIO cannot read {path!r}: {oiio.geterror()}")
+    try:
+        spec = inp.spec()
+        names = list(spec.channelnames)
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        if pixels is None:
+            raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
+        header = {}
+        for attrib in spec.extra_attribs:
+            if not isinstance(attrib.value, str) or attrib.name in RESERVED_HEADER_KEYS:
+                continue
+            if attrib.name.startswith(_OIIO_BOOKKEEPING_PREFIXES):
+                continue
+            header[attrib.name] = attrib.value
+    finally:
+        inp.close()
+    pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    channels = {n: np.ascontiguousarray(pixels[..., names.index(n)]) for n in sorted(names)}
+    return channels, header
+
+
+def write_rgb_exr(path, rgb, header=None, *, backend=None):
+    """Write an (H, W, 3) image as float32 channels R, G, B (DESIGN §1 "Maps on disk").
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    rgb : array_like, shape (H, W, 3)
+        Linear values (for halo maps: 1/sr).
+    header : dict of str -> str, optional
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"rgb must have shape (H, W, 3), got {rgb.shape}")
+    write_exr(path, {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]}, header, backend=backend)
+
+
+def read_rgb_exr(path, *, backend=None):
+    """Read channels R, G, B of an EXR file.
+
+    Returns
+    -------
+    rgb : ndarray, shape (H, W, 3), float32
+    header : dict of str -> str
+    """
+    channels, header = read_exr(path, backend=backend)
+    missing = [c for c in "RGB" if c not in channels]
+    if missing:
+        raise ValueError(f"{os.fspath(path)!r} has no channel(s) {missing}; it has {sorted(channels)}")
+    return np.stack([channels[c] for c in "RGB"], axis=-1), header

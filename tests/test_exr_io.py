@@ -1,0 +1,158 @@
+"""EXR round trips: bit-exact float32, string headers, many channels, both back ends."""
+
+import importlib.util
+import os
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from halo_addon.core import exr_io
+from halo_addon.core.exr_io import read_exr, read_rgb_exr, write_exr, write_rgb_exr
+
+
+def _blender_site_packages():
+    """Blender's bundled site-packages inside the bpy wheel (found without importing bpy)."""
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    root = list(spec.submodule_search_locations)[0]
+    for version in sorted(os.listdir(root)):
+        cand = os.path.join(root, version, "python", "lib", "python3.11", "site-packages")
+        if os.path.isdir(os.path.join(cand, "OpenImageIO")):
+            return cand
+    return None
+
+
+def _have_oiio():
+    site = _blender_site_packages()
+    if site and site not in sys.path:
+        sys.path.append(site)  # appended: the venv's numpy stays first
+    try:
+        import OpenImageIO  # noqa: F401
+
+        return True
+    except ImportError:
+        return False
+
+
+HAVE_OIIO = _have_oiio()
+BACKENDS = ["openexr"] + (["openimageio"] if HAVE_OIIO else [])
+
+
+def special_float32(shape, seed=0):
+    """Random float32 bit patterns (all exponents, denormals) plus ±0, ±inf, NaN."""
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2**32, size=shape, dtype=np.uint64).astype(np.uint32)
+    a = bits.view(np.float32).copy()
+    a.flat[:6] = [0.0, -0.0, np.inf, -np.inf, np.nan, np.float32(1e-45)]
+    return a
+
+
+def assert_bit_equal(a, b):
+    assert a.dtype == np.float32 and b.dtype == np.float32 and a.shape == b.shape
+    np.testing.assert_array_equal(a.view(np.uint32), b.view(np.uint32))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_round_trip_is_bit_exact_with_header_strings(tmp_path, backend):
+    chans = {"R": special_float32((7, 5), 1), "G": special_float32((7, 5), 2), "B": special_float32((7, 5), 3)}
+    header = {"halo.scene": '{"sun": {"elevation_deg": 20}, "ü": "ÿ"}', "halo.units": "1/sr"}
+    if backend == "openexr":
+        header["halo.method"] = ""  # OpenImageIO's reader drops empty strings (documented)
+    path = tmp_path / "a.exr"
+    write_exr(path, chans, header, backend=backend)
+    got, hdr = read_exr(path, backend=backend)
+    assert list(got) == ["B", "G", "R"]  # EXR stores channels sorted by name
+    for k in chans:
+        assert_bit_equal(got[k], chans[k])
+    assert hdr == header
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_two_hundred_channels_keep_names_and_values(tmp_path, backend):
+    rng = np.random.default_rng(4)
+    names = [f"n{i:03d}.p" for i in range(200)][::-1]  # written in reverse order
+    chans = {n: rng.random((6, 9)).astype(np.float32) for n in names}
+    write_exr(tmp_path / "many.exr", chans, {}, backend=backend)
+    got, hdr = read_exr(tmp_path / "many.exr", backend=backend)
+    assert list(got) == sorted(names)
+    for n in names:
+        assert_bit_equal(got[n], chans[n])
+    assert hdr == {}
+
+
+@pytest.mark.skipif(not HAVE_OIIO, reason="Blender's bundled OpenImageIO not found")
+def test_back_ends_read_each_others_files(tmp_path):
+    rgb = special_float32((4, 3, 3), 5)
+    header = {"halo.units": "1/sr"}
+    write_rgb_exr(tmp_path / "x.exr", rgb, header, backend="openexr")
+    got, hdr = read_rgb_exr(tmp_path / "x.exr", backend="openimageio")
+    assert_bit_equal(got, rgb)
+    assert hdr == header
+    write_rgb_exr(tmp_path / "y.exr", rgb, header, backend="openimageio")
+    got, hdr = read_rgb_exr(tmp_path / "y.exr", backend="openexr")
+    assert_bit_equal(got, rgb)
+    assert hdr == header
+
+
+def test_file_is_zip_compressed_float(tmp_path):
+    import OpenEXR
+
+    write_rgb_exr(tmp_path / "z.exr", np.zeros((16, 32, 3)), {"halo.units": "1/sr"})
+    with OpenEXR.File(str(tmp_path / "z.exr"), separate_channels=True) as f:
+        assert f.header()["compression"] == OpenEXR.ZIP_COMPRESSION
+        assert all(c.pixels.dtype == np.float32 for c in f.channels().values())
+    # A zero image compresses far below its raw 6 kB.
+    assert os.path.getsize(tmp_path / "z.exr") < 16 * 32 * 3 * 4 / 4
+
+
+def test_rgb_helpers_and_float64_input(tmp_path):
+    rgb = np.random.default_rng(6).random((5, 8, 3))  # float64 in, float32 out
+    write_rgb_exr(tmp_path / "rgb.exr", rgb, {"halo.method": "table"})
+    got, hdr = read_rgb_exr(tmp_path / "rgb.exr")
+    assert_bit_equal(got, rgb.astype(np.float32))
+    assert hdr == {"halo.method": "table"}
+
+
+def test_bad_input_is_refused_and_leaves_no_file(tmp_path):
+    path = tmp_path / "bad.exr"
+    with pytest.raises(ValueError, match="shape"):
+        write_exr(path, {"R": np.zeros((2, 2)), "G": np.zeros((2, 3))})
+    with pytest.raises(ValueError, match="must be a str"):
+        write_exr(path, {"R": np.zeros((2, 2))}, {"halo.forward_fraction": 0.5})
+    with pytest.raises(ValueError, match="reserved"):
+        write_exr(path, {"R": np.zeros((2, 2))}, {"compression": "zip"})
+    with pytest.raises(ValueError, match="rgb"):
+        write_rgb_exr(path, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="non-empty"):
+        write_exr(path, {})
+    assert os.listdir(tmp_path) == []
+    write_exr(path, {"Y": np.zeros((2, 2))})
+    with pytest.raises(ValueError, match="no channel"):
+        read_rgb_exr(path)
+    with pytest.raises(FileNotFoundError):
+        read_exr(tmp_path / "missing.exr")
+
+
+def test_missing_back_ends_raise_import_error_naming_both(monkeypatch):
+    monkeypatch.setitem(sys.modules, "OpenEXR", None)
+    monkeypatch.setitem(sys.modules, "OpenImageIO", None)
+    with pytest.raises(ImportError, match="OpenEXR.*OpenImageIO"):
+        exr_io._import_backend()
+
+
+def test_read_speed_of_a_50_megabyte_table(tmp_path, capsys):
+    """Not a timed test: prints MB/s for a smooth 200-channel 256×256 float32 table (~52 MB raw)."""
+    y, x = np.mgrid[0:256, 0:256] / 256.0
+    chans = {f"t{i:03d}": (np.sin(3 * x + 0.05 * i) * np.cos(2 * y)).astype(np.float32) for i in range(200)}
+    path = tmp_path / "table.exr"
+    write_exr(path, chans, {"halo.units": "1/sr"})
+    t0 = time.perf_counter()
+    got, _ = read_exr(path)
+    dt = time.perf_counter() - t0
+    raw_mb = 200 * 256 * 256 * 4 / 1e6
+    with capsys.disabled():
+        print(f"\nEXR read: {raw_mb:.0f} MB raw ({os.path.getsize(path) / 1e6:.0f} MB on disk) in {dt:.3f} s")
+    assert len(got) == 200
