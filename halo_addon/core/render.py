@@ -26,12 +26,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import importlib
 import os
-import tempfile
 
 import numpy as np
 
 from .ice import refractive_index_Warren2008
 
+#: Rec.709 luminance coefficients (ITU-R BT.709), for the spectral forward-fraction mean.
+REC709_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 METHODS = ("table", "paper", "montecarlo")
 _METHOD_FUNCTIONS = {"table": ("render_table", "render_table"), "paper": ("paper", "render_paper"), "montecarlo": ("montecarlo", "render_montecarlo")}
 
@@ -69,7 +70,7 @@ class RenderResult:
     rgb : ndarray, shape (H, W, 3), float32
         Scene-linear Rec.709 phase function, 1/sr.
     forward_fraction : float
-        Forward-beam fraction (spectral: averaged with the RGB weights' per-wavelength sums).
+        Forward-beam fraction (spectral: the luminance-weighted mean over wavelengths).
     method : str
     info : dict
         The method's info plus ``n_values``, ``wavelengths_nm`` and ``warnings``.
@@ -180,8 +181,8 @@ def render_scene(scene, method="table", width=1440, height=720, projection=None,
     else:
         w = _rgb_weights(wavelengths)
         rgb = np.einsum("lhw,lc->hwc", maps, w)
-        share = w.sum(axis=1)
-        forward_fraction = float(np.sum(forward * share) / np.sum(share)) if np.sum(share) != 0 else float(np.mean(forward))
+        share = w @ REC709_LUMINANCE  # sums to 1: each column of w does
+        forward_fraction = float(np.sum(forward * share))
     rgb = _finite(rgb, "the RGB map", warnings).astype(np.float32)
     info = dict(result.info)
     info["n_values"] = n_values.tolist()
@@ -205,18 +206,9 @@ def exr_header(result):
 def write_render_exr(path, result):
     """Write a :class:`RenderResult` as a float32 R, G, B EXR with the ``halo.*`` header keys.
 
-    The file is written to a temporary name in the same folder and renamed into place, so
-    ``path`` never holds a partial file.
+    :func:`halo_addon.core.exr_io.write_rgb_exr` writes to a temporary name in the same folder
+    and renames it into place, so ``path`` never holds a partial file.
     """
     from .exr_io import write_rgb_exr
 
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".halo-", suffix=".exr", dir=folder)
-    os.close(fd)
-    try:
-        write_rgb_exr(tmp, np.asarray(result.rgb, dtype=np.float32), exr_header(result))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    write_rgb_exr(os.fspath(path), np.asarray(result.rgb, dtype=np.float32), exr_header(result))
