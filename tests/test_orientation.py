@@ -212,3 +212,25 @@ def test_active_dimensions_are_the_ones_that_matter():
             v[:, k] = (v[:, k] + 0.37) % 1.0
             changed = not np.allclose(rotations_from_unit_cube(law, v), base)
             assert changed == (k in active_dimensions(law)), (law, k)
+
+
+def test_laws_equal_the_products_in_the_docstring_table():
+    from halo_addon.core.conventions import rotation_about, rotation_x, rotation_y, rotation_z
+
+    u = _rng(15).random((200, 3))
+    sigma = math.radians(7.0)
+    uni = 2 * np.pi * u
+    nrm = sigma * normal_quantile(u)
+    half = sigma * normal_quantile(0.5 * (1 + u[:, 0]))
+    expected = {
+        "plate": rotation_z(uni[:, 1]) @ rotation_y(half) @ rotation_z(uni[:, 2]),
+        "column": rotation_z(uni[:, 1]) @ rotation_y(-nrm[:, 0]) @ R_REST @ rotation_z(uni[:, 2]),
+        "parry": rotation_z(uni[:, 1]) @ rotation_y(-nrm[:, 0]) @ R_REST @ rotation_z(nrm[:, 2]),
+        "lowitz": rotation_z(uni[:, 1]) @ rotation_about(LOWITZ_AXIS, nrm[:, 0]),
+    }
+    for kind, m in expected.items():
+        assert np.allclose(rotations_from_unit_cube(Orientation(kind, sigma), u), m, atol=ORTHO_TOL), kind
+    laws = (AxisLaw("uniform"), AxisLaw("normal", 0.3, sigma), AxisLaw("normal", -1.0, 2 * sigma))
+    xi = [-np.pi + uni[:, 0], 0.3 + nrm[:, 1], -1.0 + 2 * nrm[:, 2]]
+    m = rotation_z(xi[2]) @ rotation_y(xi[1]) @ rotation_x(xi[0]) @ R_REST
+    assert np.allclose(rotations_from_unit_cube(Orientation("axes", 0.0, laws), u), m, atol=ORTHO_TOL)

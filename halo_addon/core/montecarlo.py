@@ -98,33 +98,35 @@ class RayBundle:
     n_rays: int = 0
 
 
-def _face_geometry(prism):
-    prism_quads = np.stack(prism.face_vertices[:6])  # (6, 4, 3)
+def _face_frames(prism):
+    """Per-face parametrisations: prism faces ``o + a·e1 + b·e2`` (rectangles), basal faces
+    as six triangles ``(centre, v_k, v_k+1)``."""
+    quads = np.stack(prism.face_vertices[:6])  # (6, 4, 3)
+    origin, e1, e2 = quads[:, 0], quads[:, 1] - quads[:, 0], quads[:, 3] - quads[:, 0]
     hexagons = np.stack(prism.face_vertices[6:])  # (2, 6, 3)
-    return prism_quads, hexagons
+    centres = hexagons.mean(axis=1)
+    t1 = hexagons - centres[:, None, :]
+    t2 = np.roll(hexagons, -1, axis=1) - centres[:, None, :]
+    return origin, e1, e2, centres, t1, t2
 
 
 def _entry_points(prism, face, rng):
-    """Uniform random points on the given faces of ``prism``, shape (N, 3)."""
-    quads, hexagons = _face_geometry(prism)
+    """Uniform random points on the given faces of ``prism`` (crystal frame), shape (N, 3)."""
+    origin, e1, e2, centres, t1, t2 = _face_frames(prism)
     n = face.shape[0]
     a, b, c = rng.random(n), rng.random(n), rng.random(n)
     pos = np.empty((n, 3))
     side = face < 6
-    q = quads[face[side]]
-    pos[side] = q[:, 0] + a[side, None] * (q[:, 1] - q[:, 0]) + b[side, None] * (q[:, 3] - q[:, 0])
+    fs = face[side]
+    pos[side] = origin[fs] + a[side, None] * e1[fs] + b[side, None] * e2[fs]
     basal = ~side
     if np.any(basal):
-        hexagon = hexagons[face[basal] - 6]  # (m, 6, 3)
-        k = np.minimum((c[basal] * 6).astype(int), 5)  # one of six equal triangles (centre, v_k, v_k+1)
-        rows = np.arange(k.shape[0])
-        v0 = hexagon[rows, k]
-        v1 = hexagon[rows, (k + 1) % 6]
-        centre = hexagon.mean(axis=1)
+        fb = face[basal] - 6
+        k = np.minimum((c[basal] * 6).astype(np.intp), 5)  # one of six equal triangles
         s, t = a[basal], b[basal]
         fold = s + t > 1.0
         s, t = np.where(fold, 1.0 - s, s), np.where(fold, 1.0 - t, t)
-        pos[basal] = centre + s[:, None] * (v0 - centre) + t[:, None] * (v1 - centre)
+        pos[basal] = centres[fb] + s[:, None] * t1[fb, k] + t[:, None] * t2[fb, k]
     return pos
 
 
@@ -207,33 +209,35 @@ def _trace(prism, geometry, n, rng, max_interactions, max_internal):
     entry = f[inside]
     n_internal = np.zeros(inside.shape[0], dtype=np.int32)
     inv_n = 1.0 / n
+    normals_t = np.ascontiguousarray(normals.T)
     for _ in range(max_interactions - 1):
         if inside.size == 0:
             break
-        denom = d @ normals.T  # (M, 8)
-        numer = offsets - pos @ normals.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(denom > 1e-12, np.maximum(numer, 0.0) / denom, _NO_HIT)
+        denom = d @ normals_t  # (M, 8): cosines with the outward normals
+        numer = offsets - pos @ normals_t
+        ahead = denom > 1e-12
+        t = np.full(denom.shape, _NO_HIT)
+        np.divide(np.maximum(numer, 0.0), denom, out=t, where=ahead)
         k = np.argmin(t, axis=1)
         rows = np.arange(k.shape[0])
-        pos = pos + t[rows, k][:, None] * d
-        nk = normals[k]
+        pos += t[rows, k][:, None] * d
         cos_k = denom[rows, k]
-        r = fresnel_reflectance(cos_k, inv_n)
-        refl = rng.random(k.shape[0]) < r
-        out = ~refl
-        t_out, _ = refract(d[out], nk[out], inv_n)
+        refl = rng.random(k.shape[0]) < fresnel_reflectance(cos_k, inv_n)
+        out = np.nonzero(~refl)[0]
+        t_out, _ = refract(d[out], normals[k[out]], inv_n)
         idx = inside[out]
         exit_dir[idx] = t_out
         status[idx] = _classify(entry[out], k[out], n_internal[out])
-        d = np.where(refl[:, None], reflect(d, nk), d)
-        n_internal = n_internal + refl
         keep = refl
         if max_internal is not None:
-            over = refl & (n_internal > max_internal)
+            over = refl & (n_internal + 1 > max_internal)
             status[inside[over]] = -2
             keep = refl & ~over
-        inside, pos, d, entry, n_internal = inside[keep], pos[keep], d[keep], entry[keep], n_internal[keep]
+        keep = np.nonzero(keep)[0]
+        kk = k[keep]
+        d = d[keep]
+        d -= (2.0 * cos_k[keep])[:, None] * normals[kk]  # mirror reflection at face kk
+        inside, pos, entry, n_internal = inside[keep], pos[keep], entry[keep], n_internal[keep] + 1
     travel_world = np.einsum("nij,nj->ni", geometry.rotations, exit_dir)
     return travel_world, status
 

@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .conventions import rotation_about, rotation_x, rotation_y, rotation_z
+from .conventions import rotation_z
 
 #: Crystal → world rest pose: c-axis → world +X, face-0 normal → world +Z (DESIGN §1).
 R_REST = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
@@ -156,20 +156,58 @@ def _random(u):
     return quaternion_to_matrix(q)
 
 
+def _euler_zyz(a, b, c):
+    """``Rz(a)·Ry(b)·Rz(c)`` in closed form, shape (N, 3, 3)."""
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    m = np.empty(np.shape(a) + (3, 3))
+    m[..., 0, 0] = ca * cb * cc - sa * sc
+    m[..., 0, 1] = -ca * cb * sc - sa * cc
+    m[..., 0, 2] = ca * sb
+    m[..., 1, 0] = sa * cb * cc + ca * sc
+    m[..., 1, 1] = -sa * cb * sc + ca * cc
+    m[..., 1, 2] = sa * sb
+    m[..., 2, 0] = -sb * cc
+    m[..., 2, 1] = sb * sc
+    m[..., 2, 2] = cb
+    return m
+
+
+def _euler_zyx_rest(a, b, c):
+    """``Rz(a)·Ry(b)·Rx(c)·R_rest`` in closed form, shape (N, 3, 3).
+
+    ``M·R_rest`` has the columns ``(M[:, 2], −M[:, 1], M[:, 0])`` of ``M = Rz·Ry·Rx``.
+    """
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    m = np.empty(np.shape(a) + (3, 3))
+    m[..., 0, 2] = ca * cb
+    m[..., 1, 2] = sa * cb
+    m[..., 2, 2] = -sb
+    m[..., 0, 1] = -(ca * sb * sc - sa * cc)
+    m[..., 1, 1] = -(sa * sb * sc + ca * cc)
+    m[..., 2, 1] = -(cb * sc)
+    m[..., 0, 0] = ca * sb * cc + sa * sc
+    m[..., 1, 0] = sa * sb * cc - ca * sc
+    m[..., 2, 0] = cb * cc
+    return m
+
+
 def _plate(u, sigma_rad):
-    tau = _half_normal(u[:, 0], sigma_rad)
-    return rotation_z(_uniform_angle(u[:, 1])) @ rotation_y(tau) @ rotation_z(_uniform_angle(u[:, 2]))
+    return _euler_zyz(_uniform_angle(u[:, 1]), _half_normal(u[:, 0], sigma_rad), _uniform_angle(u[:, 2]))
 
 
 def _column(u, sigma_rad, parry):
+    # R_rest·Rz(ρ) = Rx(ρ)·R_rest: the roll about the c-axis is a turn about world X at rest
     elevation = _normal(u[:, 0], 0.0, sigma_rad)
     roll = _normal(u[:, 2], 0.0, sigma_rad) if parry else _uniform_angle(u[:, 2])
-    return rotation_z(_uniform_angle(u[:, 1])) @ rotation_y(-elevation) @ R_REST @ rotation_z(roll)
+    return _euler_zyx_rest(_uniform_angle(u[:, 1]), -elevation, roll)
 
 
 def _lowitz(u, sigma_rad):
+    # Rot(L, λ) = Rz(30°)·Rx(λ)·Rz(−30°) for the Lowitz axis L at azimuth 30°
     swing = _normal(u[:, 0], 0.0, sigma_rad)
-    return rotation_z(_uniform_angle(u[:, 1])) @ rotation_about(LOWITZ_AXIS, swing)
+    zero = np.zeros_like(swing)
+    m = _euler_zyx_rest(_uniform_angle(u[:, 1]) + np.pi / 6.0, zero, swing) @ R_REST.T
+    return m @ rotation_z(-np.pi / 6.0)
 
 
 def _axis_angle(u, law):
@@ -184,7 +222,7 @@ def _axes(u, axes):
     if axes is None or len(axes) != 3:
         raise ValueError("orientation 'axes' needs three AxisLaw entries (x, y, z)")
     xi = [_axis_angle(u[:, k], axes[k]) for k in range(3)]
-    return rotation_z(xi[2]) @ rotation_y(xi[1]) @ rotation_x(xi[0]) @ R_REST
+    return _euler_zyx_rest(xi[2], xi[1], xi[0])
 
 
 def rotations_from_unit_cube(orientation, u):
