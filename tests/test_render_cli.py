@@ -72,6 +72,17 @@ def test_cli_preview_png(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["scene.json", "sky.exr", "sky.png"]
 
 
+def test_cli_spectral_scene(tmp_path):
+    doc = {k: v for k, v in GOOD.items() if k != "refractive_index"}
+    doc["spectral"] = 3
+    out = tmp_path / "sky.exr"
+    r = _cli(_write(tmp_path, doc), "--out", out, *SMALL)
+    assert r.returncode == 0, r.stderr
+    rgb, header = read_rgb_exr(out)
+    assert np.all(np.isfinite(rgb)) and not np.array_equal(rgb[..., 0], rgb[..., 2])  # colour
+    assert len(json.loads(header["halo.scene"])["wavelengths_nm"]) == 3
+
+
 BAD_SCENES = [
     ("unknown key", dict(GOOD, colour="red"), "colour"),
     ("wrong type", {**GOOD, "sun": {"elevation_deg": "high"}}, "sun.elevation_deg"),

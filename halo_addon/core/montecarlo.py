@@ -50,6 +50,10 @@ from .optics import fresnel_reflectance, reflect, refract
 from .orientation import rotations_from_unit_cube
 from .conventions import sun_direction
 
+#: Default rays per refractive index when ``n_rays`` is not given: ~3 s at the measured
+#: 0.6–0.8 million rays/s on one core; ≈ 3 % relative L1 against a converged map on 1° bins
+#: for plates (scene S2), falling as N^−½.
+DEFAULT_RAYS = 2_000_000
 #: Rays traced together (memory ~ 2 kB per ray at the peak).
 DEFAULT_BATCH = 2**18
 #: Interface events per ray before it is dropped as lost (entry counts as one).
@@ -442,8 +446,3 @@ def render_montecarlo(scene, projection, n_values, n_rays=None, seed=0, max_inte
         **{key: value.tolist() for key, value in summary.items()},
     }
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info)
-
-
-#: Default rays per refractive index when ``n_rays`` is not given: ~1 s per 10⁶ on one core,
-#: about 2 % relative L1 at the coarse metric for plates.
-DEFAULT_RAYS = 2_000_000
