@@ -291,12 +291,14 @@ def ring_edge_colour_error(
     Returns
     -------
     dict of int -> dict
-        For each count: ``"l1"`` = ``Σ|rgb − ref| / Σ ref`` over 19°–27° and the three
-        channels; ``"max"`` = max |rgb − ref| over the peak of the reference's luminance-ish
+        For each count: ``"l1"`` = ``Σ|rgb − ref| / Σ|ref|`` over the three channels and
+        ``θ`` from 3° inside the red edge to 5° outside the violet one; ``"max"`` = max |rgb − ref| over the peak of the reference's luminance-ish
         mean ``(R + G + B)/3``.
     """
     step = float(bin_rad)
-    theta = np.arange(np.radians(19.0), np.radians(27.0) + step / 2, step)
+    lo_nm, hi_nm = ice.wavelength_range_nm()
+    dmin_range = minimum_deviation_rad(apex_rad, ice.refractive_index_Warren2008(np.array([hi_nm, lo_nm])))
+    theta = np.arange(dmin_range[0] - np.radians(3.0), dmin_range[1] + np.radians(5.0), step)
     edges = np.concatenate([theta - step / 2, [theta[-1] + step / 2]])
     tau = np.radians(2.0)
 
