@@ -87,6 +87,23 @@ def test_energy_book_keeping_of_maps():
     assert info["rays_per_s"] > 0 and info["n_rays"] == 200_000
 
 
+@pytest.mark.parametrize("kind", ["random", "plate", "column", "parry", "lowitz", "axes"])
+@pytest.mark.parametrize("sigma_deg", [0.0, 1e-3, 60.0])
+def test_every_kind_and_sigma_renders_finite_conserving_maps(kind, sigma_deg):
+    # 20 000 rays per case on a 36×18 map; σ = 0 (a delta), σ tiny and σ large must all work
+    from halo_addon.core.scene import AxisLaw
+
+    sigma = math.radians(sigma_deg)
+    axes = (AxisLaw("uniform"), AxisLaw("normal", 0.0, sigma), AxisLaw("normal", 0.0, sigma)) if kind == "axes" else None
+    orientation = Orientation(kind, 0.0 if kind in ("random", "axes") else sigma, axes)
+    scene = Scene(Sun(math.radians(30), 2.0, math.radians(0.53)), (Population(1.5, orientation),), Optics(N_ICE))
+    proj = EquirectProjection(36, 18)
+    res = render_montecarlo(scene, proj, [N_ICE], n_rays=20_000, seed=1)
+    assert np.all(np.isfinite(res.maps)) and np.all(res.maps >= 0)
+    integral = float(np.sum(res.maps[0].astype(float) * proj.solid_angles()))
+    assert integral + res.forward_fraction[0] + res.info["lost_fraction"][0] == pytest.approx(1.0, abs=1e-6)
+
+
 def test_map_is_the_splat_of_the_traced_rays():
     scene, _ = _s1_scene()
     proj = EquirectProjection(72, 36)

@@ -142,6 +142,15 @@ def test_cli_bad_options(tmp_path, options, word):
     assert os.listdir(tmp_path) == ["scene.json"]
 
 
+def test_cli_scene_outside_the_methods_cover(tmp_path):
+    pytest.importorskip("halo_addon.core.paper", reason="paper.py (paper helper) not committed yet")
+    r = _cli(_write(tmp_path, GOOD), "--out", tmp_path / "sky.exr", "--method", "paper", "--width", "64", "--height", "32")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "paper" in lines[0] and "populations[0]" in lines[0]
+    assert os.listdir(tmp_path) == ["scene.json"]
+
+
 def test_cli_missing_output_folder(tmp_path):
     scene_path = _write(tmp_path, GOOD)
     r = _cli(scene_path, "--out", tmp_path / "no" / "sky.exr", *SMALL)

@@ -5,9 +5,9 @@ Options: ``--method table|paper|montecarlo`` (default ``table``), ``--rays N`` a
 ``--preview sky.png`` (a tone-mapped equirect PNG to look at).
 
 Everything is validated before rendering starts: a bad scene file (unknown key, wrong type,
-out-of-range value, two optics keys, unreadable or malformed file) or a bad option prints
-exactly one line ``error: …`` naming the field on stderr, exits with status 2 and writes no
-file. Output files are written under a temporary name and renamed into place.
+out-of-range value, two optics keys, unreadable or malformed file), a bad option, or a scene
+the chosen method does not cover (``paper`` outside the paper's case) prints exactly one line
+``error: …`` naming the field on stderr, exits with status 2 and writes no file. Output files are written under a temporary name and renamed into place.
 """
 
 from __future__ import annotations
@@ -131,7 +131,13 @@ def run(args):
             print("error: --preview needs halo_addon.core.png, which is not installed", file=sys.stderr)
             return EXIT_FAILURE
     start = time.perf_counter()
-    result = render_scene(scene, method=args.method, width=args.width, height=args.height, rays=args.rays, seed=args.seed)
+    try:
+        result = render_scene(scene, method=args.method, width=args.width, height=args.height, rays=args.rays, seed=args.seed)
+    except ValueError as exc:
+        # a valid scene the method does not cover (e.g. `paper` outside the paper's case)
+        message = " ".join(str(exc).split())
+        print(f"error: method {args.method}: {message}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     elapsed = time.perf_counter() - start
     write_render_exr(args.out, result)
     if args.preview is not None:

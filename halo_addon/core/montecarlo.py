@@ -17,7 +17,9 @@ its rays (a self-normalised estimator, bias O(1/N)), so a population's map is
     p(d) = Σ_i A_i δ(d − d_i) / Σ_i A_i      [1/sr after dividing by the pixel solid angle]
 
 and ``∫ p dΩ + forward_fraction + lost + truncated + filtered = 1`` exactly per population.
-Populations mix by their normalised weights. Rays leaving with a deviation below
+Populations mix by their normalised weights; the rays are split over them in proportion to
+those weights (largest remainder, at least one each) rather than drawn at random, which
+removes the multinomial noise of the split without changing the expectation. Rays leaving with a deviation below
 :data:`FORWARD_DEVIATION_RAD` (undeviated through parallel faces) go to ``forward_fraction``
 and never into the map, whatever the path filter.
 
