@@ -104,6 +104,28 @@ def test_every_kind_and_sigma_renders_finite_conserving_maps(kind, sigma_deg):
     assert integral + res.forward_fraction[0] + res.info["lost_fraction"][0] == pytest.approx(1.0, abs=1e-6)
 
 
+def test_one_beam_exactly_top_face_to_face_3():
+    # known_values.md "one beam, exactly": plate aspect 0.2, light towards (cos 20°, 0, sin 20°)
+    # in the crystal frame; top face → face 3 carries 0.068349 and leaves towards elevation
+    # 65.886° (the circumzenithal arc). 10⁶ rays, one fixed orientation (equal weights).
+    from halo_addon.core.scene import AxisLaw
+
+    fixed = lambda deg: AxisLaw("normal", math.radians(deg), 0.0)  # noqa: E731
+    # Rz(0)·Ry(−90°)·Rx(180°) = R_restᵀ, so the crystal frame is the world frame
+    pop = Population(0.2, Orientation("axes", 0.0, (fixed(180.0), fixed(-90.0), fixed(0.0))))
+    sun = Sun(math.radians(20.0), math.radians(90.0), 0.0)  # towards +X, 20° up: along face 0's normal
+    n_rays = 1_000_000
+    b = trace_population(pop, sun, N_ICE, n_rays, seed=3)
+    elevation = np.degrees(np.arcsin(b.view_dirs[:, 2]))
+    azimuth = np.degrees(np.arctan2(b.view_dirs[:, 0], b.view_dirs[:, 1]))
+    beam = (b.path_class == CLASS_NAMES.index("90")) & (np.abs(elevation - 65.886) < 0.001)
+    assert np.allclose(azimuth[beam], 90.0, atol=1e-6)
+    power = b.weight[beam].sum()
+    sigma = math.sqrt(0.068349 * (1 - 0.068349) / n_rays)
+    assert abs(power - 0.068349) < N_SIGMA * sigma
+    assert np.sum(b.weight[b.path_class == CLASS_NAMES.index("90")]) == pytest.approx(power, abs=N_SIGMA * sigma)
+
+
 def test_map_is_the_splat_of_the_traced_rays():
     scene, _ = _s1_scene()
     proj = EquirectProjection(72, 36)
