@@ -1,0 +1,406 @@
+"""Exact beam tracing through a hexagonal ice prism, vectorised over incident directions.
+
+A parallel beam from direction ``s`` (towards the light, crystal frame) lights the faces with
+``n·s > 0``. Each lit face reflects part of its beam externally and refracts the rest inside.
+Inside, a beam is a convex polygon on the face it last met, travelling along ``t``; the part
+that reaches face j is found exactly by projecting the polygon along ``t`` onto face j's plane
+and clipping it with face j's edges (a convex crystal: the back faces tile the beam's
+shadow). At face j the Fresnel split sends ``1 − R`` out (refracted; nothing at total
+internal reflection) and ``R`` back inside as a new polygon beam. Power fractions are exact
+ratios of cross-sections (area·|cos|), never counts of random entry points.
+
+Bookkeeping per incident direction (fractions of the intercepted power)::
+
+    sum(outgoing beam powers) + truncated + pruned = 1     (to rounding, ~1e-12)
+
+``truncated`` is the internal power left when tracing stops (after ``max_internal`` internal
+reflections, or — by default — once the untraced remainder is below ``remainder_tol`` = 0.1%,
+DESIGN §1); ``pruned`` is the power of beams dropped because they carried less than
+``prune_tol`` each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from .crystal import HexPrism
+from .ice import check_refractive_index
+from .optics import fresnel_reflectance, reflect, refract
+from .polygon import clip_halfspace, polygon_area
+
+#: Default: trace until the untraced internal power is below this fraction (DESIGN §1).
+DEFAULT_REMAINDER_TOL = 1e-3
+#: Default: drop beams carrying less than this fraction of the intercepted power.
+DEFAULT_PRUNE_TOL = 1e-6
+#: Safety cap on internal reflections in the adaptive (default) mode.
+ADAPTIVE_MAX_INTERNAL = 60
+#: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
+GRAZING_COS = 1e-12
+
+
+@dataclass(frozen=True)
+class Beams:
+    """Outgoing beams of many incident directions (flat arrays, one row per beam).
+
+    Attributes
+    ----------
+    source : ndarray of int, shape (B,)
+        Index of the incident direction each beam belongs to.
+    direction : ndarray, shape (B, 3)
+        Unit travel direction of the outgoing light, crystal frame.
+    power : ndarray, shape (B,)
+        Fraction of the power intercepted by the crystal from that incident direction.
+    path : ndarray of int8, shape (B, L), or None
+        Faces in hit order, entry face first, padded with -1 (external reflection: ``[k]``).
+    jacobian : ndarray, shape (B, 2, 3)
+        Derivatives of ``direction`` w.r.t. the two incidence parameters (θ, φ by default).
+    code : ndarray of int64, shape (B,)
+        The face path as base-9 digits (face + 1): equal paths have equal codes.
+    length : ndarray of int16, shape (B,)
+        Faces on the path (1 = external reflection; internal reflections = length − 2).
+    entry_face, exit_face : ndarray of int8, shape (B,)
+        First and last face of the path.
+    """
+
+    source: np.ndarray
+    direction: np.ndarray
+    power: np.ndarray
+    path: np.ndarray | None
+    jacobian: np.ndarray
+    code: np.ndarray
+    length: np.ndarray
+    entry_face: np.ndarray
+    exit_face: np.ndarray
+
+    def paths_as_lists(self):
+        return [[int(f) for f in row if f >= 0] for row in self.path]
+
+
+@dataclass(frozen=True)
+class TraceResult:
+    """Result of :func:`trace_beams` for N incident directions."""
+
+    cross_section: np.ndarray  # (N,) projected area, crystal of diameter 1
+    beams: Beams
+    truncated: np.ndarray  # (N,)
+    pruned: np.ndarray  # (N,)
+    internal_reflections: int  # deepest level traced
+
+    def energy_residual(self):
+        """``1 − (beams + truncated + pruned)`` per incident direction, shape (N,)."""
+        n = self.cross_section.shape[0]
+        total = np.bincount(self.beams.source, weights=self.beams.power, minlength=n)
+        return 1.0 - (total + self.truncated + self.pruned)
+
+
+def _face_edge_halfspaces(crystal):
+    """Per face, the in-plane half-spaces ``x·m <= c`` bounding it, padded to 6 edges."""
+    normals = np.zeros((8, 6, 3))
+    offsets = np.ones((8, 6))  # zero normal with offset 1: always inside
+    for j, poly in enumerate(crystal.face_vertices):
+        a = poly
+        b = np.roll(poly, -1, axis=0)
+        m = np.cross(b - a, crystal.normals[j])
+        m /= np.linalg.norm(m, axis=1, keepdims=True)
+        k = len(poly)
+        normals[j, :k] = m
+        offsets[j, :k] = np.einsum("ek,ek->e", a, m)
+    return normals, offsets
+
+
+def check_directions(towards_light):
+    """Validate incident directions: finite, non-zero; returns unit vectors (N, 3)."""
+    s = np.atleast_2d(np.asarray(towards_light, dtype=float))
+    if s.ndim != 2 or s.shape[1] != 3:
+        raise ValueError(f"towards_light must have shape (N, 3), got {np.shape(towards_light)}")
+    norm = np.linalg.norm(s, axis=1)
+    if not np.all(np.isfinite(s)) or np.any(norm < 1e-12):
+        raise ValueError("towards_light must be finite, non-zero direction vectors (got NaN, Inf or zero)")
+    return s / norm[:, None]
+
+
+def direction_from_angles(theta_rad, phi_rad):
+    """Crystal-frame unit vectors from polar angle (from +Z) and azimuth (from +X to +Y)."""
+    t = np.asarray(theta_rad, dtype=float)
+    p = np.asarray(phi_rad, dtype=float)
+    return np.stack(np.broadcast_arrays(np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)), axis=-1)
+
+
+def _pad_to(verts, width):
+    m = verts.shape[1]
+    if m == width:
+        return verts
+    return np.concatenate([verts, np.repeat(verts[:, :1], width - m, axis=1)], axis=1)
+
+
+def _hit_face(j, verts, count, t, aperp, cos_j, n_j, d_j, edge_m, edge_c):
+    """The part of each internal beam that reaches face ``j``.
+
+    Returns ``(beam_index, polygon_on_face, count, area_on_face)`` for the beams that hit it.
+    Beams wholly inside the face keep their full cross-section without clipping; beams
+    wholly outside one edge are dropped; only the rest are clipped.
+    """
+    b = np.nonzero(cos_j > GRAZING_COS)[0]
+    n_edges = int(np.count_nonzero(np.any(edge_m != 0.0, axis=1)))
+    if b.size == 0:
+        return b, verts[:0], count[:0], np.zeros(0)
+    c = cos_j[b]
+    v = verts[b]
+    p, m, _ = v.shape
+    flat = v.reshape(-1, 3)
+    dist = ((d_j - flat @ n_j).reshape(p, m) / c[:, None]).reshape(-1, 1)
+    flat = flat + dist * np.repeat(t[b], m, axis=0)
+    v = flat.reshape(p, m, 3)
+    em, ec = edge_m[:n_edges], edge_c[:n_edges]
+    f = (em @ flat.T - ec[:, None]).reshape(n_edges, p, m)  # (E, P, M)
+    fmax = f.max(axis=2)
+    fmin = f.min(axis=2)
+    hit = ~np.any(fmin > 0.0, axis=0)
+    full = np.all(fmax <= 0.0, axis=0)
+    cnt = count[b]
+    area = np.where(full, aperp[b] / c, 0.0)
+    part = np.nonzero(hit & ~full)[0]
+    if part.size:
+        pv, pc = v[part], cnt[part]
+        for e in range(n_edges):
+            pv, pc = clip_halfspace(pv, pc, np.broadcast_to(em[e], (part.size, 3)), np.full(part.size, ec[e]))
+        area[part] = np.where(pc >= 3, np.abs(polygon_area(pv, np.broadcast_to(n_j, (part.size, 3)))), 0.0)
+        width = max(pv.shape[1], v.shape[1])
+        v = _pad_to(v, width)
+        v[part] = _pad_to(pv, width)
+        cnt = cnt.copy()
+        cnt[part] = pc
+    keep = hit & (area > 0.0)
+    return b[keep], v[keep], cnt[keep], area[keep]
+
+
+def _refract_jac(d, dd, normal, n_ratio):
+    """Refract travel directions ``d`` (B, 3) and their derivatives ``dd`` (B, 2, 3)."""
+    c = np.einsum("bk,bk->b", d, normal)
+    nrm = np.where((c < 0.0)[:, None], -normal, normal)
+    c = np.abs(c)
+    tang = d - c[:, None] * nrm
+    dc = np.einsum("bqk,bk->bq", dd, nrm)
+    dtang = dd - dc[:, :, None] * nrm[:, None, :]
+    m = n_ratio
+    sin2 = np.einsum("bk,bk->b", tang, tang) / (m * m)
+    tir = sin2 >= 1.0
+    cos_t = np.sqrt(np.clip(1.0 - sin2, 0.0, 1.0))
+    out = tang / m + cos_t[:, None] * nrm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dcos = -np.einsum("bqk,bk->bq", dtang, tang) / (m * m * cos_t[:, None])
+    dcos = np.where(np.isfinite(dcos), dcos, 0.0)
+    dout = dtang / m + dcos[:, :, None] * nrm[:, None, :]
+    return out, dout, tir
+
+
+def _reflect_jac(d, dd, normal):
+    dn = np.einsum("bqk,bk->bq", dd, normal)
+    return reflect(d, normal), dd - 2.0 * dn[:, :, None] * normal[:, None, :]
+
+
+def angle_tangents(towards_light):
+    """Derivatives of unit vectors w.r.t. (polar angle θ, azimuth φ), shape (N, 2, 3).
+
+    At the pole (sin θ = 0) the φ tangent is zero.
+    """
+    s = np.asarray(towards_light, dtype=float)
+    rho = np.hypot(s[:, 0], s[:, 1])
+    safe = np.where(rho > 0.0, rho, 1.0)
+    cphi = np.where(rho > 0.0, s[:, 0] / safe, 1.0)
+    sphi = np.where(rho > 0.0, s[:, 1] / safe, 0.0)
+    d_theta = np.stack([s[:, 2] * cphi, s[:, 2] * sphi, -rho], axis=1)
+    d_phi = np.stack([-s[:, 1], s[:, 0], np.zeros_like(rho)], axis=1)
+    return np.stack([d_theta, d_phi], axis=1)
+
+
+#: Path codes: base-9 digits (face + 1), reduced modulo this Mersenne prime past 19 faces.
+PATH_CODE_MODULUS = (1 << 61) - 1
+
+
+def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
+                remainder_tol=DEFAULT_REMAINDER_TOL, prune_tol=DEFAULT_PRUNE_TOL,
+                keep_paths=True, tangents=None):
+    """Trace every outgoing beam for many incident directions.
+
+    Parameters
+    ----------
+    crystal : HexPrism or float
+        The crystal, or its aspect ratio.
+    refractive_index : float
+        Real index of ice (> 1).
+    towards_light : array_like, shape (N, 3)
+        Directions towards the light source, crystal frame (normalised here).
+    max_internal : int or None
+        Trace up to this many internal reflections; None = until the untraced remainder of
+        each direction is below ``remainder_tol`` (capped at ``ADAPTIVE_MAX_INTERNAL``).
+    remainder_tol : float
+        Adaptive stopping threshold (fraction of intercepted power).
+    prune_tol : float
+        Beams (inside or outgoing) carrying less than this are dropped into ``pruned``.
+    keep_paths : bool
+        Build the full face-path array (``Beams.path``); codes are always built.
+    tangents : array_like, shape (N, 2, 3), optional
+        Derivatives of ``towards_light`` w.r.t. two parameters; the beams' direction
+        Jacobians are taken w.r.t. them. Default: w.r.t. (θ, φ), see :func:`angle_tangents`.
+
+    Returns
+    -------
+    TraceResult
+    """
+    if not isinstance(crystal, HexPrism):
+        crystal = HexPrism(crystal)
+    n = check_refractive_index(refractive_index)
+    s = check_directions(towards_light)
+    for name, value in (("remainder_tol", remainder_tol), ("prune_tol", prune_tol)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value < 1.0):
+            raise ValueError(f"{name} must be a number in [0, 1), got {value!r}")
+    if max_internal is not None:
+        if isinstance(max_internal, bool) or int(max_internal) != max_internal or max_internal < 0:
+            raise ValueError(f"max_internal must be a non-negative integer, got {max_internal!r}")
+        max_internal = int(max_internal)
+    n_dir = s.shape[0]
+    tan = angle_tangents(s) if tangents is None else np.asarray(tangents, dtype=float).reshape(n_dir, 2, 3)
+    normals, offsets = crystal.normals, crystal.offsets
+    edge_m, edge_c = _face_edge_halfspaces(crystal)
+
+    cos_in = s @ normals.T  # (N, 8)
+    proj = crystal.face_areas * np.maximum(cos_in, 0.0)
+    cross = proj.sum(axis=1)
+    src, face = np.nonzero(cos_in > GRAZING_COS)
+    frac = proj[src, face] / cross[src]
+    ci = cos_in[src, face]
+    r_ext = fresnel_reflectance(ci, n)
+    incoming = -s[src]
+    d_incoming = -tan[src]
+    nf = normals[face]
+
+    ext_dir, ext_jac = _reflect_jac(incoming, d_incoming, nf)
+    code = (face + 1).astype(np.int64)
+    out = {"source": [src], "direction": [ext_dir], "jacobian": [ext_jac], "power": [frac * r_ext],
+           "code": [code], "length": [np.ones(src.size, dtype=np.int16)], "entry": [face.astype(np.int8)],
+           "exit": [face.astype(np.int8)]}
+    out_path = [face[:, None].astype(np.int8)] if keep_paths else None
+
+    # Internal beams: polygon on the entry face, refracted travel direction.
+    t, dt, _ = _refract_jac(incoming, d_incoming, nf, n)
+    power = frac * (1.0 - r_ext)
+    verts = np.empty((src.size, 6, 3))
+    count = np.empty(src.size, dtype=np.int64)
+    for j, poly in enumerate(crystal.face_vertices):
+        sel = face == j
+        k = len(poly)
+        verts[sel, :k] = poly
+        verts[sel, k:] = poly[0]
+        count[sel] = k
+    aperp = crystal.face_areas[face] * np.abs(np.einsum("bk,bk->b", t, nf))
+    entry = face.astype(np.int8)
+    path = face[:, None].astype(np.int8) if keep_paths else None
+
+    truncated = np.zeros(n_dir)
+    pruned = np.zeros(n_dir)
+    level = 0  # internal reflections undergone by the current internal beams
+    while src.size:
+        # Pair each internal beam with every face it travels towards, face by face.
+        cos_t = t @ normals.T
+        parts = [_hit_face(j, verts, count, t, aperp, cos_t[:, j], normals[j], offsets[j], edge_m[j], edge_c[j])
+                 for j in range(8)]
+        b = np.concatenate([q[0] for q in parts])
+        j = np.concatenate([np.full(q[0].size, jj, dtype=np.int64) for jj, q in enumerate(parts)])
+        width = max(q[1].shape[1] for q in parts)
+        v = np.concatenate([_pad_to(q[1], width) for q in parts])
+        cnt = np.concatenate([q[2] for q in parts])
+        area = np.concatenate([q[3] for q in parts])
+        cj = cos_t[b, j]
+        sub_power = power[b] * (area * cj / aperp[b])
+        # Numerical leaks of the tiling (|sum of hit fractions − 1| ~ 1e-15) go to `pruned`.
+        lost = power - np.bincount(b, weights=sub_power, minlength=power.size)
+        np.add.at(pruned, src, lost)
+        nj = normals[j]
+        bsrc = src[b]
+        r_int = fresnel_reflectance(cj, 1.0 / n)
+        exit_dir, exit_jac, tir = _refract_jac(t[b], dt[b], nj, 1.0 / n)
+        new_code = code[b] * 9 + (j + 1)
+        if level >= 18:
+            new_code %= PATH_CODE_MODULUS
+        new_path = np.concatenate([path[b], j[:, None].astype(np.int8)], axis=1) if keep_paths else None
+        exit_pow = sub_power * (1.0 - r_int)
+        ok = ~tir & (exit_pow > 0.0)
+        big = ok & (exit_pow >= prune_tol)
+        np.add.at(pruned, bsrc[ok & ~big], exit_pow[ok & ~big])
+        out["source"].append(bsrc[big])
+        out["direction"].append(exit_dir[big])
+        out["jacobian"].append(exit_jac[big])
+        out["power"].append(exit_pow[big])
+        out["code"].append(new_code[big])
+        out["length"].append(np.full(int(big.sum()), level + 2, dtype=np.int16))
+        out["entry"].append(entry[b][big])
+        out["exit"].append(j[big].astype(np.int8))
+        if keep_paths:
+            out_path.append(new_path[big])
+
+        # Reflected beams continue inside.
+        level += 1
+        ref_pow = sub_power * r_int
+        if max_internal is not None:
+            stop = np.full(bsrc.size, level > max_internal)
+        else:
+            remaining = np.bincount(bsrc, weights=ref_pow, minlength=n_dir)
+            stop_dir = (remaining < remainder_tol) | (level > ADAPTIVE_MAX_INTERNAL)
+            stop = stop_dir[bsrc]
+        np.add.at(truncated, bsrc[stop], ref_pow[stop])
+        small = ~stop & (ref_pow < prune_tol)
+        np.add.at(pruned, bsrc[small], ref_pow[small])
+        go = np.nonzero(~stop & ~small)[0]
+        src = bsrc[go]
+        t, dt = _reflect_jac(t[b[go]], dt[b[go]], nj[go])
+        power = ref_pow[go]
+        count = cnt[go]
+        m_used = max(int(count.max()), 1) if count.size else 1
+        verts = v[go, :m_used]
+        aperp = area[go] * cj[go]
+        code = new_code[go]
+        entry = entry[b[go]]
+        if keep_paths:
+            path = new_path[go]
+
+    cat = {k: np.concatenate(vals) for k, vals in out.items()}
+    paths = None
+    if keep_paths:
+        width = max(p.shape[1] for p in out_path)
+        paths = np.full((cat["power"].size, width), -1, dtype=np.int8)
+        row = 0
+        for p in out_path:
+            paths[row:row + p.shape[0], :p.shape[1]] = p
+            row += p.shape[0]
+    beams = Beams(source=cat["source"], direction=cat["direction"], power=cat["power"], path=paths,
+                  jacobian=cat["jacobian"], code=cat["code"], length=cat["length"],
+                  entry_face=cat["entry"], exit_face=cat["exit"])
+    return TraceResult(cross_section=cross, beams=beams, truncated=truncated, pruned=pruned,
+                       internal_reflections=level)
+
+
+def deviation_rad(towards_light, direction):
+    """Deviation of outgoing travel ``direction`` from the incident travel ``-towards_light``."""
+    c = -np.einsum("...k,...k->...", towards_light, direction)
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def trace_one(aspect, refractive_index, theta_deg, phi_deg, max_internal=None, prune_tol=DEFAULT_PRUNE_TOL):
+    """Trace one incident direction given in degrees; returns a JSON-ready dict (the CLI's)."""
+    for name, value in (("theta_deg", theta_deg), ("phi_deg", phi_deg)):
+        if not math.isfinite(float(value)):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+    s = direction_from_angles(math.radians(theta_deg), math.radians(phi_deg))[None, :]
+    res = trace_beams(aspect, refractive_index, s, max_internal=max_internal, prune_tol=prune_tol)
+    order = np.argsort(-res.beams.power, kind="stable")
+    beams = [
+        {"direction": [float(x) for x in res.beams.direction[i]], "power": float(res.beams.power[i]),
+         "path": [int(f) for f in res.beams.path[i] if f >= 0]}
+        for i in order
+    ]
+    return {"cross_section": float(res.cross_section[0]), "beams": beams,
+            "truncated": float(res.truncated[0]), "pruned": float(res.pruned[0])}

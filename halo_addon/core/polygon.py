@@ -1,0 +1,116 @@
+"""Batched convex-polygon clipping in 3-D (Sutherland–Hodgman), vectorised with numpy.
+
+A batch of planar convex polygons is stored padded: ``verts`` (P, M, 3) with ``count`` (P,)
+valid vertices each; slots past ``count`` repeat vertex 0 so that cyclic sums such as the
+area need no mask.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pad_with_first(verts, count):
+    """Overwrite the unused slots of every polygon with its first vertex (in place)."""
+    m = verts.shape[1]
+    unused = np.arange(m)[None, :] >= count[:, None]
+    np.copyto(verts, verts[:, :1, :], where=unused[:, :, None])
+    return verts
+
+
+def clip_halfspace(verts, count, normal, offset):
+    """Clip convex polygons to the half-spaces ``x·normal <= offset``.
+
+    Parameters
+    ----------
+    verts : ndarray, shape (P, M, 3)
+        Padded polygons (see module docstring); may be modified in place.
+    count : ndarray of int, shape (P,)
+        Valid vertices per polygon (0 = empty).
+    normal : ndarray, shape (P, 3)
+        Half-space normal per polygon (a zero normal with positive offset keeps everything).
+    offset : ndarray, shape (P,)
+        Half-space offset per polygon.
+
+    Returns
+    -------
+    verts : ndarray, shape (P, M', 3)
+        Clipped padded polygons, ``M' <= M + 1``.
+    count : ndarray of int, shape (P,)
+
+    Notes
+    -----
+    Padding slots repeat vertex 0, so the extreme values of ``x·normal`` over all slots are
+    those over the valid vertices: polygons wholly inside or outside are settled without
+    clipping, and only those that straddle the plane go through Sutherland–Hodgman.
+    """
+    p, m, _ = verts.shape
+    if p == 0:
+        return verts, count
+    f = np.einsum("pmk,pk->pm", verts, normal)
+    f -= offset[:, None]
+    fmax = f.max(axis=1)
+    fmin = f.min(axis=1)
+    count = np.where(fmin > 0.0, 0, count)
+    straddle = np.nonzero((fmax > 0.0) & (fmin <= 0.0) & (count > 0))[0]
+    if straddle.size == 0:
+        return verts, count
+    sv, sc = _sutherland_hodgman(verts[straddle], count[straddle], f[straddle])
+    m_new = sv.shape[1]
+    if m_new > m:
+        grown = np.empty((p, m_new, 3))
+        grown[:, :m] = verts
+        grown[:, m:] = verts[:, :1]
+        verts = grown
+    elif m_new < m:
+        sv = np.concatenate([sv, np.repeat(sv[:, :1], m - m_new, axis=1)], axis=1)
+    verts[straddle] = sv
+    count = count.copy()
+    count[straddle] = sc
+    return verts, count
+
+
+def _sutherland_hodgman(verts, count, f):
+    p, m, _ = verts.shape
+    idx = np.arange(m)[None, :]
+    valid = idx < count[:, None]
+    nxt = (idx + 1) % count[:, None]
+    f_next = np.take_along_axis(f, nxt, axis=1)
+    inside = f <= 0.0
+    inside_next = f_next <= 0.0
+    emit_self = inside & valid
+    emit_cross = (inside != inside_next) & valid
+    n_emit = emit_self.astype(np.int64) + emit_cross
+    new_count = n_emit.sum(axis=1)
+    m_out = max(int(new_count.max()), 1)
+    start = np.cumsum(n_emit, axis=1) - n_emit
+    row_base = (np.arange(p) * m_out)[:, None]
+    out = np.empty((p * m_out, 3))
+    flat_src = verts.reshape(-1, 3)
+    sel = emit_self.ravel()
+    out[(start + row_base).ravel()[sel]] = flat_src[sel]
+    sel = emit_cross.ravel()
+    if sel.any():
+        a = flat_src[sel]
+        nxt_flat = (nxt + idx * 0 + (np.arange(p) * m)[:, None]).ravel()[sel]
+        b = flat_src[nxt_flat]
+        fa = f.ravel()[sel]
+        fb = f_next.ravel()[sel]
+        t = fa / (fa - fb)
+        dest = (start + emit_self + row_base).ravel()[sel]
+        out[dest] = a + t[:, None] * (b - a)
+    out = out.reshape(p, m_out, 3)
+    pad_with_first(out, np.maximum(new_count, 1))
+    return out, new_count
+
+
+def polygon_area(verts, plane_normal):
+    """Signed areas of padded planar polygons, shape (P,), positive when counter-clockwise
+    seen from the side ``plane_normal`` (P, 3) points to."""
+    nxt = np.roll(verts, -1, axis=1)
+    x, y, z = verts[..., 0], verts[..., 1], verts[..., 2]
+    xn, yn, zn = nxt[..., 0], nxt[..., 1], nxt[..., 2]
+    cx = (y * zn - z * yn).sum(axis=1)
+    cy = (z * xn - x * zn).sum(axis=1)
+    cz = (x * yn - y * xn).sum(axis=1)
+    return 0.5 * (cx * plane_normal[:, 0] + cy * plane_normal[:, 1] + cz * plane_normal[:, 2])
