@@ -13,7 +13,7 @@ Writes into ``--out`` (default ``examples/out/paper``):
   streak above the sun, both methods (Figs. 10 (d), 11 (c), 12 (c));
 - ``profiles.npz`` and ``profiles.json`` — the profiles and summary numbers, for tests.
 
-Run: ``.venv/bin/python examples/paper_figures.py [--out DIR] [--methods paper,table]``.
+Run: ``.venv/bin/python examples/paper_figures.py [--out DIR] [--methods paper,table[,montecarlo]]``.
 """
 
 from __future__ import annotations
@@ -48,6 +48,9 @@ CASES = (
     ("normal_sigma0.5", AxisLaw("normal", 0.0, 0.5), "Fig. 12: xi_x normal, sigma 0.5 rad"),
 )
 METHODS = ("paper", "table")
+#: Optional extra: the brute-force baseline (full physics), for comparison in the plots.
+OPTIONAL_METHODS = ("montecarlo",)
+DEFAULT_RAYS = 2_000_000
 
 
 def paper_projection():
@@ -62,7 +65,7 @@ def paper_scene(law_x, aspect=DEFAULT_ASPECT):
     return Scene(sun=Sun(0.0, 0.0), populations=(population,), optics=Optics(refractive_index=N_ICE))
 
 
-def render(method, scene, projection):
+def render(method, scene, projection, rays=DEFAULT_RAYS):
     """One monochrome map (H, W) in 1/sr, or None with a message if the method is missing."""
     if method == "paper":
         from halo_addon.core.paper import render_paper
@@ -71,7 +74,7 @@ def render(method, scene, projection):
     from halo_addon.core.render import MethodUnavailableError, render_scene
 
     try:
-        result = render_scene(scene, method=method, projection=projection)
+        result = render_scene(scene, method=method, projection=projection, rays=rays if method == "montecarlo" else None)
     except MethodUnavailableError as exc:
         print(f"skipping method {method!r}: {exc}")
         return None
@@ -155,15 +158,20 @@ def _plot(path, title, curves):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=100)
+    fig, (ax, ax_log) = plt.subplots(1, 2, figsize=(10, 3.6), dpi=100)
     for label, edges, density in curves:
         peak = density.max() if density.max() > 0 else 1.0
         ax.step(edges[:, 0], density / peak, where="post", label=label)
-    ax.axvline(21.84, color="grey", lw=0.8, ls=":", label="21.84° (minimum deviation)")
-    ax.set_xlim(15, 48)
-    ax.set_xlabel("angular distance from the sun above it, degrees")
+        ax_log.step(edges[:, 0], np.where(density > 0, density, np.nan), where="post", label=label)
+    for a in (ax, ax_log):
+        a.axvline(21.84, color="grey", lw=0.8, ls=":", label="21.84° (minimum deviation)")
+        a.set_xlim(15, 48)
+        a.set_xlabel("angular distance above the sun, degrees")
     ax.set_ylabel("power per degree / peak")
+    ax_log.set_yscale("log")
+    ax_log.set_ylabel("power per degree (fraction of sunlight)")
     ax.set_title(title, fontsize=10)
+    ax_log.set_title("same, absolute (phase function × solid angle)", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
@@ -173,12 +181,13 @@ def _plot(path, title, curves):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "out", "paper"))
-    parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset of paper,table")
+    parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset of paper,table,montecarlo")
+    parser.add_argument("--rays", type=int, default=DEFAULT_RAYS, help="Monte Carlo rays (montecarlo only)")
     parser.add_argument("--aspect", type=float, default=DEFAULT_ASPECT, help="column aspect for the table method")
     args = parser.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
     for m in methods:
-        if m not in METHODS:
+        if m not in METHODS + OPTIONAL_METHODS:
             parser.error(f"unknown method {m!r}")
     os.makedirs(args.out, exist_ok=True)
     projection = paper_projection()
@@ -191,7 +200,7 @@ def main(argv=None):
         summary["cases"][case] = {}
         for method in methods:
             t0 = time.perf_counter()
-            image = render(method, scene, projection)
+            image = render(method, scene, projection, args.rays)
             seconds = time.perf_counter() - t0
             if image is None:
                 continue
