@@ -19,9 +19,9 @@ its rays (a self-normalised estimator, bias O(1/N)), so a population's map is
 and ``∫ p dΩ + forward_fraction + lost + truncated + filtered = 1`` exactly per population.
 Populations mix by their normalised weights; the rays are split over them in proportion to
 those weights (largest remainder, at least one each) rather than drawn at random, which
-removes the multinomial noise of the split without changing the expectation. Rays leaving with a deviation below
-:data:`FORWARD_DEVIATION_RAD` (undeviated through parallel faces) go to ``forward_fraction``
-and never into the map, whatever the path filter.
+removes the multinomial noise of the split without changing the expectation. Rays leaving
+with a deviation below :data:`FORWARD_DEVIATION_RAD` (undeviated through parallel faces) go
+to ``forward_fraction`` and never into the map, whatever the path filter.
 
 Path classes (``scene.path_filter``, names of :data:`scene_json.PATH_CLASSES`):
 ``reflection`` (external reflection), ``60`` (prism face → alternate prism face, no internal
@@ -56,7 +56,7 @@ from .conventions import sun_direction
 #: 0.6–0.8 million rays/s on one core; ≈ 3 % relative L1 against a converged map on 1° bins
 #: for plates (scene S2), falling as N^−½.
 DEFAULT_RAYS = 2_000_000
-#: Rays traced together (memory ~ 2 kB per ray at the peak).
+#: Rays traced together (peak memory measured at ~0.6 kB per ray: ~160 MB per batch).
 DEFAULT_BATCH = 2**18
 #: Interface events per ray before it is dropped as lost (entry counts as one).
 DEFAULT_MAX_INTERACTIONS = 40
@@ -65,7 +65,7 @@ FORWARD_DEVIATION_RAD = 1e-9
 #: Path-class codes and names (the first four are the filterable ``PATH_CLASSES``).
 CLASS_NAMES = ("reflection", "60", "90", "internal", "parallel")
 REFLECTION, WEDGE_60, WEDGE_90, INTERNAL, PARALLEL = range(5)
-#: Directions for t-values of faces the ray moves away from (never the nearest exit).
+#: Path length assigned to faces the ray moves away from (never the nearest exit).
 _NO_HIT = np.inf
 
 
