@@ -91,6 +91,9 @@ PERPENDICULAR_TOL = 1e-9
 CUMULATIVE_STEP_RAD = 1e-4
 #: Samples along the great circle per pixel width (then refined by bisection at crossings).
 SAMPLES_PER_PIXEL = 20
+#: Cap on the samples per arc (memory: nodes × samples × 3 floats); reached only for pixels
+#: below ~0.003° (e.g. an equirect's polar rows), where crossings are still bisected exactly.
+MAX_LINE_SAMPLES = 40001
 #: Bisection steps that locate a pixel-boundary crossing to < 1e-12 of the sample spacing.
 CROSSING_STEPS = 40
 #: Gauss–Chebyshev nodes across the solar disk (in-plane) and midpoint nodes along each chord.
@@ -281,6 +284,10 @@ def _curve_points(t, sign, delta, beta, phi_s, e_c, e1, e2):
 def _segments(projection, t_grid, sign, delta, beta, phi_s, frame):
     """Cut each node's arc at pixel boundaries.
 
+    Samples the arc on ``t_grid`` and bisects every interval whose ends fall in different
+    pixels; an interval crossing two boundaries (clipping a pixel corner between samples)
+    gives its middle part to the far pixel — at most 1/:data:`SAMPLES_PER_PIXEL` of a pixel.
+
     Returns
     -------
     t_a, t_b : ndarray, shape (S,)
@@ -310,7 +317,7 @@ def _segments(projection, t_grid, sign, delta, beta, phi_s, frame):
         hi = np.where(same, hi, mid)
     t_cross = 0.5 * (lo + hi)
     # Pieces: every grid interval, with the changing ones split at their crossing.
-    qq, ii = np.meshgrid(np.arange(q), np.arange(T - 1), indexing="ij")
+    qq = np.broadcast_to(np.arange(q)[:, None], (q, T - 1))
     keep = ~change
     t_a = [tt[:, :-1][keep], t_grid[ci], t_cross]
     t_b = [tt[:, 1:][keep], t_cross, t_grid[ci + 1]]
@@ -352,11 +359,13 @@ def _population_power(projection, table, n, frame, law, sun_dir, disk, solid_ang
     for k, dl in enumerate(deltas):
         sides.append(_side_cumulatives(law, phi_s + dl, w_lim))
         width[k] = law.mean_sun_facing_width(0.5 * math.pi + law.mean_rad - (phi_s + dl))
-    fraction = float(np.sum(node_weight * np.array([sides[i][0](np.pi / 2) + sides[i][1](np.pi / 2) for i in node_delta]) / width[node_delta]))
+    # Path-b fraction: everything below D_max on both sides, per sun point, weighted.
+    total = np.array([float(up(0.5 * math.pi) + lo(0.5 * math.pi)) for up, lo in sides])
+    fraction = float(np.sum(node_weight * (total / width)[node_delta]))
     h = _sample_spacing(projection, d_min, d_max, phi_s, frame, solid_angles)
     if h is None:
         return power, fraction
-    t_grid = np.linspace(d_min, d_max, int(math.ceil((d_max - d_min) / h)) + 1)
+    t_grid = np.linspace(d_min, d_max, min(int(math.ceil((d_max - d_min) / h)) + 1, MAX_LINE_SAMPLES))
     for side, sign in ((0, 1.0), (1, -1.0)):
         t_a, t_b, node, pixel = _segments(projection, t_grid, sign, delta, beta, phi_s, frame)
         inside = pixel >= 0
