@@ -35,7 +35,7 @@ def add_parser(subparsers):
     p = subparsers.add_parser(
         "render",
         help="render a SCENE.json to an equirect EXR sky map (1/sr)",
-        description=__doc__.splitlines()[0],
+        description="Render the halo sky of a SCENE.json file to an equirect EXR map of the phase function (1/sr).",
     )
     p.add_argument("scene", metavar="SCENE.json", help="scene file (README 'Scene files')")
     p.add_argument("--out", required=True, metavar="sky.exr", help="output EXR (float32 R, G, B, phase function in 1/sr)")
