@@ -160,6 +160,13 @@ def test_caustic_exponent_minus_one_half():
     for branch in (lo, hi):
         slope = np.polyfit(np.log(x), np.log(concentration(branch, N_ICE)), 1)[0]
         assert slope == pytest.approx(-0.5, abs=CAUSTIC_SLOPE_ABS)
+    # The paper's finite-difference table (eq. 1 on a grid), cells beyond the minimum.
+    table = Table2D.build(N_ICE, samples=65537)
+    cell_d = 0.5 * (table.deviation_rad[1:] + table.deviation_rad[:-1]) - d_min
+    beyond = np.arange(cell_d.size) > np.argmin(cell_d)
+    sel = beyond & (cell_d > 1e-6) & (cell_d < 1e-4)
+    slope_fd = np.polyfit(np.log(cell_d[sel]), np.log(table.intensity[sel]), 1)[0]
+    assert slope_fd == pytest.approx(-0.5, abs=CAUSTIC_SLOPE_ABS)
     # Pixel-integrated form: the cumulative fraction grows as (D − D_min)^(+1/2).
     slope_f = np.polyfit(np.log(x), np.log(cumulative_fraction(d_min + x, N_ICE)), 1)[0]
     assert slope_f == pytest.approx(0.5, abs=CAUSTIC_SLOPE_ABS)
