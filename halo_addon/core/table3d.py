@@ -1,0 +1,513 @@
+"""3-D incidence tables: every outgoing beam for incident directions over the D6h fundamental domain.
+
+This is the paper's intensity table (Furuta et al. 2011, §4.1) grown to any incident direction
+(its own stated future work). For each node — the centre of a cell of the grid over polar angle
+θ ∈ [0°, 90°] (from the c-axis) and azimuth φ ∈ [0°, 30°] (from face 0's normal) of the
+direction *towards* the light — the table holds every beam the exact tracer
+(:mod:`halo_addon.core.beams`) finds: its power fraction, its exit direction, the exit
+direction's Jacobian w.r.t. (θ, φ) and the power's gradient (central differences between nodes
+on the same face path, one-sided where the path switches off next door). Hexagonal symmetry
+maps any incident direction into the domain (:func:`reduce_to_domain`).
+
+Intensity ratio
+    The paper's I(ω) is the concentration ``Δω / |L_out(ω + Δω) − L_out(ω)|``; in 3-D it is
+    ``1 / |det ∂e/∂s|`` (incident solid angle over exit solid angle), which the stored Jacobians
+    give per beam (:meth:`IncidenceTable.intensity_ratio`). The paper's eq. (1) prints an extra
+    ``^-1`` that contradicts its own text ("zero up to 22°, maximum near 22°") and Fig. 9
+    (DESIGN.md §2).
+Validity at edges
+    A path exists at a node or it does not; nothing is interpolated across a TIR or visibility
+    edge. Paths switch on and off continuously in power (Fresnel T → 0 at the critical angle,
+    apertures → 0 at visibility edges), and the gradient is one-sided at such an edge.
+Normalisation
+    Powers are fractions of the power the crystal intercepts from that direction; the
+    intercepted cross-section (crystal of diameter 1) is stored per node. Per node,
+    ``Σ power + truncated + pruned = 1``.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, asdict
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+
+import numpy as np
+
+from .beams import DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_beams
+from .crystal import check_aspect
+from .ice import check_refractive_index
+
+#: Beams below this power fraction are not stored (their power is reported as ``pruned``).
+TABLE_PRUNE_TOL = 1e-5
+#: Bump when the stored layout or the physics changes: cached tables are keyed by it.
+TABLE_FORMAT_VERSION = 1
+#: A beam whose direction is within this angle of the incident travel direction is the forward
+#: beam (through parallel faces): left out of maps, reported as ``forward_fraction``.
+FORWARD_ANGLE_RAD = 1e-6
+
+_INT_FIELDS = ("path_id", "length", "entry_face", "exit_face", "node")
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """The inputs of a table; equal specs give equal tables (the cache key)."""
+
+    aspect: float
+    refractive_index: float
+    resolution_deg: float = 0.25
+    max_internal: int | None = None
+    prune_tol: float = TABLE_PRUNE_TOL
+    remainder_tol: float = DEFAULT_REMAINDER_TOL
+
+    def __post_init__(self):
+        object.__setattr__(self, "aspect", check_aspect(self.aspect))
+        object.__setattr__(self, "refractive_index", check_refractive_index(self.refractive_index))
+        r = self.resolution_deg
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or not 0.0 < r <= 30.0:
+            raise ValueError(f"resolution_deg must be in (0, 30], got {r!r}")
+        object.__setattr__(self, "resolution_deg", float(r))
+
+    @property
+    def n_theta(self):
+        return max(1, int(round(90.0 / self.resolution_deg)))
+
+    @property
+    def n_phi(self):
+        return max(1, int(round(30.0 / self.resolution_deg)))
+
+    def key(self):
+        """Hex digest of the inputs and the table format version."""
+        payload = json.dumps({**asdict(self), "format": TABLE_FORMAT_VERSION}, sort_keys=True)
+        return hashlib.sha256(payload.encode()).hexdigest()[:24]
+
+
+@dataclass(frozen=True)
+class IncidenceTable:
+    """A baked table (see module docstring). Beam arrays are sorted by node.
+
+    Attributes
+    ----------
+    spec : TableSpec
+    theta_rad, phi_rad : ndarray, shapes (nθ,), (nφ,)
+        Node (cell-centre) angles; node index = ``i * nφ + j``.
+    node_start : ndarray of int64, shape (nθ·nφ + 1,)
+        Beams of node k are rows ``node_start[k]:node_start[k+1]``.
+    cross_section, truncated, pruned, forward : ndarray, shape (nθ·nφ,)
+        Intercepted area (diameter-1 crystal); untraced remainder; dropped beams; power of the
+        forward beams (all fractions of the intercepted power).
+    power : ndarray float32 (B,); direction float32 (B, 3); jacobian float32 (B, 2, 3)
+        (∂e/∂θ, ∂e/∂φ); power_grad float32 (B, 2) (∂P/∂θ, ∂P/∂φ), per radian.
+    path_id : uint32 (B,) into ``path_codes`` (int64, base-9 face digits);
+    length, entry_face, exit_face : uint8 (B,); forward : bool (B,)
+    """
+
+    spec: TableSpec
+    theta_rad: np.ndarray
+    phi_rad: np.ndarray
+    node_start: np.ndarray
+    cross_section: np.ndarray
+    truncated: np.ndarray
+    pruned: np.ndarray
+    power: np.ndarray
+    direction: np.ndarray
+    jacobian: np.ndarray
+    power_grad: np.ndarray
+    path_id: np.ndarray
+    length: np.ndarray
+    entry_face: np.ndarray
+    exit_face: np.ndarray
+    path_codes: np.ndarray
+    bake_seconds: float = 0.0
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n_nodes(self):
+        return self.node_start.size - 1
+
+    @property
+    def d_theta_rad(self):
+        return math.radians(90.0) / self.theta_rad.size
+
+    @property
+    def d_phi_rad(self):
+        return math.radians(30.0) / self.phi_rad.size
+
+    @property
+    def node(self):
+        """Node index of every beam, shape (B,)."""
+        return np.repeat(np.arange(self.n_nodes), np.diff(self.node_start))
+
+    def node_directions(self):
+        """Unit vectors towards the light at the nodes, shape (nθ·nφ, 3)."""
+        t, p = np.meshgrid(self.theta_rad, self.phi_rad, indexing="ij")
+        return direction_from_angles(t.ravel(), p.ravel())
+
+    def forward_mask(self):
+        """True for the forward beams (deviation < FORWARD_ANGLE_RAD), shape (B,)."""
+        s = self.node_directions()[self.node]
+        cos_dev = -np.einsum("bk,bk->b", s, self.direction.astype(np.float64))
+        return cos_dev > math.cos(FORWARD_ANGLE_RAD)
+
+    def forward_power(self):
+        """Power of the forward beams per node, shape (nθ·nφ,)."""
+        fwd = self.forward_mask()
+        return np.bincount(self.node[fwd], weights=self.power[fwd].astype(np.float64), minlength=self.n_nodes)
+
+    def intensity_ratio(self):
+        """Concentration ``1 / |det ∂e/∂s|`` per beam (incident over exit solid angle), shape (B,).
+
+        ∂s/∂(θ, φ) spans ``sin θ dθ dφ`` of incident solid angle; the exit patch spans
+        ``|∂e/∂θ × ∂e/∂φ| dθ dφ``.
+        """
+        j = self.jacobian.astype(np.float64)
+        exit_area = np.linalg.norm(np.cross(j[:, 0], j[:, 1]), axis=1)
+        sin_theta = np.sin(self.theta_rad)[self.node // self.phi_rad.size]
+        with np.errstate(divide="ignore"):
+            return np.where(exit_area > 0.0, sin_theta / exit_area, np.inf)
+
+    def energy_residual(self):
+        """``1 − (Σ stored + pruned + truncated)`` per node (float32 storage: ~1e-7)."""
+        total = np.bincount(self.node, weights=self.power.astype(np.float64), minlength=self.n_nodes)
+        return 1.0 - (total + self.pruned + self.truncated)
+
+    @property
+    def nbytes(self):
+        return int(sum(getattr(self, f).nbytes for f in _ARRAY_FIELDS))
+
+    def summary(self):
+        """Size, time and energy figures (what ``python -m halo_addon table`` prints)."""
+        return {
+            "aspect": self.spec.aspect,
+            "refractive_index": self.spec.refractive_index,
+            "resolution_deg": self.spec.resolution_deg,
+            "directions": self.n_nodes,
+            "beams": int(self.power.size),
+            "beams_per_direction": float(self.power.size / max(self.n_nodes, 1)),
+            "paths": int(self.path_codes.size),
+            "bytes": self.nbytes,
+            "bake_seconds": float(self.bake_seconds),
+            "max_energy_residual": float(np.abs(self.stats.get("energy_residual_max", np.nan))),
+            "max_truncated": float(self.truncated.max()),
+            "mean_truncated": float(self.truncated.mean()),
+            "max_pruned": float(self.pruned.max()),
+            "mean_pruned": float(self.pruned.mean()),
+            "prune_tol": self.spec.prune_tol,
+            "remainder_tol": self.spec.remainder_tol,
+            "max_internal": self.spec.max_internal,
+            "max_internal_traced": int(self.stats.get("levels", -1)),
+        }
+
+
+_ARRAY_FIELDS = ("theta_rad", "phi_rad", "node_start", "cross_section", "truncated", "pruned", "power",
+                 "direction", "jacobian", "power_grad", "path_id", "length", "entry_face", "exit_face",
+                 "path_codes")
+
+
+def _trace_rows(args):
+    spec, theta_rad, phi_rad = args
+    t, p = np.meshgrid(theta_rad, phi_rad, indexing="ij")
+    s = direction_from_angles(t.ravel(), p.ravel())
+    res = trace_beams(spec.aspect, spec.refractive_index, s, max_internal=spec.max_internal,
+                      remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol, keep_paths=False,
+                      tangents=angle_tangents(s))
+    b = res.beams
+    order = np.argsort(b.source, kind="stable")
+    resid = res.energy_residual()
+    return {
+        "source": b.source[order], "power": b.power[order], "direction": b.direction[order],
+        "jacobian": b.jacobian[order], "code": b.code[order], "length": b.length[order],
+        "entry": b.entry_face[order], "exit": b.exit_face[order], "cross": res.cross_section,
+        "truncated": res.truncated, "pruned": res.pruned, "resid": float(np.abs(resid).max()),
+        "levels": res.internal_reflections,
+    }
+
+
+def default_workers():
+    """Worker processes for a bake: both cores outside Blender, one inside it."""
+    if "bpy" in sys.modules:
+        return 1
+    return max(1, min(os.cpu_count() or 1, 2))
+
+
+def bake_table(spec, workers=None):
+    """Trace every node of the table described by ``spec``.
+
+    Parameters
+    ----------
+    spec : TableSpec
+    workers : int, optional
+        Processes to trace in (default :func:`default_workers`); rows of θ are split among them.
+
+    Returns
+    -------
+    IncidenceTable
+    """
+    t0 = time.perf_counter()
+    n_t, n_p = spec.n_theta, spec.n_phi
+    theta = (np.arange(n_t) + 0.5) * (math.radians(90.0) / n_t)
+    phi = (np.arange(n_p) + 0.5) * (math.radians(30.0) / n_p)
+    workers = default_workers() if workers is None else max(1, int(workers))
+    n_chunks = min(n_t, max(1, 4 * workers)) if workers > 1 else 1
+    # Interleave rows so that every chunk gets a similar mix of cheap and costly directions.
+    row_sets = [np.arange(k, n_t, n_chunks) for k in range(n_chunks)]
+    jobs = [(spec, theta[rows], phi) for rows in row_sets]
+    if workers > 1:
+        ctx = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            results = list(pool.map(_trace_rows, jobs))
+    else:
+        results = [_trace_rows(job) for job in jobs]
+
+    # Reassemble in node order: node = i * n_p + j.
+    n_nodes = n_t * n_p
+    cross = np.empty(n_nodes)
+    truncated = np.empty(n_nodes)
+    pruned = np.empty(n_nodes)
+    pieces = []
+    for rows, res in zip(row_sets, results):
+        nodes = (rows[:, None] * n_p + np.arange(n_p)[None, :]).ravel()
+        cross[nodes] = res["cross"]
+        truncated[nodes] = res["truncated"]
+        pruned[nodes] = res["pruned"]
+        res["node"] = nodes[res["source"]]
+        pieces.append(res)
+    node = np.concatenate([r["node"] for r in pieces])
+    order = np.argsort(node, kind="stable")
+    node = node[order]
+
+    def cat(key):
+        return np.concatenate([r[key] for r in pieces])[order]
+
+    power = cat("power")
+    code = cat("code")
+    direction = cat("direction")
+    jacobian = cat("jacobian")
+    path_codes, path_id = np.unique(code, return_inverse=True)
+    node_start = np.zeros(n_nodes + 1, dtype=np.int64)
+    np.cumsum(np.bincount(node, minlength=n_nodes), out=node_start[1:])
+    grad = _power_gradient(node, path_id, power, n_t, n_p, path_codes.size,
+                           math.radians(90.0) / n_t, math.radians(30.0) / n_p)
+    table = IncidenceTable(
+        spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start, cross_section=cross,
+        truncated=truncated, pruned=pruned, power=power.astype(np.float32),
+        direction=direction.astype(np.float32), jacobian=jacobian.astype(np.float32),
+        power_grad=grad.astype(np.float32), path_id=path_id.astype(np.uint32),
+        length=cat("length").astype(np.uint8), entry_face=cat("entry").astype(np.uint8),
+        exit_face=cat("exit").astype(np.uint8), path_codes=path_codes.astype(np.int64),
+        bake_seconds=time.perf_counter() - t0,
+        stats={"energy_residual_max": max(r["resid"] for r in pieces), "levels": max(r["levels"] for r in pieces)},
+    )
+    return table
+
+
+def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
+    """∂P/∂θ and ∂P/∂φ per beam from the same path at neighbouring nodes.
+
+    Central differences where both neighbours carry the path, one-sided where one does (the
+    path switches off between), zero where neither does; at the domain's edges one-sided.
+    """
+    key = node.astype(np.int64) * n_paths + path_id
+    i, j = node // n_p, node % n_p
+    grad = np.zeros((power.size, 2))
+    for axis, (di, dj, h, n_axis, coord) in enumerate(((1, 0, d_theta, n_t, i), (0, 1, d_phi, n_p, j))):
+        vals = []
+        for sgn in (-1, 1):
+            inside = (coord + sgn >= 0) & (coord + sgn < n_axis)
+            nb = ((i + sgn * di) * n_p + (j + sgn * dj)).astype(np.int64) * n_paths + path_id
+            pos = np.searchsorted(key, nb)
+            pos = np.minimum(pos, key.size - 1)
+            found = inside & (key[pos] == nb)
+            vals.append((np.where(found, power[pos], 0.0), found))
+        (pm, fm), (pp, fp) = vals
+        central = fm & fp
+        g = np.where(central, (pp - pm) / (2 * h), 0.0)
+        g = np.where(fp & ~fm, (pp - power) / h, g)
+        g = np.where(fm & ~fp, (power - pm) / h, g)
+        grad[:, axis] = g
+    return grad
+
+
+# --- symmetry ---------------------------------------------------------------------------
+
+def reduce_to_domain(towards_light):
+    """Map crystal-frame directions into the fundamental domain θ ≤ 90°, 0 ≤ φ ≤ 30°.
+
+    Returns
+    -------
+    theta_rad, phi_rad : ndarray, shape (N,)
+        Angles in the domain.
+    g : ndarray, shape (N, 3, 3)
+        The symmetry (an element of D6h) with ``towards_light = g @ s_domain``; beams of the
+        original direction are ``g @`` the domain beams.
+    """
+    s = np.asarray(towards_light, dtype=float)
+    flip_z = s[:, 2] < 0.0
+    z = np.abs(s[:, 2])
+    phi = np.arctan2(s[:, 1], s[:, 0])  # (-π, π]
+    sector = np.floor(phi / (math.pi / 3.0) + 0.5)  # nearest multiple of 60°
+    local = phi - sector * (math.pi / 3.0)  # [-30°, 30°]
+    mirror = local < 0.0
+    phi_dom = np.abs(local)
+    theta = np.arccos(np.clip(z, -1.0, 1.0))
+    rot = sector * (math.pi / 3.0)
+    c, sn = np.cos(rot), np.sin(rot)
+    g = np.zeros((s.shape[0], 3, 3))
+    # g = Rz(rot) · My^mirror · Mz^flip, with My: y → −y and Mz: z → −z.
+    my = np.where(mirror, -1.0, 1.0)
+    g[:, 0, 0] = c
+    g[:, 0, 1] = -sn * my
+    g[:, 1, 0] = sn
+    g[:, 1, 1] = c * my
+    g[:, 2, 2] = np.where(flip_z, -1.0, 1.0)
+    return theta, phi_dom, g
+
+
+# --- storage ----------------------------------------------------------------------------
+
+_EXR_WIDTH = 1024
+
+
+def save_table(path, table):
+    """Write ``table`` as a single-part float32 EXR (integers stored bit-cast in FLOAT channels).
+
+    Every array is flattened into channels of one 1024-wide image; the header records each
+    array's length, the spec (inputs), normalisation, units and the code version.
+    """
+    from . import exr_io
+    from .. import __version__
+
+    arrays = {
+        "node.start_lo": (table.node_start & 0xFFFFFFFF).astype(np.uint32),
+        "node.start_hi": (table.node_start >> 32).astype(np.uint32),
+        "node.cross_section": table.cross_section.astype(np.float32),
+        "node.truncated": table.truncated.astype(np.float32),
+        "node.pruned": table.pruned.astype(np.float32),
+        "beam.power": table.power,
+        "beam.dir.x": table.direction[:, 0], "beam.dir.y": table.direction[:, 1], "beam.dir.z": table.direction[:, 2],
+        "beam.jac.theta.x": table.jacobian[:, 0, 0], "beam.jac.theta.y": table.jacobian[:, 0, 1],
+        "beam.jac.theta.z": table.jacobian[:, 0, 2], "beam.jac.phi.x": table.jacobian[:, 1, 0],
+        "beam.jac.phi.y": table.jacobian[:, 1, 1], "beam.jac.phi.z": table.jacobian[:, 1, 2],
+        "beam.grad.theta": table.power_grad[:, 0], "beam.grad.phi": table.power_grad[:, 1],
+        "beam.path_id": table.path_id,
+        "beam.faces": (table.length.astype(np.uint32) | (table.entry_face.astype(np.uint32) << 8)
+                       | (table.exit_face.astype(np.uint32) << 16)),
+        "path.code_lo": (table.path_codes & 0xFFFFFFFF).astype(np.uint32),
+        "path.code_hi": (table.path_codes >> 32).astype(np.uint32),
+    }
+    longest = max(a.size for a in arrays.values())
+    height = max(1, -(-longest // _EXR_WIDTH))
+    channels = {}
+    lengths = {}
+    for name, a in arrays.items():
+        flat = np.zeros(height * _EXR_WIDTH, dtype=np.float32)
+        flat[:a.size] = a.view(np.float32) if a.dtype == np.uint32 else a.astype(np.float32)
+        channels[name] = flat.reshape(height, _EXR_WIDTH)
+        lengths[name] = int(a.size)
+    header = {
+        "halo.kind": "incidence_table",
+        "halo.table.spec": json.dumps(asdict(table.spec), sort_keys=True),
+        "halo.table.key": table.spec.key(),
+        "halo.table.format": str(TABLE_FORMAT_VERSION),
+        "halo.table.grid": json.dumps({"n_theta": int(table.theta_rad.size), "n_phi": int(table.phi_rad.size),
+                                       "theta": "cell centres over [0, 90] deg from the c-axis",
+                                       "phi": "cell centres over [0, 30] deg from face 0 towards +Y"}),
+        "halo.table.lengths": json.dumps(lengths, sort_keys=True),
+        "halo.table.normalisation": "beam.power: fraction of the power intercepted from that direction; "
+                                    "per node sum(power) + truncated + pruned = 1; node.cross_section: "
+                                    "intercepted area of a crystal of diameter 1",
+        "halo.table.units": "angles rad; jac: d(exit direction)/d(theta, phi) per rad; grad: d(power)/d(theta, phi) per rad",
+        "halo.table.integers": "node.start_*, beam.path_id, beam.faces, path.code_*: uint32 bit patterns in FLOAT channels; "
+                               "beam.faces = length | entry << 8 | exit << 16",
+        "halo.table.stats": json.dumps({"bake_seconds": table.bake_seconds, **table.stats}),
+        "halo.code_version": __version__,
+    }
+    exr_io.write_exr(path, channels, header)
+
+
+def load_table(path):
+    """Read a table written by :func:`save_table`."""
+    from . import exr_io
+
+    channels, header = exr_io.read_exr(path)
+    if header.get("halo.kind") != "incidence_table":
+        raise ValueError(f"{path} is not a halo incidence table")
+    if int(header.get("halo.table.format", -1)) != TABLE_FORMAT_VERSION:
+        raise ValueError(f"{path} has table format {header.get('halo.table.format')}, expected {TABLE_FORMAT_VERSION}")
+    lengths = json.loads(header["halo.table.lengths"])
+
+    def get(name, as_uint=False):
+        flat = channels[name].reshape(-1)[: lengths[name]]
+        return flat.view(np.uint32) if as_uint else flat
+
+    spec = TableSpec(**json.loads(header["halo.table.spec"]))
+    grid = json.loads(header["halo.table.grid"])
+    n_t, n_p = grid["n_theta"], grid["n_phi"]
+    faces = get("beam.faces", True)
+    stats = json.loads(header.get("halo.table.stats", "{}"))
+    return IncidenceTable(
+        spec=spec,
+        theta_rad=(np.arange(n_t) + 0.5) * (math.radians(90.0) / n_t),
+        phi_rad=(np.arange(n_p) + 0.5) * (math.radians(30.0) / n_p),
+        node_start=get("node.start_lo", True).astype(np.int64) | (get("node.start_hi", True).astype(np.int64) << 32),
+        cross_section=get("node.cross_section").astype(np.float64),
+        truncated=get("node.truncated").astype(np.float64),
+        pruned=get("node.pruned").astype(np.float64),
+        power=get("beam.power").copy(),
+        direction=np.stack([get("beam.dir.x"), get("beam.dir.y"), get("beam.dir.z")], axis=1),
+        jacobian=np.stack([np.stack([get("beam.jac.theta.x"), get("beam.jac.theta.y"), get("beam.jac.theta.z")], 1),
+                           np.stack([get("beam.jac.phi.x"), get("beam.jac.phi.y"), get("beam.jac.phi.z")], 1)], 1),
+        power_grad=np.stack([get("beam.grad.theta"), get("beam.grad.phi")], axis=1),
+        path_id=get("beam.path_id", True).copy(),
+        length=(faces & 0xFF).astype(np.uint8),
+        entry_face=((faces >> 8) & 0xFF).astype(np.uint8),
+        exit_face=((faces >> 16) & 0xFF).astype(np.uint8),
+        path_codes=get("path.code_lo", True).astype(np.int64) | (get("path.code_hi", True).astype(np.int64) << 32),
+        bake_seconds=float(stats.pop("bake_seconds", 0.0)),
+        stats=stats,
+    )
+
+
+def default_cache_dir():
+    """``$HALO_CACHE_DIR``, else ``~/.cache/halo_addon/tables`` (Blender passes its own folder)."""
+    root = os.environ.get("HALO_CACHE_DIR")
+    if root:
+        return root
+    return os.path.join(os.path.expanduser("~"), ".cache", "halo_addon", "tables")
+
+
+class TableCache:
+    """Tables on disk keyed by their inputs (:meth:`TableSpec.key`), plus an in-memory layer."""
+
+    def __init__(self, root=None, workers=None):
+        self.root = root or default_cache_dir()
+        self.workers = workers
+        self._memory = {}
+
+    def path_for(self, spec):
+        return os.path.join(self.root, f"table_{spec.key()}.exr")
+
+    def get(self, spec):
+        """Return ``(table, hit)``: loaded from memory or disk, else baked and saved."""
+        key = spec.key()
+        if key in self._memory:
+            return self._memory[key], True
+        path = self.path_for(spec)
+        table = None
+        if os.path.exists(path):
+            try:
+                table = load_table(path)
+            except (OSError, ValueError, KeyError):
+                table = None  # a stale or broken file is rebuilt below
+        hit = table is not None
+        if table is None:
+            table = bake_table(spec, workers=self.workers)
+            os.makedirs(self.root, exist_ok=True)
+            save_table(path, table)
+        self._memory[key] = table
+        return table, hit
