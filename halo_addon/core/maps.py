@@ -1,0 +1,346 @@
+"""Operations on equirect maps of the whole sphere: solar-disk convolution, blur, binning.
+
+Maps are in Blender's environment mapping (:mod:`.conventions`): ``(H, W)`` or ``(H, W, C)``,
+row 0 at the zenith, each pixel the mean of a density (e.g. a phase function in 1/sr) over
+the pixel's area. Every operator here works on those pixel means and conserves the integral
+``Σ p Ω`` exactly (to rounding) while leaving a constant map constant.
+
+How the sphere convolutions work
+--------------------------------
+A zonal kernel ``k(γ)`` (γ = angle between two directions) couples output row ``i`` and
+input row ``r`` through a function of the longitude difference only, so along each row the
+operation is a circular convolution: done with real FFTs along the rows, one kernel
+spectrum per (row, row offset) pair, summed over the few row offsets the kernel reaches.
+The kernel between two pixels is ``S(ij, rc) = ∫_{pixel ij} ∫_{pixel rc} k(γ(x, y)) dx dy``
+(symmetric). Its rows are then rescaled symmetrically, ``S → D S D`` with ``D`` diagonal per
+row (symmetric Sinkhorn balancing, a few iterations, converged to 1e-13), so that every
+pixel's row sum is exactly its solid angle. The result ``q = S p / Ω`` then keeps a constant
+map constant and, because ``S`` is symmetric, conserves ``Σ q Ω = Σ p Ω``. Balancing
+changes the kernel by the quadrature error of the row integrals (≪ 1 %).
+
+Rows near the poles need no special case: the spherical law of cosines gives the longitude
+half-width of a disk for any pair of latitudes, including caps that contain the pole (half
+width π: the whole row).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+#: Gauss–Legendre nodes per output pixel row (in cos θ) for the disk kernel.
+DISK_OUTPUT_NODES = 3
+#: Gauss–Legendre nodes per input row, in the cap-edge variable t (θ' = θ + ρ sin t).
+DISK_INPUT_NODES = 3
+#: Gaussian kernels are cut where they fall below exp(-GAUSS_CUTOFF_SIGMAS² / 2).
+GAUSS_CUTOFF_SIGMAS = 5.0
+
+
+def _as_map(equirect, name="equirect"):
+    a = np.asarray(equirect, dtype=float)
+    if a.ndim not in (2, 3) or a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"{name} must have shape (H, W) or (H, W, C), got {a.shape}")
+    return a
+
+
+def _check_angle(value, name):
+    v = float(value)
+    if not np.isfinite(v) or v < 0.0:
+        raise ValueError(f"{name} must be a finite angle >= 0 (radians), got {value!r}")
+    return v
+
+
+def _row_geometry(H, W):
+    edges = np.linspace(0.0, np.pi, H + 1)
+    mu_edges = np.cos(edges)
+    omega_row = (2.0 * np.pi / W) * (mu_edges[:-1] - mu_edges[1:])
+    return edges, mu_edges, omega_row
+
+
+def _balance(R, offsets, target):
+    """Symmetric Sinkhorn: d with d_i Σ_k R[i,k] d_{i+off_k} = target_i."""
+    H = R.shape[0]
+    d = np.ones(H)
+    for _ in range(200):
+        s = np.zeros(H)
+        for k, off in enumerate(offsets):
+            lo, hi = max(0, -off), min(H, H - off)
+            s[lo:hi] += R[lo:hi, k] * d[lo + off : hi + off]
+        ratio = target / (d * s)
+        d *= np.sqrt(ratio)
+        if np.max(np.abs(ratio - 1.0)) < 1e-14:
+            break
+    return d
+
+
+def _apply(p, spectra, offsets, omega_row):
+    """q_i = (1/Ω_i) Σ_k S_hat[i, k] * rfft(p)[i + off_k], back to real space."""
+    H, W = p.shape[:2]
+    # Channels first so every FFT runs along contiguous memory.
+    pc = np.ascontiguousarray(np.moveaxis(p, -1, 0)) if p.ndim == 3 else p[None]
+    P = np.fft.rfft(pc, axis=-1)
+    Q = np.zeros_like(P)
+    for k, off in enumerate(offsets):
+        lo, hi = max(0, -off), min(H, H - off)
+        if hi <= lo:
+            continue
+        Q[:, lo:hi] += spectra[lo:hi, k][None] * P[:, lo + off : hi + off]
+    q = np.fft.irfft(Q, n=W, axis=-1)
+    q /= omega_row[None, :, None]
+    return np.moveaxis(q, 0, -1).copy() if p.ndim == 3 else q[0]
+
+
+def _mirror(spectra, offsets):
+    """Fill negative row offsets from the positive ones: S(i, -o) = S(i - o, o) (symmetry)."""
+    H = spectra.shape[0]
+    for k, off in enumerate(offsets):
+        if off < 0:
+            kp = offsets.index(-off)
+            spectra[-off:, k] = spectra[: H + off, kp]
+
+
+def _symmetrise(spectra, offsets):
+    """S ← (S + Sᵀ)/2 in the row-pair layout: S(i, o) and S(i + o, −o) are one pair."""
+    H = spectra.shape[0]
+    for k, off in enumerate(offsets):
+        if off <= 0:
+            continue
+        km = offsets.index(-off)
+        mean = 0.5 * (spectra[: H - off, k] + spectra[off:, km])
+        spectra[: H - off, k] = mean
+        spectra[off:, km] = mean
+
+
+def _finalise(spectra, offsets, omega_row):
+    d = _balance(spectra[:, :, 0], offsets, omega_row)
+    H = spectra.shape[0]
+    out = spectra  # scaled in place: the caller's fresh array
+    for k, off in enumerate(offsets):
+        lo, hi = max(0, -off), min(H, H - off)
+        out[lo:hi, k] *= (d[lo:hi] * d[lo + off : hi + off])[:, None]
+        out[:lo, k] = 0.0
+        out[hi:, k] = 0.0
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=4)
+def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_INPUT_NODES):
+    """Row-pair kernel spectra of a uniform disk: (H, n_offsets, W//2 + 1) and offsets."""
+    edges, mu_edges, omega_row = _row_geometry(H, W)
+    a = 2.0 * np.pi / W
+    dtheta = np.pi / H
+    kmax = int(np.ceil(radius_rad / dtheta)) + 1
+    offsets = tuple(range(-min(kmax, H - 1), min(kmax, H - 1) + 1))
+    x, wq = np.polynomial.legendre.leggauss(nodes_out)
+    mid = 0.5 * (mu_edges[:-1] + mu_edges[1:])
+    half = 0.5 * (mu_edges[:-1] - mu_edges[1:])
+    mu = mid[:, None] + half[:, None] * x[None, :]  # (H, g) output nodes in cos θ
+    wmu = half[:, None] * wq[None, :]  # weights, sum = Δμ of the row
+    theta_out = np.arccos(mu)
+    xt, wt = np.polynomial.legendre.leggauss(nodes_in)
+    M = W // 2 + 1
+    omega = 2.0 * np.pi * np.arange(M) / W
+    cot_half = np.zeros(M)
+    cot_half[1:] = 1.0 / np.tan(0.5 * omega[1:])
+    cos_w, sin_w = np.cos(omega), np.sin(omega)
+    cos_rho = np.cos(radius_rad)
+    n_off = len(offsets)
+    all_rows = np.arange(H)
+    # One entry per (output row, output node, row offset, input node) inside the cap. The
+    # input latitude is θ' = θ + ρ sin t over the part of the input row the cap reaches:
+    # the half-width h ∝ sqrt(ρ² − (θ' − θ)²) is smooth in t, so Gauss nodes in t resolve
+    # the cap's edge that nodes in θ' would not.
+    rows, slots, halfw, weight = [], [], [], []
+    for k, off in enumerate(offsets):
+        i = all_rows[max(0, -off) : min(H, H - off)]
+        r = i + off
+        for g in range(nodes_out):
+            th = theta_out[i, g]
+            lo = np.maximum(edges[r], th - radius_rad)
+            hi = np.minimum(edges[r + 1], th + radius_rad)
+            ok = hi > lo
+            if not ok.any():
+                continue
+            ii, th, lo, hi = i[ok], th[ok], lo[ok], hi[ok]
+            t0 = np.arcsin(np.clip((lo - th) / radius_rad, -1.0, 1.0))
+            t1 = np.arcsin(np.clip((hi - th) / radius_rad, -1.0, 1.0))
+            for n in range(nodes_in):
+                t = 0.5 * (t0 + t1) + 0.5 * (t1 - t0) * xt[n]
+                thp = th + radius_rad * np.sin(t)
+                # dμ' = sin θ' dθ' = sin θ' ρ cos t dt
+                w_in = 0.5 * (t1 - t0) * wt[n] * radius_rad * np.cos(t) * np.sin(thp)
+                mi, mr = np.cos(th), np.cos(thp)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    c = (cos_rho - mi * mr) / (np.sin(th) * np.sin(thp))
+                c = np.where(np.isfinite(c), c, np.where(mi * mr >= cos_rho, -1.0, 1.0))
+                h = np.arccos(np.clip(c, -1.0, 1.0)) / a  # half-width in pixels, <= W/2
+                keep = (h > 0.0) & (w_in > 0.0)
+                rows.append(ii[keep])
+                slots.append(np.full(keep.sum(), k))
+                halfw.append(h[keep])
+                weight.append(wmu[ii[keep], g] * w_in[keep] * a * a)
+    flat = np.concatenate(rows) * n_off + np.concatenate(slots)
+    order = np.argsort(flat, kind="stable")
+    flat, h_all, w_all = flat[order], np.concatenate(halfw)[order], np.concatenate(weight)[order]
+    # sin(Nω), cos(Nω) for the few distinct integer parts N, gathered per entry.
+    N_all = np.floor(h_all)
+    N_unique, N_index = np.unique(N_all, return_inverse=True)
+    Nw_unique = N_unique[:, None] * omega[None, :]
+    sin_table, cos_table = np.sin(Nw_unique), np.cos(Nw_unique)
+    spectra = np.zeros((H * n_off, M))
+    chunk = 1024
+    for s0 in range(0, flat.size, chunk):
+        fl, h, w = flat[s0 : s0 + chunk], h_all[s0 : s0 + chunk], w_all[s0 : s0 + chunk]
+        idx = N_index[s0 : s0 + chunk]
+        f = h - N_all[s0 : s0 + chunk]
+        f2 = (f * f)[:, None]
+        # G(ω) = sin(Nω) cot(ω/2) + 2 cos(Nω)(f − f²/2) + cos((N+1)ω) f²: the DTFT of
+        # Δ ↦ ∫∫ 1[|u − v − Δ| < h] du dv over two unit pixels (box(h) ⊗ triangle, sampled);
+        # at ω = 2πm/W it is the DFT of the kernel wrapped round the row.
+        G = sin_table[idx]
+        cN = cos_table[idx]
+        A = cot_half[None, :] - f2 * sin_w[None, :]
+        B = (2.0 * f - f * f)[:, None] + f2 * cos_w[None, :]
+        G *= A
+        cN *= B
+        G += cN
+        G[:, 0] = 2.0 * h
+        G *= w[:, None]
+        starts = np.flatnonzero(np.r_[True, fl[1:] != fl[:-1]])
+        spectra[fl[starts]] += np.add.reduceat(G, starts, axis=0)
+    spectra = spectra.reshape(H, n_off, M)
+    _symmetrise(spectra, offsets)
+    return _finalise(spectra, offsets, omega_row), offsets, omega_row
+
+
+@lru_cache(maxsize=4)
+def _gauss_spectra(H, W, sigma_rad):
+    """Row-pair kernel spectra of a spherical Gaussian, point-sampled at pixel centres."""
+    edges, mu_edges, omega_row = _row_geometry(H, W)
+    theta = 0.5 * (edges[:-1] + edges[1:])
+    dtheta = np.pi / H
+    kmax = int(np.ceil(GAUSS_CUTOFF_SIGMAS * sigma_rad / dtheta)) + 1
+    offsets = tuple(range(-min(kmax, H - 1), min(kmax, H - 1) + 1))
+    delta = 2.0 * np.pi * np.arange(W) / W
+    hav_delta = np.sin(0.5 * delta) ** 2
+    st = np.sin(theta)
+    M = W // 2 + 1
+    spectra = np.zeros((H, len(offsets), M))
+    inv_s2 = 1.0 / (sigma_rad * sigma_rad)
+    for k, off in enumerate(offsets):
+        lo, hi = max(0, -off), min(H, H - off)
+        if hi <= lo or off < 0:
+            continue
+        ti, tr = theta[lo:hi], theta[lo + off : hi + off]
+        hav_dt = np.sin(0.5 * (ti - tr)) ** 2
+        # 1 - cos γ = 2 (hav Δθ + sin θ sin θ' hav Δφ), exactly.
+        one_minus_cos = 2.0 * (hav_dt[:, None] + (st[lo:hi] * st[lo + off : hi + off])[:, None] * hav_delta[None, :])
+        kern = np.exp(-one_minus_cos * inv_s2)
+        spec = np.fft.rfft(kern, axis=1).real
+        spectra[lo:hi, k] = spec * (omega_row[lo:hi] * omega_row[lo + off : hi + off])[:, None]
+    _mirror(spectra, offsets)
+    return _finalise(spectra, offsets, omega_row), offsets, omega_row
+
+
+def convolve_solar_disk(equirect, disk_diameter_rad):
+    """Convolve an equirect map with a uniform disk (the sun) on the sphere.
+
+    Parameters
+    ----------
+    equirect : array_like, shape (H, W) or (H, W, C)
+        Pixel means of a density (1/sr), Blender environment mapping.
+    disk_diameter_rad : float
+        Angular diameter of the disk, radians (≥ 0; 0 returns the map unchanged).
+
+    Returns
+    -------
+    ndarray, same shape, float64
+        Pixel means of ``q(x) = (1/Ω_disk) ∫_{γ(x, y) < ρ} p(y) dΩ_y`` with ``ρ`` half the
+        diameter and ``Ω_disk = 2π(1 − cos ρ)``; ``Σ q Ω = Σ p Ω`` exactly.
+
+    Notes
+    -----
+    Longitude integrals are exact for piecewise-constant pixels: for latitudes θ, θ' the
+    disk covers longitude differences ``|Δφ| < acos((cos ρ − cos θ cos θ')/(sin θ sin θ'))``,
+    and the pixel-to-pixel overlap of that box is evaluated in closed form in Fourier space
+    (the box convolved with the two pixels' footprints). Latitude integrals use
+    :data:`DISK_OUTPUT_NODES` Gauss–Legendre nodes in cos θ per output row and
+    :data:`DISK_INPUT_NODES` nodes per input row in the cap-edge variable ``t``
+    (``θ' = θ + ρ sin t``, which removes the square-root edge). Against a brute-force
+    quadrature the kernel is right to ~1 % per pixel when ρ is one pixel and ~0.3 % when
+    ρ is several pixels (random pixel-scale maps, the worst case); the integral is conserved
+    exactly either way. A 1440×720×3 map takes ~0.1–0.2 s plus ~0.2 s to build the kernel
+    once per (size, diameter) (cached, 4 entries).
+
+        """
+    p = _as_map(equirect)
+    rho = 0.5 * _check_angle(disk_diameter_rad, "disk_diameter_rad")
+    if rho == 0.0:
+        return p.copy()
+    H, W = p.shape[:2]
+    spectra, offsets, omega_row = _disk_spectra(H, W, rho)
+    return _apply(p, spectra, offsets, omega_row)
+
+
+def gaussian_blur_sphere(equirect, sigma_rad):
+    """Blur an equirect map with a spherical Gaussian of standard deviation ``sigma_rad``.
+
+    Parameters
+    ----------
+    equirect : array_like, shape (H, W) or (H, W, C)
+        Pixel means of a density, Blender environment mapping.
+    sigma_rad : float
+        Standard deviation of the angular distance per axis, radians (≥ 0; 0 = identity).
+
+    Returns
+    -------
+    ndarray, same shape, float64
+        Conserves ``Σ p Ω`` exactly and leaves constants constant.
+
+    Notes
+    -----
+    The kernel is the von Mises–Fisher ("spherical Gaussian")
+    ``k ∝ exp(−(1 − cos γ)/σ²) = exp(−(2 sin(γ/2))²/(2σ²))``: a Gaussian in chord distance,
+    equal to the Gaussian in arc distance to 1e-4 for σ ≤ 1°. It is point-sampled at pixel
+    centres and cut at :data:`GAUSS_CUTOFF_SIGMAS` σ, so it is accurate for σ of a pixel or
+    more; the pixel means add their own box variance (a²/12 per axis).
+    """
+    p = _as_map(equirect)
+    sigma = _check_angle(sigma_rad, "sigma_rad")
+    if sigma == 0.0:
+        return p.copy()
+    H, W = p.shape[:2]
+    spectra, offsets, omega_row = _gauss_spectra(H, W, sigma)
+    return _apply(p, spectra, offsets, omega_row)
+
+
+def bin_equirect(equirect, factor):
+    """Average an equirect map into ``factor × factor`` blocks, weighted by solid angle.
+
+    Parameters
+    ----------
+    equirect : array_like, shape (H, W) or (H, W, C)
+        ``H`` and ``W`` must be multiples of ``factor``.
+    factor : int
+        Block size in pixels (≥ 1).
+
+    Returns
+    -------
+    ndarray, shape (H/factor, W/factor[, C]), float64
+        ``Σ p Ω / Σ Ω`` per block: the pixel means of the coarser map, so ``Σ q Ω`` is
+        unchanged.
+    """
+    p = _as_map(equirect)
+    f = int(factor)
+    if f != factor or f < 1:
+        raise ValueError(f"factor must be a positive integer, got {factor!r}")
+    H, W = p.shape[:2]
+    if H % f or W % f:
+        raise ValueError(f"map size {W}x{H} is not a multiple of factor {f}")
+    _, _, omega_row = _row_geometry(H, W)
+    om = omega_row[(slice(None),) + (None,) * (p.ndim - 1)]
+    weighted = (p * om).reshape((H // f, f, W // f, f) + p.shape[2:]).sum(axis=(1, 3))
+    om_block = omega_row.reshape(H // f, f).sum(axis=1) * f
+    return weighted / om_block[(slice(None),) + (None,) * (p.ndim - 1)]

@@ -1,0 +1,158 @@
+"""Sphere operators (maps.py) and the benchmark metric (metrics.py) on maps with known answers."""
+
+import numpy as np
+import pytest
+
+from halo_addon.core.conventions import equirect_direction, equirect_pixel_directions, equirect_row_solid_angle, sun_direction
+from halo_addon.core.maps import bin_equirect, convolve_solar_disk, gaussian_blur_sphere
+
+#: Float64 rounding over ~10⁶ summed terms, FFTs and the balancing's 1e-14 stop.
+ROUNDING_REL = 1e-12
+#: The brief's conservation requirement for the disk (the operator meets it to rounding).
+CONSERVATION_REL = 1e-6
+
+
+def omega(H, W):
+    return equirect_row_solid_angle(W, H)[:, None] * np.ones((1, W))
+
+
+def integral(p):
+    H, W = p.shape[:2]
+    om = omega(H, W)
+    return (p * (om[..., None] if p.ndim == 3 else om)).sum(axis=(0, 1))
+
+
+def angle_to(d_map, d):
+    return np.arccos(np.clip(d_map @ d, -1.0, 1.0))
+
+
+def delta_map(H, W, row, col):
+    """Unit total weight in one pixel: p = 1/Ω there."""
+    p = np.zeros((H, W))
+    p[row, col] = 1.0 / equirect_row_solid_angle(W, H)[row]
+    return p
+
+
+# --- disk convolution ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "H, W, diameter_deg", [(720, 1440, 0.53), (720, 1440, 3.0), (90, 180, 0.53), (90, 180, 40.0), (37, 61, 5.0), (37, 61, 90.0)]
+)
+def test_disk_conserves_the_integral_and_keeps_constants(H, W, diameter_deg):
+    p = np.random.default_rng(H).random((H, W, 2))
+    q = convolve_solar_disk(p, np.radians(diameter_deg))
+    assert q.shape == p.shape
+    np.testing.assert_allclose(integral(q), integral(p), rtol=CONSERVATION_REL)
+    np.testing.assert_allclose(convolve_solar_disk(np.full((H, W), 3.0), np.radians(diameter_deg)), 3.0, rtol=ROUNDING_REL)
+
+
+def test_zero_diameter_is_identity():
+    p = np.random.default_rng(1).random((18, 36))
+    np.testing.assert_array_equal(convolve_solar_disk(p, 0.0), p)
+    np.testing.assert_array_equal(gaussian_blur_sphere(p, 0.0), p)
+
+
+@pytest.mark.parametrize("row", [10, 90, 179])  # near the pole, mid-latitude, equator
+def test_delta_becomes_a_disk_of_the_right_radius(row):
+    """Diameter 10° on 0.5° pixels: flat 1/Ω_disk inside ρ, nothing beyond ρ + the pixels."""
+    H, W = 360, 720
+    rho = np.radians(5.0)
+    q = convolve_solar_disk(delta_map(H, W, row, 100), 2 * rho)
+    dirs = equirect_pixel_directions(W, H)
+    gamma = angle_to(dirs, dirs[row, 100])
+    omega_disk = 2 * np.pi * (1 - np.cos(rho))
+    pixel_diag = np.radians(0.5) * np.sqrt(2)
+    inside = gamma < rho - 1.5 * pixel_diag
+    outside = gamma > rho + 1.5 * pixel_diag
+    np.testing.assert_allclose(q[inside] * omega_disk, 1.0, rtol=1e-2)  # 2-node latitude quadrature
+    assert np.abs(q[outside]).max() < 1e-12
+    # Energy within ρ ± half a pixel: the disk's edge sits at ρ.
+    om = omega(H, W)
+    assert (q * om)[gamma < rho + pixel_diag / 2].sum() > 0.97
+    assert (q * om)[gamma < rho - pixel_diag / 2].sum() < (1 - np.cos(rho - pixel_diag / 4)) / (1 - np.cos(rho))
+
+
+def test_disk_matches_brute_force_quadrature():
+    """Pixel mean of (1/Ω_disk)∫_cap p, by dense sampling, on a coarse map with a large disk."""
+    H, W = 18, 36
+    rho = np.radians(25.0)
+    p = np.random.default_rng(3).random((H, W))
+    q = convolve_solar_disk(p, 2 * rho)
+    up = 12  # sample p on a 12× finer grid (p is piecewise constant per pixel)
+    fine_dirs = equirect_pixel_directions(W * up, H * up).reshape(-1, 3)
+    fine_p = np.repeat(np.repeat(p, up, axis=0), up, axis=1).ravel()
+    fine_om = np.repeat(equirect_row_solid_angle(W * up, H * up), W * up)
+    for r, c in [(0, 5), (4, 20), (9, 0), (13, 33)]:
+        k = 6
+        sub_u = (c + (np.arange(k) + 0.5) / k) / W
+        sub_v = (r + (np.arange(k) + 0.5) / k) / H
+        xs = equirect_direction(sub_u[None, :], sub_v[:, None]).reshape(-1, 3)
+        wts = np.sin(sub_v * np.pi)[:, None] * np.ones((1, k))
+        vals = []
+        for x in xs:
+            inside = fine_dirs @ x > np.cos(rho)
+            vals.append((fine_p * fine_om)[inside].sum() / fine_om[inside].sum())
+        ref = np.average(vals, weights=wts.ravel())
+        assert q[r, c] == pytest.approx(ref, rel=5e-3)  # sampling of the cap edge at 1/12 pixel
+
+
+def test_disk_is_self_adjoint_and_commutes_with_longitude_rotation():
+    H, W = 60, 120
+    rng = np.random.default_rng(4)
+    a, b = rng.random((H, W)), rng.random((H, W))
+    om = omega(H, W)
+    d = np.radians(7.0)
+    lhs = (a * convolve_solar_disk(b, d) * om).sum()
+    rhs = (convolve_solar_disk(a, d) * b * om).sum()
+    assert lhs == pytest.approx(rhs, rel=ROUNDING_REL)
+    np.testing.assert_allclose(convolve_solar_disk(np.roll(a, 17, axis=1), d), np.roll(convolve_solar_disk(a, d), 17, axis=1), atol=1e-12)
+
+
+def test_bad_angles_raise():
+    with pytest.raises(ValueError, match="disk_diameter_rad"):
+        convolve_solar_disk(np.zeros((4, 8)), -0.1)
+    with pytest.raises(ValueError, match="sigma_rad"):
+        gaussian_blur_sphere(np.zeros((4, 8)), np.nan)
+
+
+# --- Gaussian blur ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("row", [90, 30, 2])
+def test_gaussian_has_the_right_variance_and_conserves(row):
+    """⟨γ²⟩ of a blurred delta = 2σ² (2-D Gaussian) + the pixels' own a²/6, σ = 3° on 1° pixels."""
+    H, W = 180, 360
+    sigma = np.radians(3.0)
+    q = gaussian_blur_sphere(delta_map(H, W, row, 40), sigma)
+    om = omega(H, W)
+    assert (q * om).sum() == pytest.approx(1.0, rel=ROUNDING_REL)
+    dirs = equirect_pixel_directions(W, H)
+    gamma = angle_to(dirs, dirs[row, 40])
+    a = np.radians(1.0)
+    expected = 2 * sigma**2 + a**2 / 6
+    assert (gamma**2 * q * om).sum() == pytest.approx(expected, rel=0.03)  # vMF vs Gaussian, near-pole pixel shape
+    np.testing.assert_allclose(gaussian_blur_sphere(np.full((H, W, 3), 0.5), sigma), 0.5, rtol=ROUNDING_REL)
+
+
+def test_gaussian_conserves_on_the_benchmark_grid():
+    p = np.random.default_rng(5).random((720, 1440))
+    assert integral(gaussian_blur_sphere(p, np.radians(0.5))) == pytest.approx(integral(p), rel=CONSERVATION_REL)
+
+
+# --- binning ------------------------------------------------------------------------------
+
+
+def test_binning_is_the_solid_angle_weighted_mean():
+    H, W = 12, 24
+    p = np.random.default_rng(6).random((H, W, 3))
+    b = bin_equirect(p, 4)
+    assert b.shape == (3, 6, 3)
+    np.testing.assert_allclose(integral(b), integral(p), rtol=ROUNDING_REL)
+    om = omega(H, W)
+    block = p[4:8, 8:12, 1]
+    assert b[1, 2, 1] == pytest.approx((block * om[4:8, 8:12]).sum() / om[4:8, 8:12].sum(), rel=ROUNDING_REL)
+    with pytest.raises(ValueError, match="multiple"):
+        bin_equirect(p, 5)
+    with pytest.raises(ValueError, match="factor"):
+        bin_equirect(p, 0)
