@@ -156,3 +156,99 @@ def test_binning_is_the_solid_angle_weighted_mean():
         bin_equirect(p, 5)
     with pytest.raises(ValueError, match="factor"):
         bin_equirect(p, 0)
+
+
+# --- metrics ------------------------------------------------------------------------------
+
+from halo_addon.core.metrics import max_relative_profile_error, radial_profile, relative_l1  # noqa: E402
+
+SUN = sun_direction(np.radians(25.0), np.radians(30.0))
+
+
+def smooth_positive_map(H, W, seed=0):
+    """A positive map with structure: 1 + a ring of 22° around SUN + noise."""
+    dirs = equirect_pixel_directions(W, H)
+    gamma = angle_to(dirs, SUN)
+    rng = np.random.default_rng(seed)
+    return 1.0 + 5.0 * np.exp(-(((gamma - np.radians(22)) / np.radians(0.7)) ** 2)) + 0.1 * rng.random((H, W))
+
+
+@pytest.mark.parametrize("metric", ["standard", "coarse"])
+def test_identical_and_scaled_maps_give_closed_form_errors(metric):
+    H, W = (720, 1440) if metric == "standard" else (360, 720)
+    ref = smooth_positive_map(H, W)
+    assert relative_l1(ref, ref, SUN, metric=metric) == 0.0
+    # Scaling commutes with the (linear) smoothing: |1.01 r − r| / r = 0.01 exactly.
+    assert relative_l1(1.01 * ref, ref, SUN, metric=metric) == pytest.approx(0.01, rel=1e-9)
+    c = np.full((H, W, 3), 0.2)
+    assert relative_l1(c, c, SUN, metric=metric) == 0.0
+
+
+def test_positive_difference_far_from_the_sun_costs_its_integral():
+    """m = r + δ with δ ≥ 0 away from the sun: E = ∫δ / ∫r (smoothing conserves integrals)."""
+    H, W = 360, 720
+    ref = np.ones((H, W))
+    m = ref.copy()
+    m[300:320, 100:140] += 2.0  # far below the horizon, > 60° from the sun
+    om = omega(H, W)
+    kept = (angle_to(equirect_pixel_directions(180 * 2, 180), SUN) >= np.radians(2)).astype(float)
+    denom = (equirect_row_solid_angle(360, 180)[:, None] * kept).sum()  # ∫ r over the kept 1° bins
+    expected = (2.0 * om[300:320, 100:140]).sum() / denom
+    assert relative_l1(m, ref, SUN, metric="coarse") == pytest.approx(expected, rel=1e-9)
+
+
+def test_differences_inside_the_exclusion_are_ignored():
+    H, W = 720, 1440
+    ref = smooth_positive_map(H, W, seed=1)
+    dirs = equirect_pixel_directions(W, H)
+    near = angle_to(dirs, SUN) < np.radians(1.5)  # + disk radius 0.265° stays inside 2°
+    m = ref + 10.0 * near
+    assert relative_l1(m, ref, SUN) == pytest.approx(0.0, abs=1e-15)
+    assert relative_l1(m, ref, SUN, exclude_rad=0.0) > 1e-3
+
+
+def test_standard_metric_refuses_other_sizes_and_bins_multiples():
+    small = np.ones((360, 720))
+    with pytest.raises(ValueError, match="1440x720"):
+        relative_l1(small, small, SUN)
+    with pytest.raises(ValueError, match="W = 2H"):
+        relative_l1(np.ones((100, 100)), np.ones((100, 100)), SUN)
+    with pytest.raises(ValueError, match="same shape"):
+        relative_l1(np.ones((180, 360)), np.ones((360, 720)), SUN, metric="coarse")
+    with pytest.raises(ValueError, match="NaN"):
+        relative_l1(np.full((180, 360), np.nan), np.ones((180, 360)), SUN, metric="coarse")
+    big = np.ones((1440, 2880))
+    assert relative_l1(1.02 * big, big, SUN) == pytest.approx(0.02, rel=1e-9)
+
+
+def test_radial_profile_of_a_cap_and_of_cos_gamma():
+    H, W = 360, 720
+    dirs = equirect_pixel_directions(W, H)
+    gamma = angle_to(dirs, SUN)
+    cap = (gamma < np.radians(22.0)).astype(float)
+    edges = np.radians(np.arange(0.0, 40.01, 2.0))
+    prof = radial_profile(cap, SUN, edges)
+    np.testing.assert_allclose(prof[(edges[1:] < np.radians(21))], 1.0, atol=1e-12)
+    np.testing.assert_allclose(prof[(edges[:-1] > np.radians(23))], 0.0, atol=1e-12)
+    # Integral over the rings recovers the cap's solid angle 2π(1 − cos 22°) to a pixel ring.
+    ring_omega = 2 * np.pi * (np.cos(edges[:-1]) - np.cos(edges[1:]))
+    assert (prof * ring_omega).sum() == pytest.approx(2 * np.pi * (1 - np.cos(np.radians(22))), rel=2e-3)
+    # A smooth map: ring mean of cos γ is (sin²γ1 − sin²γ0) / (2 (cos γ0 − cos γ1)).
+    prof = radial_profile(np.cos(gamma), SUN, edges, supersample=6)
+    g0, g1 = edges[:-1], edges[1:]
+    exact = (np.sin(g1) ** 2 - np.sin(g0) ** 2) / (2 * (np.cos(g0) - np.cos(g1)))
+    np.testing.assert_allclose(prof, exact, atol=1e-4)  # pixel-constant map of a smooth field, 0.5° pixels
+
+
+def test_radial_profile_channels_and_errors():
+    H, W = 90, 180
+    p = np.random.default_rng(8).random((H, W, 3))
+    edges = np.radians([0, 10, 30, 60])
+    prof = radial_profile(p, SUN, edges)
+    assert prof.shape == (3, 3)
+    np.testing.assert_allclose(prof[:, 1], radial_profile(p[..., 1], SUN, edges), rtol=1e-12)
+    ref = np.array([1.0, 2.0, 0.001, 4.0])
+    assert max_relative_profile_error(ref * [1, 1.1, 5, 0.97], ref) == pytest.approx(0.1)
+    assert max_relative_profile_error(ref * [1, 1.1, 5, 0.97], ref, min_fraction_of_peak=0.0001) == pytest.approx(4.0)
+    with pytest.raises(ValueError, match="bin_edges_rad"):
+        radial_profile(p, SUN, [0.2, 0.1])
