@@ -252,3 +252,73 @@ def test_radial_profile_channels_and_errors():
     assert max_relative_profile_error(ref * [1, 1.1, 5, 0.97], ref, min_fraction_of_peak=0.0001) == pytest.approx(4.0)
     with pytest.raises(ValueError, match="bin_edges_rad"):
         radial_profile(p, SUN, [0.2, 0.1])
+
+
+# --- PNG preview --------------------------------------------------------------------------
+
+import struct  # noqa: E402
+import zlib  # noqa: E402
+
+from halo_addon.core.png import PNG_SIGNATURE, auto_exposure, tonemap_preview, write_png, write_preview_png  # noqa: E402
+
+
+def read_png_rgb(path):
+    """Minimal independent PNG reader: chunks, CRCs, IHDR, zlib IDAT, filter-0 rows."""
+    data = open(path, "rb").read()
+    assert data[:8] == PNG_SIGNATURE
+    pos, chunks = 8, []
+    while pos < len(data):
+        (n,) = struct.unpack(">I", data[pos : pos + 4])
+        kind, body = data[pos + 4 : pos + 8], data[pos + 8 : pos + 8 + n]
+        (crc,) = struct.unpack(">I", data[pos + 8 + n : pos + 12 + n])
+        assert crc == zlib.crc32(kind + body) & 0xFFFFFFFF
+        chunks.append((kind, body))
+        pos += 12 + n
+    assert [k for k, _ in chunks][0] == b"IHDR" and chunks[-1][0] == b"IEND"
+    w, h, depth, ctype, comp, filt, interlace = struct.unpack(">IIBBBBB", chunks[0][1])
+    assert (depth, ctype, comp, filt, interlace) == (8, 2, 0, 0, 0)
+    raw = zlib.decompress(b"".join(b for k, b in chunks if k == b"IDAT"))
+    rows = np.frombuffer(raw, dtype=np.uint8).reshape(h, 1 + 3 * w)
+    assert (rows[:, 0] == 0).all()
+    return rows[:, 1:].reshape(h, w, 3)
+
+
+def test_png_round_trip_pixels(tmp_path):
+    img = np.random.default_rng(9).integers(0, 256, size=(7, 13, 3), dtype=np.uint8)
+    write_png(tmp_path / "a.png", img)
+    np.testing.assert_array_equal(read_png_rgb(tmp_path / "a.png"), img)
+    with pytest.raises(ValueError, match="uint8"):
+        write_png(tmp_path / "b.png", img.astype(float))
+    assert not (tmp_path / "b.png").exists()
+
+
+def test_tonemap_known_values_and_no_nan():
+    # Exposure 1, grey 1: Reinhard 1/(1+1) = 0.5 → sRGB 0.7354 → 188; 0 → 0.
+    rgb = np.array([[[1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [np.nan, 1.0, 1.0], [np.inf, -np.inf, -3.0]]])
+    out = tonemap_preview(rgb, exposure=1.0)
+    assert out.dtype == np.uint8 and out.shape == (1, 4, 3)
+    np.testing.assert_array_equal(out[0, 0], [188, 188, 188])
+    np.testing.assert_array_equal(out[0, 1], [0, 0, 0])
+    assert out[0, 2, 0] == 0 and out[0, 3].max() == 0  # non-finite and negative → black
+    # Very bright stays below or at white and keeps its hue ordering.
+    hot = tonemap_preview(np.array([[[1e6, 5e5, 1e5]]]), exposure=1.0)[0, 0]
+    assert hot[0] >= hot[1] >= hot[2]
+
+
+def test_auto_exposure_puts_the_percentile_at_two():
+    rgb = np.zeros((100, 100, 3))
+    rgb[:50] = np.linspace(1.0, 100.0, 50 * 100).reshape(50, 100, 1)  # half the image non-zero
+    e = auto_exposure(rgb)
+    assert e == pytest.approx(2.0 / np.percentile(np.linspace(1.0, 100.0, 5000), 99.0))
+    assert auto_exposure(np.zeros((4, 4, 3))) == 1.0
+    out = tonemap_preview(rgb)
+    assert np.isfinite(out).all() and out[50:].max() == 0 and out[:50].min() > 0
+
+
+def test_preview_png_of_a_halo_map(tmp_path):
+    H, W = 90, 180
+    m = np.repeat(smooth_positive_map(H, W)[..., None], 3, axis=2)
+    m[0, 0] = np.nan
+    write_preview_png(tmp_path / "p.png", m)
+    img = read_png_rgb(tmp_path / "p.png")
+    assert img.shape == (H, W, 3) and img[0, 0].max() == 0 and img.max() > 200
