@@ -75,17 +75,27 @@ def _balance(R, offsets, target):
 
 
 def _apply(p, spectra, offsets, omega_row):
-    """q_i = (1/Ω_i) Σ_k S_hat[i, k] * rfft(p)[i + off_k], back to real space."""
+    """q_i = (1/Ω_i) Σ_k S_hat[i, k] * rfft(p)[i + off_k], back to real space.
+
+    ``spectra`` holds each real kernel spectrum twice per frequency, (H, n_offsets, 2M),
+    so the complex products run as real ones on float views, one channel at a time.
+    """
     H, W = p.shape[:2]
     # Channels first so every FFT runs along contiguous memory.
     pc = np.ascontiguousarray(np.moveaxis(p, -1, 0)) if p.ndim == 3 else p[None]
     P = np.fft.rfft(pc, axis=-1)
     Q = np.zeros_like(P)
-    for k, off in enumerate(offsets):
-        lo, hi = max(0, -off), min(H, H - off)
-        if hi <= lo:
-            continue
-        Q[:, lo:hi] += spectra[lo:hi, k][None] * P[:, lo + off : hi + off]
+    Pf, Qf = P.view(np.float64), Q.view(np.float64)
+    tmp = np.empty(Qf.shape[1:])
+    for c in range(P.shape[0]):
+        for k, off in enumerate(offsets):
+            lo, hi = max(0, -off), min(H, H - off)
+            if hi <= lo:
+                continue
+            t = tmp[: hi - lo]
+            np.multiply(Pf[c, lo + off : hi + off], spectra[lo:hi, k], out=t)
+            Qf[c, lo:hi] += t
+    del P, Pf, tmp
     q = np.fft.irfft(Q, n=W, axis=-1)
     q /= omega_row[None, :, None]
     return np.moveaxis(q, 0, -1).copy() if p.ndim == 3 else q[0]
@@ -121,6 +131,7 @@ def _finalise(spectra, offsets, omega_row):
         out[lo:hi, k] *= (d[lo:hi] * d[lo + off : hi + off])[:, None]
         out[:lo, k] = 0.0
         out[hi:, k] = 0.0
+    out = np.repeat(out, 2, axis=-1)  # (re, im) pairs, see _apply
     out.setflags(write=False)
     return out
 
