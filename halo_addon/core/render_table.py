@@ -1,0 +1,464 @@
+"""The ``table`` method: halo maps from the 3-D incidence tables, deterministic, no random numbers.
+
+Per population the phase function is (DESIGN §1)
+
+    p(d) = ∫ P(R) A(R) Σ_b w_b(R) δ(d + R e_b(R)) dR / ∫ P(R) A(R) dR,
+
+with ``A`` the crystal's cross-section towards the sun and ``w_b``, ``e_b`` the power and exit
+direction of beam b at the sun direction in the crystal frame, ``s_c = Rᵀ s``. The tables give
+``w_b`` and ``e_b`` at cell centres with their first derivatives, so inside a cell both are
+linear in (θ, φ): this is the paper's intensity ratio carried to first order in 3-D.
+
+``random`` crystals (uniform over SO(3))
+    ``s_c`` is uniform on the sphere and the map depends on the deviation D alone. Every table
+    cell maps, through the linear model, onto a trapezoidal distribution of D (the sum of two
+    uniform ones, one per cell side) which is splatted exactly onto a fine deviation grid:
+    pixel-integrated and finite at the minimum-deviation caustic (DESIGN §2). The solar disk
+    is a 1-D convolution with the disk's chord profile; pixels take the profile averaged over
+    their angular extent.
+every other law
+    A deterministic rank-1 (R3, Roberts 2018) lattice in the unit cube is sent through the law's
+    inverse CDFs (:func:`orientation.rotations_from_unit_cube`); each orientation looks up the
+    table cell of ``s_c`` (reduced by the D6h symmetry), evaluates all its beams to first order,
+    and splats them bilinearly into the projection, weighted by the cross-section. The solar
+    disk is an exact spherical convolution on equirect maps and a jitter of the sun direction
+    over the disk (two more lattice dimensions) for other projections.
+
+The forward beam (through parallel faces, deviation 0) is left out of the maps and reported as
+``forward_fraction``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+import math
+import time
+
+import numpy as np
+
+from .conventions import sun_direction
+from .crystal import HexPrism
+from .table3d import FORWARD_ANGLE_RAD, TableCache, TableSpec, reduce_to_domain
+
+#: Deviation grid step of the ``random`` profile, radians (0.005°: 50× finer than a map pixel).
+PROFILE_STEP_RAD = math.radians(0.005)
+#: Largest deviation spread one table cell may have in the linear model (grazing exits).
+MAX_CELL_SPREAD_RAD = math.radians(20.0)
+#: Golden-ratio generalisation for the R3 lattice (Roberts 2018): the real root of x⁴ = x + 1.
+_R3_PHI = 1.2207440846057594753616853491088319144324890862486
+#: Orientations per chunk when splatting (bounds memory: about 100 beams each).
+ORIENTATION_CHUNK = 1 << 14
+
+
+@dataclass(frozen=True)
+class TableQuality:
+    """Settings of the ``table`` method.
+
+    Attributes
+    ----------
+    table_resolution_deg : float
+        Cell size of the incidence table.
+    orientations : int
+        Lattice orientations per oriented population and refractive index.
+    """
+
+    name: str = "final"
+    table_resolution_deg: float = 1.0
+    orientations: int = 1 << 19
+
+
+QUALITY_PRESETS = {
+    "preview": TableQuality("preview", 2.0, 1 << 16),
+    "final": TableQuality("final", 1.0, 1 << 19),
+    "reference": TableQuality("reference", 0.5, 1 << 22),
+}
+
+
+def resolve_quality(quality):
+    if quality is None:
+        return QUALITY_PRESETS["final"]
+    if isinstance(quality, TableQuality):
+        return quality
+    if isinstance(quality, str):
+        try:
+            return QUALITY_PRESETS[quality.lower()]
+        except KeyError:
+            raise ValueError(f"quality must be one of {sorted(QUALITY_PRESETS)}, got {quality!r}") from None
+    raise ValueError(f"quality must be a preset name or TableQuality, got {quality!r}")
+
+
+def r3_lattice(n, dims=3, offset=0.5, start=0):
+    """Points ``start … start + n − 1`` of the R_d low-discrepancy sequence in [0, 1)^dims.
+
+    ``x_k = frac(offset + k·α)`` with ``α_i = g^−i`` and g the real root of ``x^(d+1) = x + 1``
+    (M. Roberts 2018, "The unreasonable effectiveness of quasirandom sequences").
+    """
+    g = {1: 1.6180339887498948482, 2: 1.32471795724474602596, 3: 1.22074408460575947536}.get(dims)
+    if g is None:
+        g = 2.0
+        for _ in range(60):
+            g = (1.0 + g) ** (1.0 / (dims + 1))
+    alpha = (1.0 / g) ** np.arange(1, dims + 1)
+    k = np.arange(start, start + n, dtype=np.float64)[:, None]
+    return np.mod(offset + k * alpha[None, :], 1.0)
+
+
+# --- path classes -------------------------------------------------------------------------
+
+PATH_CLASS_REFLECTION, PATH_CLASS_60, PATH_CLASS_90, PATH_CLASS_INTERNAL, PATH_CLASS_PARALLEL = range(5)
+PATH_CLASS_NAMES = {"reflection": PATH_CLASS_REFLECTION, "60": PATH_CLASS_60, "90": PATH_CLASS_90,
+                    "internal": PATH_CLASS_INTERNAL}
+
+
+def beam_classes(table):
+    """Path class of every beam: reflection, 60° wedge, 90° wedge, internal, parallel faces."""
+    length = table.length.astype(np.int64)
+    a = table.entry_face.astype(np.int64)
+    b = table.exit_face.astype(np.int64)
+    prism_a, prism_b = a < 6, b < 6
+    cls = np.full(length.size, PATH_CLASS_INTERNAL, dtype=np.int8)
+    cls[length == 1] = PATH_CLASS_REFLECTION
+    two = length == 2
+    diff = np.abs(a - b) % 6
+    cls[two & prism_a & prism_b & ((diff == 2) | (diff == 4))] = PATH_CLASS_60
+    cls[two & (prism_a != prism_b)] = PATH_CLASS_90
+    cls[two & ((prism_a & prism_b & (diff == 3)) | (~prism_a & ~prism_b))] = PATH_CLASS_PARALLEL
+    return cls
+
+
+def _beam_mask(table, path_filter):
+    """Beams that go into maps: not forward, and in the path filter (if any)."""
+    keep = ~table.forward_mask()
+    if path_filter:
+        cls = beam_classes(table)
+        allowed = np.zeros(5, dtype=bool)
+        for name in path_filter:
+            allowed[PATH_CLASS_NAMES[name]] = True
+        keep &= allowed[cls]
+    return keep
+
+
+# --- the renderer ----------------------------------------------------------------------------
+
+_DEFAULT_CACHE = None
+
+
+def _default_cache():
+    global _DEFAULT_CACHE
+    if _DEFAULT_CACHE is None:
+        _DEFAULT_CACHE = TableCache()
+    return _DEFAULT_CACHE
+
+
+def render_table(scene, projection, n_values, quality=None, cache=None):
+    """Render every population of ``scene`` for each refractive index with the tables.
+
+    Parameters
+    ----------
+    scene : Scene
+    projection : projection object (:mod:`halo_addon.core.projection`)
+    n_values : array_like, shape (L,)
+        Refractive indices (one per wavelength).
+    quality : str or TableQuality, optional
+        ``"preview"``, ``"final"`` (default) or ``"reference"``.
+    cache : TableCache, optional
+        Where tables come from (default: the on-disk cache of :func:`table3d.default_cache_dir`).
+
+    Returns
+    -------
+    MethodResult
+        Maps (L, H, W) in 1/sr with the solar disk, forward fractions (L,), info.
+    """
+    from .render import MethodResult
+
+    q = resolve_quality(quality)
+    cache = cache or _default_cache()
+    sun = scene.sun
+    s_world = sun_direction(sun.elevation_rad, sun.azimuth_rad)
+    weights = np.array([p.weight for p in scene.populations], dtype=float)
+    weights = weights / weights.sum()
+    n_values = np.atleast_1d(np.asarray(n_values, dtype=float))
+    maps = np.zeros((n_values.size, projection.height, projection.width))
+    forward = np.zeros(n_values.size)
+    info = {"quality": q.name, "table_resolution_deg": q.table_resolution_deg, "orientations": q.orientations,
+            "tables": [], "timings": {}}
+    t_tables = t_render = 0.0
+    is_equirect = type(projection).__name__ == "EquirectProjection"
+    for li, n in enumerate(n_values):
+        acc = np.zeros((projection.height, projection.width))
+        for pop, w in zip(scene.populations, weights):
+            t0 = time.perf_counter()
+            spec = TableSpec(pop.aspect, float(n), q.table_resolution_deg, scene.max_internal)
+            table, hit = cache.get(spec)
+            t1 = time.perf_counter()
+            t_tables += t1 - t0
+            info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
+            if pop.orientation.kind == "random":
+                m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter)
+            else:
+                m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, projection,
+                                          scene.path_filter, q.orientations, disk_in_samples=not is_equirect)
+                if is_equirect and sun.disk_diameter_rad > 0.0:
+                    from .maps import convolve_solar_disk
+
+                    m = convolve_solar_disk(m, sun.disk_diameter_rad)
+            acc += w * m
+            forward[li] += w * fwd
+            t_render += time.perf_counter() - t1
+        maps[li] = acc
+    info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
+    return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info)
+
+
+def _cell_weights(table):
+    """Cross-section × solid angle of every table cell, normalised to sum to 1 (random law)."""
+    dth, dph = table.d_theta_rad, table.d_phi_rad
+    lo = table.theta_rad - 0.5 * dth
+    hi = table.theta_rad + 0.5 * dth
+    omega = (np.cos(lo) - np.cos(hi))[:, None] * dph * np.ones(table.phi_rad.size)[None, :]
+    w = omega.ravel() * table.cross_section
+    return w / w.sum()
+
+
+def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
+    """Deviation profile of randomly oriented crystals from a table.
+
+    Returns
+    -------
+    edges_rad : ndarray, shape (K + 1,)
+        Deviation bin edges over [0, π].
+    mass : ndarray, shape (K,)
+        Fraction of the intercepted light scattered into each deviation bin (forward beam
+        excluded); ``p = mass / (2π (cos D₀ − cos D₁))`` in 1/sr.
+    forward : float
+        Forward-beam fraction.
+    """
+    cell_w = _cell_weights(table)
+    node = table.node
+    s = table.node_directions()
+    from .beams import angle_tangents
+
+    tan = angle_tangents(s)  # (N, 2, 3)
+    e = table.direction.astype(np.float64)
+    jac = table.jacobian.astype(np.float64)
+    sb = s[node]
+    cos_d = np.clip(-np.einsum("bk,bk->b", sb, e), -1.0, 1.0)
+    dev = np.arccos(cos_d)
+    sin_d = np.sqrt(np.maximum(1.0 - cos_d * cos_d, 1e-30))
+    # dD = -d(cos D)/sin D with d(cos D) = -(ds·e + s·de)
+    dcos = -(np.einsum("bqk,bk->bq", tan[node], e) + np.einsum("bk,bqk->bq", sb, jac))
+    grad_d = -dcos / sin_d[:, None]
+    weight = cell_w[node] * table.power.astype(np.float64)
+    keep = _beam_mask(table, path_filter)
+    fwd_mask = table.forward_mask()
+    forward = float(np.sum(weight[fwd_mask]))
+    dev, grad_d, weight = dev[keep], grad_d[keep], weight[keep]
+    pg = table.power_grad.astype(np.float64)[keep]
+    pw = table.power.astype(np.float64)[keep]
+    h = (table.d_theta_rad, table.d_phi_rad)
+    # Power-weighted centre of the cell's deviation distribution (first-order power gradient).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shift = np.where(pw > 0, (grad_d[:, 0] * pg[:, 0] * h[0] ** 2 + grad_d[:, 1] * pg[:, 1] * h[1] ** 2) / (12.0 * pw), 0.0)
+    # Near a TIR edge the exit direction moves infinitely fast (and the power tends to 0):
+    # no cell can spread its light wider than MAX_CELL_SPREAD_RAD.
+    w1 = np.minimum(np.abs(grad_d[:, 0]) * h[0], MAX_CELL_SPREAD_RAD)
+    w2 = np.minimum(np.abs(grad_d[:, 1]) * h[1], MAX_CELL_SPREAD_RAD)
+    shift = np.clip(shift, -0.5 * MAX_CELL_SPREAD_RAD, 0.5 * MAX_CELL_SPREAD_RAD)
+    centre = dev + shift
+    k = int(math.ceil(math.pi / step_rad))
+    edges = np.linspace(0.0, math.pi, k + 1)
+    mass = splat_trapezoids(centre, w1, w2, weight, edges)
+    return edges, mass, forward
+
+
+def splat_trapezoids(centre, width_a, width_b, weight, edges):
+    """Bin masses of trapezoidal distributions (the sum of two uniform ones) on a uniform grid.
+
+    Each distribution is ``U(−a/2, a/2) + U(−b/2, b/2)`` shifted to ``centre`` and carrying
+    ``weight``; its second derivative is four impulses, splatted linearly onto the grid and
+    integrated twice (cumulative sums): exact for the piecewise-linear density up to the
+    grid's own tent filter. Widths below one step are raised to one step. Mass falling
+    outside the grid is folded back onto the end bins (deviations live in [0, π]).
+    """
+    h = edges[1] - edges[0]
+    k = edges.size - 1
+    a = np.maximum(width_a, h)
+    b = np.maximum(width_b, h)
+    amp = weight / (a * b)
+    pts = np.concatenate([centre - 0.5 * (a + b), centre - 0.5 * (a - b), centre + 0.5 * (a - b), centre + 0.5 * (a + b)])
+    sgn = np.concatenate([amp, -amp, -amp, amp])
+    # Impulses at continuous positions x (in steps; x = 0 is the centre of bin 0) on a grid
+    # padded wide enough that no impulse is clipped, so the double integral returns to zero.
+    x = (pts - edges[0]) / h - 0.5
+    pad = int(max(0.0, -np.floor(x.min()))) + 2 if x.size else 2
+    size = max(k, int(np.ceil(x.max())) + 1 if x.size else k) + pad + 3
+    i0 = np.floor(x).astype(np.int64) + pad
+    f = x + pad - i0
+    d2 = np.bincount(i0, weights=sgn * (1.0 - f), minlength=size) + np.bincount(i0 + 1, weights=sgn * f, minlength=size)
+    slope = np.cumsum(d2)  # slope on (x_m, x_m+1)
+    mass = (np.cumsum(slope) - slope) * (h * h)  # density at x_i = h Σ_{m<i} slope_m
+    out = mass[pad:pad + k].copy()
+    # Fold what the linear model puts below 0 or above π back into the range (mirror images).
+    below = mass[:pad][::-1]
+    out[:below.size] += below[:k]
+    above = mass[pad + k:]
+    out[k - min(above.size, k):] += above[:k][::-1]
+    return np.maximum(out, 0.0)
+
+
+def _disk_chord_kernel(radius_rad, step_rad):
+    """Radial profile of a uniform disk across a line: ∝ sqrt(r² − x²), normalised to sum 1."""
+    m = int(math.ceil(radius_rad / step_rad))
+    x = np.arange(-m, m + 1) * step_rad
+    # Average the chord length over each step for accuracy at small radii.
+    sub = np.linspace(-0.5, 0.5, 9)[None, :] * step_rad + x[:, None]
+    k = np.sqrt(np.clip(radius_rad**2 - sub**2, 0.0, None)).mean(axis=1)
+    return k / k.sum()
+
+
+def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection):
+    """Pixel means of a radial phase-function profile around the sun.
+
+    The profile (1/sr) is convolved with the solar disk across the radial direction (accurate
+    where the deviation is large against the disk radius), then each pixel takes its average
+    over a deviation interval of the pixel's angular size.
+    """
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    band = 2.0 * math.pi * (np.cos(edges[:-1]) - np.cos(edges[1:]))
+    p = mass / band
+    step = edges[1] - edges[0]
+    if disk_diameter_rad > 0.0:
+        # Convolve the ring density p·sin D, so a thin ring keeps its power.
+        kern = _disk_chord_kernel(0.5 * disk_diameter_rad, step)
+        ring = np.convolve(mass, kern, mode="same")
+        p = ring / band
+    cum = np.concatenate([[0.0], np.cumsum(p * step)])  # ∫ p dD at the edges
+    d = projection.pixel_directions().reshape(-1, 3)
+    dev = np.arccos(np.clip(d @ s_world, -1.0, 1.0))
+    half = 0.5 * np.sqrt(np.maximum(projection.solid_angles().reshape(-1), 0.0))
+    half = np.maximum(half, 0.5 * step)
+    lo = np.clip(dev - half, 0.0, math.pi)
+    hi = np.clip(dev + half, 0.0, math.pi)
+    c_lo = np.interp(lo, edges, cum)
+    c_hi = np.interp(hi, edges, cum)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        val = np.where(hi > lo, (c_hi - c_lo) / (hi - lo), np.interp(dev, centres, p))
+    val = np.where(projection.solid_angles().reshape(-1) > 0.0, val, 0.0)
+    return val.reshape(projection.height, projection.width)
+
+
+def _render_random(table, s_world, disk_diameter_rad, projection, path_filter):
+    edges, mass, forward = random_profile(table, path_filter)
+    return profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection), forward
+
+
+#: Beam tiers by power: (lower bound, stride). A beam carrying at least the bound is evaluated
+#: for every ``stride``-th lattice orientation with its weight × stride. Faint beams spread their
+#: light widely, so fewer samples suffice (at the S2 plates' 1° table: 73% of the beams carry
+#: 1.3% of the power below 1e-3, 90% carry 7.7% below 1e-2).
+BEAM_TIERS = ((1e-2, 1), (1e-3, 4), (0.0, 32))
+
+
+@dataclass
+class _Tier:
+    stride: int
+    start: np.ndarray  # (nodes + 1,) CSR offsets into the arrays below
+    count: np.ndarray
+    e: np.ndarray  # (B, 3) float32
+    jt: np.ndarray
+    jp: np.ndarray
+    p: np.ndarray  # (B,)
+    gt: np.ndarray
+    gp: np.ndarray
+
+
+def _tiers(table, keep):
+    node = table.node
+    power = table.power
+    tiers = []
+    upper = np.inf
+    for lower, stride in BEAM_TIERS:
+        sel = keep & (power >= lower) & (power < upper)
+        upper = lower
+        idx = np.nonzero(sel)[0]
+        count = np.bincount(node[idx], minlength=table.n_nodes)
+        start = np.concatenate([[0], np.cumsum(count)])
+        tiers.append(_Tier(stride, start, count, table.direction[idx], table.jacobian[idx, 0], table.jacobian[idx, 1],
+                           power[idx], table.power_grad[idx, 0], table.power_grad[idx, 1]))
+    return tiers
+
+
+def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
+                     n_orientations, disk_in_samples):
+    from .orientation import rotations_from_unit_cube
+
+    crystal = HexPrism(population.aspect)
+    keep = _beam_mask(table, path_filter)
+    fwd_beam = table.forward_mask()
+    fwd_node = np.bincount(table.node[fwd_beam], weights=table.power[fwd_beam].astype(np.float64),
+                           minlength=table.n_nodes)
+    tiers = _tiers(table, keep)
+
+    dims = 5 if (disk_in_samples and disk_diameter_rad > 0.0) else 3
+    n_t, n_p = table.theta_rad.size, table.phi_rad.size
+    dth, dph = table.d_theta_rad, table.d_phi_rad
+    total_area = 0.0
+    forward = 0.0
+    out = np.zeros((projection.height, projection.width))
+    for start in range(0, n_orientations, ORIENTATION_CHUNK):
+        m = min(ORIENTATION_CHUNK, n_orientations - start)
+        u = r3_lattice(m, dims, start=start)
+        rot = rotations_from_unit_cube(population.orientation, u[:, :3])
+        if dims == 5:
+            s = _jitter_sun(s_world, disk_diameter_rad, u[:, 3], u[:, 4])
+        else:
+            s = np.broadcast_to(s_world, (m, 3))
+        s_c = np.einsum("nji,nj->ni", rot, s)  # Rᵀ s
+        area = crystal.cross_section(s_c)
+        theta, phi, g = reduce_to_domain(s_c)
+        i = np.clip((theta / dth).astype(np.int64), 0, n_t - 1)
+        j = np.clip((phi / dph).astype(np.int64), 0, n_p - 1)
+        dt = (theta - table.theta_rad[i]).astype(np.float32)
+        dp = (phi - table.phi_rad[j]).astype(np.float32)
+        k = i * n_p + j
+        total_area += area.sum()
+        forward += np.sum(area * fwd_node[k])
+        mat = -np.einsum("nij,njk->nik", rot, g).astype(np.float32)  # domain crystal → world, reversed
+        area32 = area.astype(np.float32)
+        index = start + np.arange(m)
+        for tier in tiers:
+            if tier.stride > 1:
+                sub = np.nonzero(index % tier.stride == 0)[0]
+            else:
+                sub = np.arange(m)
+            counts = tier.count[k[sub]]
+            total = int(counts.sum())
+            if total == 0:
+                continue
+            sample = np.repeat(sub, counts)
+            first = np.repeat(tier.start[k[sub]] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+            beam = first + np.arange(total)
+            a = dt[sample]
+            b = dp[sample]
+            e = tier.e[beam] + tier.jt[beam] * a[:, None] + tier.jp[beam] * b[:, None]
+            pw = tier.p[beam] + tier.gt[beam] * a + tier.gp[beam] * b
+            pw = np.maximum(pw, 0.0) * (area32[sample] * tier.stride)
+            ms = mat[sample]
+            view = np.einsum("bij,bj->bi", ms, e)
+            out += projection.splat(view, pw, mode="bilinear")
+    if total_area <= 0.0:
+        return out, 0.0
+    return out / total_area, forward / total_area
+
+
+def _jitter_sun(s_world, disk_diameter_rad, u1, u2):
+    """Sun directions spread uniformly over the solar disk (area-uniform in the tangent plane)."""
+    s = np.asarray(s_world, dtype=float)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(s[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(s, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(s, e1)
+    r = 0.5 * disk_diameter_rad * np.sqrt(u1)
+    a = 2.0 * math.pi * u2
+    v = s[None, :] + np.tan(r)[:, None] * (np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2)
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
