@@ -1,0 +1,312 @@
+"""The World shader that adds the baked halo to whatever the World already shows.
+
+One node group per World (``Halo <world>``) holds everything; in the World's own tree a single
+group node (``Halo Group``, inside the frame ``Halo Frame``) sits between the user's surface
+shader and the active World Output. The user's nodes are never deleted or changed; every node
+of ours is got-or-created by its ``Halo …`` name and linked by socket identifier, so building
+twice gives the same tree.
+
+Inside the group (DESIGN §1): view direction ``d = −Geometry.Incoming``, turned about +Z by
+the sun azimuth (the map is baked for the sun at +Y), looked up in the packed equirect map
+through an Environment Texture node (Blender's own equirect mapping, pinned by a render test),
+scaled by strength × sun irradiance × sun colour and added, through a Light Path
+"Is Camera Ray" mix when the halo should not light the scene.
+"""
+
+import math
+
+import bpy
+import numpy as np
+
+from . import sun as sun_mod
+
+GROUP_NODE = "Halo Group"
+FRAME_NODE = "Halo Frame"
+PREFIX = "Halo"
+
+
+def group_name(world):
+    return f"Halo {world.name}"
+
+
+def image_name(world):
+    return f"Halo {world.name}"
+
+
+def ensure_world(scene):
+    """The scene's World with nodes on; created (and a flat-colour tree kept) when missing."""
+    world = scene.world
+    if world is None:
+        world = bpy.data.worlds.new("World")
+        scene.world = world
+    if not world.use_nodes:
+        colour = tuple(world.color)
+        world.use_nodes = True
+        background = next((n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeBackground"), None)
+        if background is not None:
+            background.inputs["Color"].default_value = colour + (1.0,)
+    return world
+
+
+def _socket(sockets, key):
+    """A socket by identifier (unique) or, failing that, by name."""
+    for s in sockets:
+        if s.identifier == key:
+            return s
+    return sockets[key]
+
+
+def _node(tree, name, bl_idname, location=(0.0, 0.0)):
+    node = tree.nodes.get(name)
+    if node is not None and node.bl_idname != bl_idname:
+        tree.nodes.remove(node)
+        node = None
+    if node is None:
+        node = tree.nodes.new(bl_idname)
+        node.name = name
+        node.label = name
+        node.location = location
+    return node
+
+
+def _link(tree, from_node, from_key, to_node, to_key):
+    """Link so that ``to`` has exactly this one incoming link (idempotent)."""
+    out = _socket(from_node.outputs, from_key)
+    inp = _socket(to_node.inputs, to_key)
+    for link in list(inp.links):
+        if link.from_socket != out:
+            tree.links.remove(link)
+    if not inp.links:
+        tree.links.new(out, inp)
+
+
+def _unlink(tree, node, key):
+    for link in list(_socket(node.inputs, key).links):
+        tree.links.remove(link)
+
+
+def _ensure_interface(tree):
+    names = {(item.in_out, item.name) for item in tree.interface.items_tree if item.item_type == "SOCKET"}
+    if ("INPUT", "Shader") not in names:
+        tree.interface.new_socket(name="Shader", in_out="INPUT", socket_type="NodeSocketShader")
+    if ("OUTPUT", "Shader") not in names:
+        tree.interface.new_socket(name="Shader", in_out="OUTPUT", socket_type="NodeSocketShader")
+
+
+def build_group(world, image, sun):
+    """Get or create the halo node group of ``world`` and wire it for ``sun``; returns it."""
+    tree = bpy.data.node_groups.get(group_name(world))
+    if tree is None or tree.bl_idname != "ShaderNodeTree":
+        tree = bpy.data.node_groups.new(group_name(world), "ShaderNodeTree")
+    _ensure_interface(tree)
+    n = tree.nodes
+    gin = _node(tree, "Halo Input", "NodeGroupInput", (-1200, 0))
+    gout = _node(tree, "Halo Output", "NodeGroupOutput", (400, 0))
+    geometry = _node(tree, "Halo Geometry", "ShaderNodeNewGeometry", (-1200, -200))
+    view = _node(tree, "Halo View", "ShaderNodeVectorMath", (-1000, -200))
+    view.operation = "SCALE"
+    _socket(view.inputs, "Scale").default_value = -1.0
+    rotate = _node(tree, "Halo Rotate", "ShaderNodeVectorRotate", (-800, -200))
+    rotate.rotation_type = "Z_AXIS"
+    rotate.invert = False
+    texture = _node(tree, "Halo Texture", "ShaderNodeTexEnvironment", (-600, -200))
+    texture.projection = "EQUIRECTANGULAR"
+    # DESIGN §5: EEVEE mip-maps Linear look-ups of small images badly; the map is smooth at
+    # its own resolution, so Linear is right for Cycles and acceptable for EEVEE's 2-D look-up.
+    texture.interpolation = "Linear"
+    texture.image = image
+    colour = _node(tree, "Halo Sun Colour", "ShaderNodeVectorMath", (-350, -200))
+    colour.operation = "MULTIPLY"
+    irradiance = _node(tree, "Halo Irradiance", "ShaderNodeMath", (-600, -450))
+    irradiance.operation = "MULTIPLY"
+    scale = _node(tree, "Halo Scale", "ShaderNodeVectorMath", (-150, -200))
+    scale.operation = "SCALE"
+    background = _node(tree, "Halo Background", "ShaderNodeBackground", (0, -200))
+    _socket(background.inputs, "Strength").default_value = 1.0
+    light_path = _node(tree, "Halo Light Path", "ShaderNodeLightPath", (0, 150))
+    mix = _node(tree, "Halo Camera Mix", "ShaderNodeMixShader", (200, -100))
+    add = _node(tree, "Halo Add", "ShaderNodeAddShader", (300, 0))
+
+    _link(tree, geometry, "Incoming", view, "Vector")
+    _link(tree, view, "Vector", rotate, "Vector")
+    _link(tree, rotate, "Vector", texture, "Vector")
+    _link(tree, texture, "Color", colour, "Vector")
+    _link(tree, colour, "Vector", scale, "Vector")
+    _link(tree, irradiance, "Value", scale, "Scale")
+    _link(tree, scale, "Vector", background, "Color")
+    _link(tree, background, "Background", mix, "Shader_001")
+    _link(tree, gin, "Shader", add, "Shader")
+    _link(tree, mix, "Shader", add, "Shader_001")
+    _link(tree, add, "Shader", gout, "Shader")
+
+    sun_mod.add_azimuth_driver(tree, 'nodes["Halo Rotate"].inputs["Angle"].default_value', world, sun)
+    sun_mod.add_irradiance_driver(tree, 'nodes["Halo Irradiance"].inputs[0].default_value', world, sun, world.halo.sun_irradiance)
+    _wire_sun_colour(tree, world, sun, colour)
+    update_live_settings(world, tree)
+    return tree
+
+
+def _wire_sun_colour(tree, world, sun, colour):
+    """Sun colour factor: the lamp's colour, the Sky sun's irradiance (probe), or white."""
+    colour_path = 'nodes["Halo Sun Colour"].inputs[1].default_value'
+    for index in range(3):
+        tree.driver_remove(colour_path, index)
+    for name in ("Halo Sky Probe", "Halo Sun Direction", "Halo Sky Sun"):
+        node = tree.nodes.get(name)
+        if node is not None and sun.source != "SKY":
+            if node.bl_idname == "ShaderNodeTexSky":
+                for prop in ("sun_elevation", "sun_rotation", "sun_size", "sun_intensity", "altitude", "air_density", "dust_density", "ozone_density"):
+                    tree.driver_remove(f'nodes["{name}"].{prop}')
+            tree.nodes.remove(node)
+    if sun.source == "SKY":
+        direction = _node(tree, "Halo Sun Direction", "ShaderNodeCombineXYZ", (-1000, -700))
+        probe = _node(tree, "Halo Sky Probe", "ShaderNodeTexSky", (-800, -700))
+        sky_sun = _node(tree, "Halo Sky Sun", "ShaderNodeVectorMath", (-600, -700))
+        sky_sun.operation = "SCALE"
+        sun_mod.add_sky_probe_drivers(tree, "Halo Sky Probe", "Halo Sun Direction", world, sun)
+        # E_sun = L_centre × limb mean × Ω_disk, Ω_disk = 2π(1 − cos(θ/2)) for disk diameter θ.
+        omega_sr = 2.0 * math.pi * (1.0 - math.cos(0.5 * sun.disk_diameter_rad))
+        _socket(sky_sun.inputs, "Scale").default_value = omega_sr * sun_mod.SKY_SUN_LIMB_MEAN
+        _link(tree, direction, "Vector", probe, "Vector")
+        _link(tree, probe, "Color", sky_sun, "Vector")
+        _link(tree, sky_sun, "Vector", colour, "Vector_001")
+        return
+    _unlink(tree, colour, "Vector_001")
+    if sun.source == "LAMP":
+        for index in range(3):
+            fcurve = tree.driver_add(colour_path, index)
+            driver = fcurve.driver
+            driver.type = "SCRIPTED"
+            sun_mod._single_prop(driver, "c", "LIGHT", sun.lamp.data, f"color[{index}]")
+            driver.expression = "c"
+    else:
+        _socket(colour.inputs, "Vector_001").default_value = (1.0, 1.0, 1.0)
+
+
+def update_live_settings(world, tree=None):
+    """Settings that need no re-bake: strength, camera-only, the manual sun's azimuth/irradiance."""
+    tree = tree or bpy.data.node_groups.get(group_name(world))
+    if tree is None or "Halo Irradiance" not in tree.nodes:
+        return
+    settings = world.halo
+    _socket(tree.nodes["Halo Irradiance"].inputs, "Value_001").default_value = float(settings.strength)
+    mix = tree.nodes["Halo Camera Mix"]
+    if settings.camera_only:
+        _link(tree, tree.nodes["Halo Light Path"], "Is Camera Ray", mix, "Fac")
+    else:
+        _unlink(tree, mix, "Fac")
+        _socket(mix.inputs, "Fac").default_value = 1.0
+    if settings.sun_source == "MANUAL":
+        tree.nodes["Halo Rotate"].inputs["Angle"].default_value = float(settings.sun_azimuth)
+        tree.nodes["Halo Irradiance"].inputs[0].default_value = float(settings.sun_irradiance)
+
+
+def active_world_output(tree):
+    """The World Output node Blender renders with (created if there is none)."""
+    outputs = [n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputWorld"]
+    for node in outputs:
+        if node.is_active_output:
+            return node
+    if outputs:
+        return outputs[0]
+    node = tree.nodes.new("ShaderNodeOutputWorld")
+    node.location = (300, 0)
+    return node
+
+
+def insert_group(world, group):
+    """Put the ``Halo Group`` node between the World's surface shader and its output."""
+    tree = world.node_tree
+    output = active_world_output(tree)
+    frame = _node(tree, FRAME_NODE, "NodeFrame", (output.location.x - 260, output.location.y - 160))
+    frame.label = "Halo"
+    node = _node(tree, GROUP_NODE, "ShaderNodeGroup", (output.location.x - 220, output.location.y - 200))
+    node.node_tree = group
+    node.parent = frame
+    surface = output.inputs["Surface"]
+    upstream = surface.links[0].from_socket if surface.links else None
+    if upstream is not None and upstream.node == node:
+        return node
+    if upstream is not None:
+        tree.links.new(upstream, node.inputs["Shader"])
+    tree.links.new(node.outputs["Shader"], surface)
+    return node
+
+
+def remove_halo(world):
+    """Take the halo out of ``world``: relink the user's shader, delete our nodes, group, image.
+
+    Returns True when anything was removed.
+    """
+    removed = False
+    tree = world.node_tree if world.use_nodes else None
+    if tree is not None:
+        node = tree.nodes.get(GROUP_NODE)
+        if node is not None:
+            upstream = node.inputs["Shader"].links[0].from_socket if node.inputs["Shader"].links else None
+            targets = [link.to_socket for link in node.outputs["Shader"].links]
+            tree.nodes.remove(node)
+            if upstream is not None:
+                for socket in targets:
+                    tree.links.new(upstream, socket)
+            removed = True
+        frame = tree.nodes.get(FRAME_NODE)
+        if frame is not None:
+            tree.nodes.remove(frame)
+            removed = True
+    group = bpy.data.node_groups.get(group_name(world))
+    if group is not None:
+        if group.animation_data is not None:
+            group.animation_data_clear()
+        bpy.data.node_groups.remove(group)
+        removed = True
+    image = bpy.data.images.get(image_name(world))
+    if image is not None:
+        bpy.data.images.remove(image)
+        removed = True
+    return removed
+
+
+def store_image(world, rgb, metadata):
+    """Write an (H, W, 3) float map (row 0 = top) into the World's packed float image.
+
+    The image keeps its datablock across re-bakes (rescaled if the size changed), is packed
+    into the .blend (float images pack as EXR, DESIGN §5) and carries ``metadata`` (the
+    ``halo.*`` keys of DESIGN §1) as custom properties.
+    """
+    rgb = np.asarray(rgb, dtype=np.float32)
+    height, width = rgb.shape[:2]
+    name = image_name(world)
+    image = bpy.data.images.get(name)
+    if image is not None and (not image.is_float or image.source != "GENERATED"):
+        bpy.data.images.remove(image)
+        image = None
+    if image is None:
+        image = bpy.data.images.new(name, width, height, alpha=False, float_buffer=True)
+    elif tuple(image.size) != (width, height):
+        image.scale(width, height)
+    image.colorspace_settings.name = "Linear Rec.709"
+    rgba = np.ones((height, width, 4), dtype=np.float32)
+    rgba[..., :3] = rgb[::-1]  # Blender's pixel rows run bottom-up
+    image.pixels.foreach_set(rgba.ravel())
+    image.update()
+    image.pack()
+    for key, value in metadata.items():
+        image[key] = value
+    return image
+
+
+def read_image(image):
+    """The map of a halo image as (H, W, 3) float32, row 0 = top (the inverse of ``store_image``)."""
+    width, height = image.size
+    rgba = np.empty(width * height * 4, dtype=np.float32)
+    image.pixels.foreach_get(rgba)
+    return rgba.reshape(height, width, 4)[::-1, :, :3].copy()
+
+
+def install(world, rgb, metadata, sun):
+    """Store the map, build the group and insert it; returns ``(image, group)``."""
+    image = store_image(world, rgb, metadata)
+    group = build_group(world, image, sun)
+    insert_group(world, group)
+    return image, group

@@ -1,0 +1,289 @@
+"""Operators: bake, remove, edit the population list, apply presets.
+
+:func:`bake_world` is the whole bake as a plain function (the operator, the auto re-bake
+handler and scripts call it): find the sun, gather, validate — and only then touch the file.
+"""
+
+import math
+import time
+from types import SimpleNamespace
+
+import bpy
+from bpy.props import EnumProperty
+
+from . import nodes
+from .gather import QUALITY_SETTINGS, GatherError, gather_scene
+from .sun import SunError, find_sun, scene_sun_lamp
+
+#: The untouched defaults: random columns, aspect 1 (22° and 46° halos; DESIGN §4 scene S1).
+DEFAULT_POPULATION = {"aspect": 1.0, "orientation": "random", "tilt_sigma": math.radians(1.0), "weight": 1.0}
+
+
+def _axis(dist="uniform", mean_deg=0.0, sigma_deg=0.0):
+    return {"dist": dist, "mean": math.radians(mean_deg), "sigma": math.radians(sigma_deg)}
+
+
+def _pop(aspect, orientation, weight=1.0, tilt_sigma_deg=1.0, axes=None):
+    values = {"aspect": aspect, "orientation": orientation, "tilt_sigma": math.radians(tilt_sigma_deg), "weight": weight}
+    if axes is not None:
+        values["axes"] = axes
+    return values
+
+
+#: Presets: (identifier, label, description, populations).
+PRESETS = (
+    ("HALO_22", "22° Halo", "Long random columns: a strong 22° halo, a faint 46°", (_pop(3.0, "random"),)),
+    ("HALO_22_46", "22° + 46° Halos", "Random columns of aspect 1 (the defaults)", (_pop(1.0, "random"),)),
+    ("SUNDOGS_CZA", "Sundogs and Circumzenithal Arc", "Plates of aspect 0.2, tilt σ 1°", (_pop(0.2, "plate"),)),
+    ("TANGENT_ARCS", "Tangent Arcs", "Singly oriented columns of aspect 2, tilt σ 1°, over a weak 22° halo", (_pop(2.0, "column", 0.7), _pop(1.0, "random", 0.3))),
+    ("PARRY", "Parry Arcs", "Parry columns of aspect 2, σ 0.5°, with singly oriented columns", (_pop(2.0, "parry", 0.5, 0.5), _pop(2.0, "column", 0.5))),
+    (
+        "DISPLAY",
+        "Full Display",
+        "Random columns, plates and oriented columns (DESIGN §4 scene S6)",
+        (_pop(1.0, "random", 0.5), _pop(0.2, "plate", 0.3), _pop(2.0, "column", 0.2)),
+    ),
+    (
+        "PAPER",
+        "Paper (Furuta 2011)",
+        "The paper's case: rays perpendicular to the c-axis, rotation about the c-axis uniform",
+        (_pop(2.0, "axes", axes=(_axis("uniform"), _axis("normal"), _axis("normal"))),),
+    ),
+)
+
+
+def apply_population_values(pop, values):
+    """Set a ``HALO_PG_population`` from a preset/default dict."""
+    pop.enabled = True
+    for key in ("aspect", "orientation", "tilt_sigma", "weight"):
+        setattr(pop, key, values[key])
+    for law, axis_values in zip((pop.axis_x, pop.axis_y, pop.axis_z), values.get("axes", (_axis(),) * 3)):
+        for key, value in axis_values.items():
+            setattr(law, key, value)
+
+
+def _default_populations():
+    return [SimpleNamespace(enabled=True, axis_x=None, axis_y=None, axis_z=None, **DEFAULT_POPULATION)]
+
+
+def ensure_initialised(settings):
+    """Give never-touched settings the default population (an emptied list stays empty)."""
+    if not settings.initialised:
+        settings.initialised = True
+        if len(settings.populations) == 0:
+            apply_population_values(settings.populations.add(), DEFAULT_POPULATION)
+            settings.populations[-1].name = "Random columns"
+
+
+def compute_halo(core_scene, quality):
+    """Bake with the ``table`` method, falling back to ``montecarlo`` if it is not available.
+
+    Returns ``(RenderResult, note)``; ``note`` says which method ran and why.
+    """
+    from ..core.render import render_scene
+
+    q = QUALITY_SETTINGS[quality]
+    try:
+        return render_scene(core_scene, method="table", width=q["width"], height=q["height"], quality=q["table_quality"]), ""
+    except (NotImplementedError, ImportError) as exc:
+        note = f"table method unavailable ({exc}); used montecarlo with {q['rays']:,} rays per wavelength"
+    return render_scene(core_scene, method="montecarlo", width=q["width"], height=q["height"], rays=q["rays"], seed=0), note
+
+
+def bake_problem(scene):
+    """Why Bake cannot run for ``scene`` (a sentence), or None. Changes nothing."""
+    world = scene.world
+    try:
+        if world is None:
+            if scene_sun_lamp(scene) is None:
+                raise SunError("No Sun lamp: add one to the scene (the halo's default sun is the scene's Sun lamp)")
+        else:
+            settings = world.halo
+            gather_scene(settings, find_sun(world, scene), None if settings.initialised else _default_populations())
+    except (SunError, GatherError) as exc:
+        return str(exc)
+    return None
+
+
+def bake_world(scene, wm=None):
+    """Bake the halo of ``scene``'s World; returns ``(ok, message)``.
+
+    On a settings error nothing in the file changes (not even a missing World is created).
+    """
+    problem = bake_problem(scene)
+    if problem:
+        return False, problem
+    world = nodes.ensure_world(scene)
+    settings = world.halo
+    ensure_initialised(settings)
+    try:
+        sun = find_sun(world, scene)
+        core_scene = gather_scene(settings, sun)
+    except (SunError, GatherError) as exc:
+        return False, str(exc)
+    started = time.perf_counter()
+    if wm is not None:
+        wm.progress_begin(0, 1)
+    try:
+        result, note = compute_halo(core_scene, settings.quality)
+    finally:
+        if wm is not None:
+            wm.progress_end()
+    seconds = time.perf_counter() - started
+    from ..core.render import exr_header
+
+    nodes.install(world, result.rgb, exr_header(result), sun)
+    settings.baked_elevation = sun.elevation_rad
+    settings.bake_method = result.method
+    height, width = result.rgb.shape[:2]
+    settings.bake_info = f"{result.method}, {width}×{height}, {seconds:.1f} s, forward beam {result.forward_fraction:.3f}"
+    message = f"Halo baked ({settings.bake_info})" + (f"; {note}" if note else "")
+    for warning in result.info.get("warnings", []):
+        message += f"; warning: {warning}"
+    return True, message
+
+
+class HALO_OT_bake(bpy.types.Operator):
+    """Bake the halo of the World's crystal populations for the current sun elevation"""
+
+    bl_idname = "halo.bake"
+    bl_label = "Bake Halo"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        # Headless scripts get the problem from execute() (an ERROR report in the log) instead
+        # of a poll failure, so `bpy.ops.halo.bake()` in a batch job always says what is wrong.
+        if bpy.app.background:
+            return True
+        problem = bake_problem(context.scene)
+        if problem:
+            cls.poll_message_set(problem)
+            return False
+        return True
+
+    def execute(self, context):
+        ok, message = bake_world(context.scene, context.window_manager)
+        if not ok:
+            self.report({"ERROR"}, message)
+            return {"CANCELLED"}
+        self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+
+class HALO_OT_remove(bpy.types.Operator):
+    """Remove the baked halo (nodes, node group, image) and restore the World's own shader"""
+
+    bl_idname = "halo.remove"
+    bl_label = "Remove Halo"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        world = context.scene.world
+        if world is None or not nodes.remove_halo(world):
+            self.report({"WARNING"}, "No baked halo to remove")
+            return {"CANCELLED"}
+        world.halo.bake_method = ""
+        world.halo.bake_info = ""
+        self.report({"INFO"}, "Halo removed")
+        return {"FINISHED"}
+
+
+def _settings(context):
+    world = getattr(context, "world", None) or context.scene.world
+    return None if world is None else world.halo
+
+
+class HALO_OT_population_add(bpy.types.Operator):
+    """Add a crystal population (random columns)"""
+
+    bl_idname = "halo.population_add"
+    bl_label = "Add Population"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _settings(context) is not None
+
+    def execute(self, context):
+        settings = _settings(context)
+        ensure_initialised(settings)
+        pop = settings.populations.add()
+        apply_population_values(pop, DEFAULT_POPULATION)
+        pop.name = f"Population {len(settings.populations)}"
+        settings.active_population_index = len(settings.populations) - 1
+        return {"FINISHED"}
+
+
+class HALO_OT_population_remove(bpy.types.Operator):
+    """Remove the active crystal population"""
+
+    bl_idname = "halo.population_remove"
+    bl_label = "Remove Population"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        settings = _settings(context)
+        return settings is not None and len(settings.populations) > 0
+
+    def execute(self, context):
+        settings = _settings(context)
+        settings.initialised = True
+        settings.populations.remove(settings.active_population_index)
+        settings.active_population_index = max(0, min(settings.active_population_index, len(settings.populations) - 1))
+        return {"FINISHED"}
+
+
+class HALO_OT_population_move(bpy.types.Operator):
+    """Move the active crystal population up or down the list"""
+
+    bl_idname = "halo.population_move"
+    bl_label = "Move Population"
+    bl_options = {"REGISTER", "UNDO"}
+
+    direction: EnumProperty(items=(("UP", "Up", ""), ("DOWN", "Down", "")))
+
+    @classmethod
+    def poll(cls, context):
+        settings = _settings(context)
+        return settings is not None and len(settings.populations) > 1
+
+    def execute(self, context):
+        settings = _settings(context)
+        i = settings.active_population_index
+        j = i - 1 if self.direction == "UP" else i + 1
+        if not 0 <= j < len(settings.populations):
+            return {"CANCELLED"}
+        settings.populations.move(i, j)
+        settings.active_population_index = j
+        return {"FINISHED"}
+
+
+class HALO_OT_preset(bpy.types.Operator):
+    """Replace the crystal populations by a preset"""
+
+    bl_idname = "halo.preset"
+    bl_label = "Halo Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: EnumProperty(name="Preset", items=[(key, label, description) for key, label, description, _ in PRESETS])
+
+    @classmethod
+    def poll(cls, context):
+        return _settings(context) is not None
+
+    def execute(self, context):
+        settings = _settings(context)
+        settings.initialised = True
+        settings.populations.clear()
+        key, label, _, populations = next(p for p in PRESETS if p[0] == self.preset)
+        for k, values in enumerate(populations):
+            pop = settings.populations.add()
+            apply_population_values(pop, values)
+            pop.name = f"{label} {k + 1}" if len(populations) > 1 else label
+        settings.active_population_index = 0
+        return {"FINISHED"}
+
+
+classes = (HALO_OT_bake, HALO_OT_remove, HALO_OT_population_add, HALO_OT_population_remove, HALO_OT_population_move, HALO_OT_preset)

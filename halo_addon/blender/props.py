@@ -1,0 +1,120 @@
+"""Halo settings stored on the World: ``bpy.types.World.halo`` (:class:`HALO_PG_world_halo`).
+
+Names follow the core fields (``aspect``, ``tilt_sigma``, ``weight``, ``strength``); angles
+are ``subtype='ANGLE'`` properties (radians inside, degrees in the UI). The bake bookkeeping
+(``baked_elevation``, ``bake_method``) is written by :mod:`.ops` only.
+"""
+
+import math
+
+import bpy
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+#: Elevation change beyond which a bake is stale, radians: a tenth of a Preview map pixel (0.5°).
+STALE_ELEVATION_RAD = math.radians(0.05)
+
+ORIENTATION_ITEMS = (
+    ("random", "Random", "Uniform over all orientations"),
+    ("plate", "Plate", "c-axis vertical, tilted by a half-normal angle of standard deviation tilt σ"),
+    ("column", "Column", "c-axis horizontal, its elevation normal with standard deviation tilt σ"),
+    ("parry", "Parry", "Column with two prism faces horizontal, roll also normal with tilt σ"),
+    ("lowitz", "Lowitz", "Plate swinging about a horizontal vertex-to-vertex axis by tilt σ"),
+    ("axes", "Per Axis", "The paper's law: each rotation angle uniform or normal"),
+)
+AXIS_DIST_ITEMS = (
+    ("uniform", "Uniform", "Uniform over the full turn"),
+    ("normal", "Normal", "Normal with the given mean and standard deviation"),
+)
+SUN_SOURCE_ITEMS = (
+    ("LAMP", "Sun Lamp", "A Sun lamp: the chosen one, else the scene's first Sun lamp"),
+    ("SKY", "Sky Texture", "The sun of the World's Sky Texture node"),
+    ("MANUAL", "Manual", "Elevation, azimuth and irradiance typed in"),
+)
+QUALITY_ITEMS = (
+    ("PREVIEW", "Preview", "0.5° map pixels, quick"),
+    ("FINAL", "Final", "0.25° map pixels, the benchmark resolution"),
+)
+
+
+def _redraw_halo_nodes(self, context):
+    """Push the settings that need no re-bake (strength, camera-only) into the node group."""
+    from . import nodes
+
+    world = self.id_data
+    if isinstance(world, bpy.types.World):
+        nodes.update_live_settings(world)
+
+
+def _is_sun_lamp(self, obj):
+    return obj.type == "LIGHT" and obj.data.type == "SUN"
+
+
+class HALO_PG_axis_law(bpy.types.PropertyGroup):
+    """Law of one of the paper's rotation angles ξ (``AxisLaw``)."""
+
+    dist: EnumProperty(name="Distribution", items=AXIS_DIST_ITEMS, default="uniform")
+    mean: FloatProperty(name="Mean", subtype="ANGLE", default=0.0)
+    sigma: FloatProperty(name="σ", description="Standard deviation of the angle", subtype="ANGLE", min=0.0, default=math.radians(1.0))
+
+
+class HALO_PG_population(bpy.types.PropertyGroup):
+    """One crystal population (``Population``): shape, orientation law, share of the light."""
+
+    enabled: BoolProperty(name="Enabled", default=True)
+    aspect: FloatProperty(
+        name="Aspect", description="Length over vertex-to-vertex diameter: columns > 1, plates < 1", min=0.01, max=100.0, soft_min=0.05, soft_max=20.0, default=1.0
+    )
+    orientation: EnumProperty(name="Orientation", items=ORIENTATION_ITEMS, default="random")
+    tilt_sigma: FloatProperty(name="Tilt σ", description="Standard deviation of the tilt", subtype="ANGLE", min=0.0, max=math.pi / 2, default=math.radians(1.0))
+    weight: FloatProperty(name="Weight", description="Share of the scattered light (normalised over enabled populations)", min=0.0, soft_max=1.0, default=1.0)
+    axis_x: PointerProperty(type=HALO_PG_axis_law, name="ξx")
+    axis_y: PointerProperty(type=HALO_PG_axis_law, name="ξy")
+    axis_z: PointerProperty(type=HALO_PG_axis_law, name="ξz")
+
+
+def _current_elevation(self):
+    from .sun import SunError, find_sun
+
+    try:
+        return find_sun(self.id_data, bpy.context.scene).elevation_rad
+    except SunError:
+        return None
+
+
+def _get_is_stale(self):
+    if not self.bake_method:
+        return False
+    elevation_rad = _current_elevation(self)
+    return elevation_rad is not None and abs(elevation_rad - self.baked_elevation) > STALE_ELEVATION_RAD
+
+
+class HALO_PG_world_halo(bpy.types.PropertyGroup):
+    """The World's halo: populations, sun source, look, quality and the bake's bookkeeping."""
+
+    populations: CollectionProperty(type=HALO_PG_population, name="Populations")
+    active_population_index: IntProperty(name="Active Population", default=0, min=0)
+
+    sun_source: EnumProperty(name="Sun", items=SUN_SOURCE_ITEMS, default="LAMP")
+    sun_object: PointerProperty(type=bpy.types.Object, name="Sun Lamp", description="Empty: the scene's first Sun lamp", poll=_is_sun_lamp)
+    sun_elevation: FloatProperty(name="Elevation", subtype="ANGLE", min=-math.pi / 2, max=math.pi / 2, default=math.radians(20.0))
+    sun_azimuth: FloatProperty(name="Azimuth", description="From +Y towards +X, as the Sky Texture's rotation", subtype="ANGLE", default=0.0, update=_redraw_halo_nodes)
+    sun_irradiance: FloatProperty(name="Irradiance", description="Sun irradiance in W/m² (a Sun lamp's strength)", min=0.0, default=1.0, update=_redraw_halo_nodes)
+    sun_disk_diameter: FloatProperty(name="Disk", description="Angular diameter of the solar disk", subtype="ANGLE", min=0.0, max=math.radians(10.0), default=math.radians(0.53))
+
+    strength: FloatProperty(
+        name="Strength", description="Halo radiance = strength × sun irradiance × phase function (an optical-depth knob)", min=0.0, soft_max=2.0, default=1.0, update=_redraw_halo_nodes
+    )
+    spectral: BoolProperty(name="Spectral", description="Trace several wavelengths for the coloured edges of the halos", default=False)
+    wavelength_count: IntProperty(name="Wavelengths", min=2, max=64, default=8)
+    quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="PREVIEW")
+    camera_only: BoolProperty(name="Visible to Camera Only", description="The halo is seen but does not light the scene", default=True, update=_redraw_halo_nodes)
+    auto_rebake: BoolProperty(name="Auto Re-bake", description="Re-bake when the sun elevation changes", default=False)
+
+    initialised: BoolProperty(name="Initialised", description="Defaults applied (an emptied population list stays empty)", default=False, options={"HIDDEN"})
+    baked_elevation: FloatProperty(name="Baked Elevation", subtype="ANGLE", default=0.0)
+    bake_method: StringProperty(name="Bake Method", description="Method of the last bake; empty = not baked")
+    bake_info: StringProperty(name="Bake Info")
+    is_stale: BoolProperty(name="Stale", description="The sun elevation moved since the bake", get=_get_is_stale)
+
+
+classes = (HALO_PG_axis_law, HALO_PG_population, HALO_PG_world_halo)
