@@ -136,7 +136,7 @@ def _finalise(spectra, offsets, omega_row):
     return out
 
 
-@lru_cache(maxsize=4)
+@lru_cache(maxsize=3)  # ~42 MB each at 1440x720 for the 0.53° sun
 def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_INPUT_NODES):
     """Row-pair kernel spectra of a uniform disk: (H, n_offsets, W//2 + 1) and offsets."""
     edges, mu_edges, omega_row = _row_geometry(H, W)
@@ -226,7 +226,7 @@ def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_I
     return _finalise(spectra, offsets, omega_row), offsets, omega_row
 
 
-@lru_cache(maxsize=4)
+@lru_cache(maxsize=1)  # ~190 MB at 1440x720 for σ = 0.5°
 def _gauss_spectra(H, W, sigma_rad):
     """Row-pair kernel spectra of a spherical Gaussian, point-sampled at pixel centres."""
     edges, mu_edges, omega_row = _row_geometry(H, W)
@@ -253,6 +253,12 @@ def _gauss_spectra(H, W, sigma_rad):
         spectra[lo:hi, k] = spec * (omega_row[lo:hi] * omega_row[lo + off : hi + off])[:, None]
     _mirror(spectra, offsets)
     return _finalise(spectra, offsets, omega_row), offsets, omega_row
+
+
+def clear_kernel_cache():
+    """Free the cached disk and Gaussian kernels (they are rebuilt on demand)."""
+    _disk_spectra.cache_clear()
+    _gauss_spectra.cache_clear()
 
 
 def convolve_solar_disk(equirect, disk_diameter_rad):
@@ -283,7 +289,8 @@ def convolve_solar_disk(equirect, disk_diameter_rad):
     quadrature the kernel is right to ~1 % per pixel when ρ is one pixel and ~0.3 % when
     ρ is several pixels (random pixel-scale maps, the worst case); the integral is conserved
     exactly either way. A 1440×720×3 map takes ~0.1–0.2 s plus ~0.2 s to build the kernel
-    once per (size, diameter) (cached, 4 entries).
+    once per (size, diameter) (cached, 3 entries; :func:`clear_kernel_cache`).
+    The operator is linear: apply it once to a sum of maps rather than to each term.
 
         """
     p = _as_map(equirect)
