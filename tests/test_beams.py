@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pytest
 
+from halo_addon.core import beams as beams_module
 from halo_addon.core.beams import ADAPTIVE_MAX_INTERNAL, DEFAULT_REMAINDER_TOL, deviation_rad, direction_from_angles, trace_beams, trace_one
 from halo_addon.core.optics import fresnel_reflectance, minimum_deviation_rad, reflect, refract
 
@@ -173,6 +174,18 @@ def test_energy_conservation_fundamental_domain(aspect, max_internal):
             # the remainder tolerance: tracing exactly that many gives the same remainder.
             capped = trace_beams(aspect, N_ICE, s[over], max_internal=ADAPTIVE_MAX_INTERNAL)
             assert np.allclose(capped.truncated, res.truncated[over], atol=ENERGY_TOL)
+
+
+@pytest.mark.parametrize("aspect", [0.01, 0.2, 1.0, 5.0, 50.0])
+def test_exact_tiling_nothing_lost_without_pruning(aspect):
+    # With prune_tol = 0 nothing is dropped on purpose, so `pruned` holds only what the faces a
+    # beam travels towards fail to tile of its cross-section: the polygon clipping is exact iff
+    # that is rounding, at the domain boundaries (grazing faces) as everywhere else.
+    rng = np.random.default_rng(4)
+    s = np.concatenate([_domain_directions(), _random_unit(rng, 100)])
+    res = trace_beams(aspect, N_ICE, s, max_internal=4, prune_tol=0.0)
+    assert np.max(np.abs(res.pruned)) < TILING_LEAK_TOL
+    assert np.max(np.abs(res.energy_residual())) < ENERGY_TOL
 
 
 # -- cross-section -----------------------------------------------------------------------------
@@ -446,6 +459,53 @@ def test_brute_force_entry_point_count(aspect, theta_deg, phi_deg):
     assert abs(bf_truncated[0] - res.truncated[0]) < N_SIGMA * bf_truncated[1]
 
 
+# -- path codes -----------------------------------------------------------------------------------
+
+def _long_path_trace():
+    # plates at θ 35°, φ 2.5° trap light for dozens of internal reflections
+    s = direction_from_angles(np.radians([35.0, 60.0]), np.radians([2.5, 11.0]))
+    return trace_beams(0.2, N_ICE, s, max_internal=24, prune_tol=0.0)
+
+
+def test_path_codes_identify_paths():
+    res = _long_path_trace()
+    b = res.beams
+    assert b.length.max() == 26
+    paths = {(int(src), tuple(int(f) for f in row if f >= 0)) for src, row in zip(b.source, b.path)}
+    codes = {(int(src), int(c)) for src, c in zip(b.source, b.code)}
+    assert len(paths) == len(codes) == b.power.size  # one beam per path, distinct codes
+    assert np.all(b.length == np.count_nonzero(b.path >= 0, axis=1))
+    assert np.all(b.entry_face == b.path[:, 0])
+    assert np.all(b.exit_face == b.path[np.arange(b.path.shape[0]), b.length - 1])
+
+
+def _documented_code(row):
+    value = 0
+    for f in row:
+        if f >= 0:
+            value = value * 9 + int(f) + 1
+    return value % beams_module.PATH_CODE_MODULUS if value >= 9**19 else value
+
+
+def test_short_path_codes_are_base9_digits():
+    res = _long_path_trace()
+    b = res.beams
+    short = b.length < 19
+    assert short.sum() > 100
+    assert all(int(c) == _documented_code(row) for c, row in zip(b.code[short], b.path[short]))
+
+
+@pytest.mark.xfail(strict=True, reason="tracer bug (notes_tracer.md): code * 9 overflows int64 before the "
+                   "reduction modulo PATH_CODE_MODULUS (from 20 faces on), so long-path codes are wrapped products, "
+                   "not the documented base-9 digits mod 2^61 - 1")
+def test_long_path_codes_are_base9_digits_mod_prime():
+    res = _long_path_trace()
+    b = res.beams
+    long_ = b.length >= 20
+    assert long_.sum() > 100
+    assert all(int(c) == _documented_code(row) for c, row in zip(b.code[long_], b.path[long_]))
+
+
 # -- direction Jacobians -----------------------------------------------------------------------
 
 @pytest.mark.parametrize("aspect", [0.2, 1.0, 5.0])
@@ -528,6 +588,14 @@ def test_bad_input_names_the_argument(kwargs, name):
     args.update(kwargs)
     with pytest.raises(ValueError, match=name):
         trace_beams(args.pop("crystal"), args.pop("refractive_index"), args.pop("towards_light"), **args)
+
+
+@pytest.mark.xfail(strict=True, reason="tracer bug (notes_tracer.md): int(nan) raises 'cannot convert float NaN "
+                   "to integer' and int(inf) an OverflowError before the max_internal check runs")
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_bad_max_internal_non_finite_names_the_argument(bad):
+    with pytest.raises(ValueError, match="max_internal"):
+        trace_beams(1.0, N_ICE, GOOD_S, max_internal=bad)
 
 
 @pytest.mark.parametrize("theta, phi, name", [(float("nan"), 0.0, "theta_deg"), (10.0, float("inf"), "phi_deg")])

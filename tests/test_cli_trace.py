@@ -138,7 +138,7 @@ def test_trace_missing_option_exit_2():
 
 
 def test_table_coarse_prints_size_time_energy(tmp_path):
-    pytest.importorskip("halo_addon.core.table3d")
+    table3d = pytest.importorskip("halo_addon.core.table3d")
     out = tmp_path / "plate.exr"
     cache = tmp_path / "cache"
     r = _cli("table", "--aspect", 0.2, "--n", 1.31, *COARSE, "--out", out, "--cache-dir", cache)
@@ -153,9 +153,11 @@ def test_table_coarse_prints_size_time_energy(tmp_path):
     assert r2.returncode == 0, r2.stderr
     summary = json.loads(r2.stdout)
     assert summary["cache_hit"] is True
-    # 3° over θ 0–90°, φ 0–30°: 30 × 10 cell centres
-    assert summary["directions"] == 300
-    assert summary["beams_per_direction"] == pytest.approx(summary["beams"] / 300)
+    # 3° steps over θ 0–90°, φ 0–30°: 30 × 10 cells, or 31 × 11 nodes with the edges included
+    spec = table3d.TableSpec(0.2, 1.31, resolution_deg=3.0)
+    assert summary["directions"] == spec.n_theta * spec.n_phi
+    assert 30 * 10 <= summary["directions"] <= 31 * 11
+    assert summary["beams_per_direction"] == pytest.approx(summary["beams"] / summary["directions"])
     assert summary["max_energy_residual"] < ENERGY_TOL
     assert 0.0 <= summary["max_truncated"] < 0.05 and 0.0 <= summary["max_pruned"] < 0.05
     assert summary["bytes"] > 0 and summary["bake_seconds"] > 0.0
