@@ -32,6 +32,8 @@ import os
 import sys
 import time
 
+from .beams import ADAPTIVE_MAX_INTERNAL
+
 EXIT_OK = 0
 #: Runtime failure that is not the input's fault (e.g. the table module not installed).
 EXIT_FAILURE = 1
@@ -82,7 +84,8 @@ def _add_crystal_options(p):
     p.add_argument("--aspect", required=True, metavar="A", help="length / diameter (plates < 1, columns > 1)")
     p.add_argument("--n", required=True, metavar="N", help="refractive index of ice (> 1), e.g. 1.31")
     p.add_argument("--max-internal", default=None, metavar="K",
-                   help="internal reflections to trace (default: until the untraced remainder < 0.1%%)")
+                   help="internal reflections to trace (default: until the untraced remainder < 0.1%%, "
+                   f"at most {ADAPTIVE_MAX_INTERNAL})")
 
 
 def _number(text, option):
@@ -141,7 +144,7 @@ def _trace_table(result, aspect, n, theta_deg, phi_deg, k):
     """A readable text table of a :func:`trace_one` result (beams by decreasing power)."""
     th, ph = math.radians(theta_deg), math.radians(phi_deg)
     towards = (math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), math.cos(th))
-    reflections = "adaptive (remainder < 0.1%)" if k is None else str(k)
+    reflections = f"adaptive (remainder < 0.1%, at most {ADAPTIVE_MAX_INTERNAL})" if k is None else str(k)
     lines = [
         f"aspect {aspect:g}, n {n:g}, towards light theta {theta_deg:g} deg, phi {phi_deg:g} deg, "
         f"max internal reflections {reflections}",
@@ -210,7 +213,7 @@ def run_table(args):
         summary.update(cache_hit=hit, wall_seconds=wall_seconds, out=args.out)
         print(json.dumps(summary, default=_json_default))
         return EXIT_OK
-    reflections = "adaptive (remainder < 0.1%)" if k is None else str(k)
+    reflections = f"adaptive (remainder < 0.1%, at most {ADAPTIVE_MAX_INTERNAL})" if k is None else str(k)
     source = "loaded from cache" if hit else ("baked, cached" if args.cache_dir is not None else "baked")
     print(f"table: aspect {aspect:g}, n {n:g}, resolution {resolution_deg:g} deg, max internal reflections {reflections}")
     print(f"size: {summary['directions']} directions, {summary['beams']} beams "
