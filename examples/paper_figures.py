@@ -29,6 +29,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from halo_addon.core.png import tonemap_preview, write_png  # noqa: E402
 from halo_addon.core.projection import PinholeProjection  # noqa: E402
 from halo_addon.core.scene import AxisLaw, Optics, Orientation, Population, Scene, Sun  # noqa: E402
 
@@ -125,31 +126,13 @@ def summarise(edges, density, bins, binned):
     }
 
 
-def _write_images(path_stem, image, tonemap, write_png):
-    rgb8 = tonemap(np.repeat(image[..., None], 3, axis=-1).astype(np.float32))
+def _write_images(path_stem, image):
+    """The tone-mapped image and a 6× enlargement of the streak above the sun (Fig. 10 (c))."""
+    rgb8 = tonemap_preview(np.repeat(image[..., None], 3, axis=-1).astype(np.float32))
     write_png(path_stem + ".png", rgb8)
     H, W = image.shape
     crop = rgb8[: H // 2, W // 2 - 10 : W // 2 + 10]
     write_png(path_stem + "_zoom.png", np.repeat(np.repeat(crop, 6, axis=0), 6, axis=1))
-
-
-def _image_writer():
-    try:
-        from halo_addon.core.png import tonemap_preview, write_png
-
-        return tonemap_preview, write_png
-    except ImportError as exc:
-        print(f"halo_addon.core.png unavailable ({exc}); writing images with matplotlib")
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        def tonemap(rgb):
-            scale = np.percentile(rgb[rgb > 0], 99.0) if np.any(rgb > 0) else 1.0
-            return (np.clip(rgb / scale, 0.0, 1.0) ** (1 / 2.2) * 255).astype(np.uint8)
-
-        return tonemap, lambda path, rgb8: plt.imsave(path, rgb8)
 
 
 def _plot(path, title, curves):
@@ -191,7 +174,6 @@ def main(argv=None):
             parser.error(f"unknown method {m!r}")
     os.makedirs(args.out, exist_ok=True)
     projection = paper_projection()
-    tonemap, write_png = _image_writer()
     arrays = {}
     summary = {"set_up": {"fov_deg": FOV_DEG, "size_px": SIZE_PX, "n": N_ICE, "aspect": args.aspect, "bin_deg": BIN_DEG}, "cases": {}}
     for case, law, title in CASES:
@@ -204,7 +186,7 @@ def main(argv=None):
             seconds = time.perf_counter() - t0
             if image is None:
                 continue
-            _write_images(os.path.join(args.out, f"{case}_{method}"), image, tonemap, write_png)
+            _write_images(os.path.join(args.out, f"{case}_{method}"), image)
             entry = {"seconds": seconds, "integral": float(np.sum(image * projection.solid_angles()))}
             for side in ("above", "below"):
                 edges, density = streak_profile(image, projection, above=(side == "above"))
