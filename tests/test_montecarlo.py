@@ -33,8 +33,13 @@ N_SIGMA = 4.0
 EDGE_BIN_DEG = 0.05
 #: Caustic edges are hard limits of the ray geometry: only round-off may cross them.
 HARD_EDGE_TOL_DEG = 1e-6
-#: Allowance for the reference's different truncation (12 interactions, forward beam binned):
-#: its map integrates to 0.995, ours to ~0.9997, i.e. 0.3 % of the light placed differently.
+#: The reference stops after 12 interactions past the entry: our 13 (entry included) loses the
+#: same 0.50 % of S2's light (measured 0.00497 vs its 0.00498).
+REFERENCE_MAX_INTERACTIONS = 13
+#: Allowance for what the noise estimate does not cover: the reference keeps its forward beam
+#: (a third of S2's light on the sun), whose 0.5° blur leaks ~0.3 % of the light past the 2°
+#: exclusion, and S2's forward/map split differs by 0.3 % (0.3352 vs 0.3323, ours checked
+#: against the closed-form top → bottom beam below).
 TRUNCATION_ALLOWANCE = 0.005
 #: Observed/expected noise L1: the L1 sums |noise| over thousands of bins, so it scatters by
 #: a few % about its expectation; 1.3 is > 5 such standard deviations.
@@ -52,7 +57,7 @@ def _s1_scene():
 @pytest.fixture(scope="module")
 def s1_bundle():
     scene, _ = _s1_scene()
-    return trace_population(scene.populations[0], scene.sun, N_ICE, S1_RAYS, seed=11, max_interactions=12)
+    return trace_population(scene.populations[0], scene.sun, N_ICE, S1_RAYS, seed=11, max_interactions=REFERENCE_MAX_INTERACTIONS)
 
 
 def _profile(deviation_deg, weight, edges_deg):
@@ -126,11 +131,66 @@ def test_one_beam_exactly_top_face_to_face_3():
     assert np.sum(b.weight[b.path_class == CLASS_NAMES.index("90")]) == pytest.approx(power, abs=N_SIGMA * sigma)
 
 
+def _hexagon_overlap_fraction(vertices_xy, normals_xy, offsets, shift_xy):
+    """Area fraction of a convex polygon that stays inside after translating by ``shift_xy``."""
+    poly = [np.asarray(v, dtype=float) for v in vertices_xy]
+    full = _polygon_area(poly)
+    for a, b in zip(normals_xy, offsets):  # keep a·(x + shift) <= b
+        limit = b - a @ shift_xy
+        out = []
+        for i in range(len(poly)):
+            p, q = poly[i], poly[(i + 1) % len(poly)]
+            fp, fq = a @ p - limit, a @ q - limit
+            if fp <= 0:
+                out.append(p)
+            if fp * fq < 0:
+                out.append(p + (q - p) * fp / (fp - fq))
+        poly = out
+    return _polygon_area(poly) / full
+
+
+def _polygon_area(poly):
+    x = np.array([p[0] for p in poly])
+    y = np.array([p[1] for p in poly])
+    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def test_direct_basal_to_basal_beam_matches_polygon_overlap():
+    # σ = 0 plates (aspect 0.2), sun 20°: the only direct parallel-face path is top → bottom
+    # (side-face rays drop 0.87·tan 15.1° = 0.23 > 0.2 before the opposite face, so they hit a
+    # basal face). Its power, averaged over the crystal azimuth ψ with the cross-section
+    # weight, is ⟨A_top T² · overlap(ψ)⟩ / ⟨A⟩, the overlap being the share of the top face
+    # whose refracted beam lands on the bottom face (hexagon ∩ translated hexagon).
+    from halo_addon.core.crystal import HexPrism
+    from halo_addon.core.optics import fresnel_reflectance
+
+    h = math.radians(20.0)
+    prism = HexPrism(0.2)
+    hexagon = [v[:2] for v in prism.face_vertices[6]]
+    cos_i = math.sin(h)
+    t = 1.0 - float(fresnel_reflectance(cos_i, N_ICE))
+    sin_r = math.cos(h) / N_ICE
+    drift = prism.aspect * sin_r / math.sqrt(1.0 - sin_r**2)
+    num = den = 0.0
+    for psi in np.linspace(0.0, np.pi / 3, 240, endpoint=False):  # hexagonal symmetry: one 60° sector
+        s = np.array([math.cos(h) * math.cos(psi), math.cos(h) * math.sin(psi), math.sin(h)])
+        shift = -drift * np.array([math.cos(psi), math.sin(psi)])
+        overlap = _hexagon_overlap_fraction(hexagon, prism.normals[:6, :2], prism.offsets[:6], shift)
+        num += prism.face_areas[6] * cos_i * t * overlap * t
+        den += float(prism.cross_section(s))
+    closed = num / den
+    n_rays = 1_000_000
+    b = trace_population(Population(0.2, Orientation("plate", 0.0)), Sun(h, 0.3, 0.0), N_ICE, n_rays, seed=12)
+    sigma = math.sqrt(closed * (1 - closed) / n_rays) * 1.1  # 1.1: spread of the A(R) weights over ψ
+    print(f"direct top→bottom: MC {b.class_fractions['parallel']:.5f}, closed form {closed:.5f} ± {sigma:.5f}")
+    assert abs(b.class_fractions["parallel"] - closed) < N_SIGMA * sigma
+
+
 def test_map_is_the_splat_of_the_traced_rays():
     scene, _ = _s1_scene()
     proj = EquirectProjection(72, 36)
-    res = render_montecarlo(scene, proj, [N_ICE], n_rays=50_000, seed=5, max_interactions=12)
-    b = trace_population(scene.populations[0], scene.sun, N_ICE, 50_000, seed=5, max_interactions=12)
+    res = render_montecarlo(scene, proj, [N_ICE], n_rays=50_000, seed=5, max_interactions=REFERENCE_MAX_INTERACTIONS)
+    b = trace_population(scene.populations[0], scene.sun, N_ICE, 50_000, seed=5, max_interactions=REFERENCE_MAX_INTERACTIONS)
     assert np.allclose(res.maps[0], proj.splat(b.view_dirs, b.weight, mode="nearest"), rtol=1e-5, atol=1e-7)
     assert res.forward_fraction[0] == pytest.approx(b.forward_fraction, abs=ENERGY_TOL)
     total = b.weight.sum() + b.forward_fraction + b.lost_fraction + b.truncated_fraction + b.filtered_fraction
@@ -216,10 +276,14 @@ def s2_map():
     ref = np.load(f"{REFERENCE}/s2_plates_sun20.npz")
     scene = scene_from_dict(json.loads(str(ref["scene"])))
     proj = EquirectProjection(360, 180)
-    b = trace_population(scene.populations[0], scene.sun, N_ICE, S2_RAYS, seed=21, max_interactions=12)
+    b = trace_population(scene.populations[0], scene.sun, N_ICE, S2_RAYS, seed=21, max_interactions=REFERENCE_MAX_INTERACTIONS)
     m = proj.splat(b.view_dirs, b.weight, mode="nearest")
     var = proj.splat(b.view_dirs, b.weight**2, mode="nearest") / proj.solid_angles()
-    return scene, ref, proj, m, var
+    fine_proj = EquirectProjection(1440, 720)
+    fine = fine_proj.splat(b.view_dirs, b.weight, mode="nearest")
+    half = np.arange(b.weight.shape[0]) % 2 == 0  # two independent half samples
+    halves = [fine_proj.splat(b.view_dirs[h], 2 * b.weight[h], mode="nearest") for h in (half, ~half)]
+    return scene, ref, proj, m, var, (fine, halves)
 
 
 def _bin4(equirect, omega_fine):
@@ -230,7 +294,7 @@ def _bin4(equirect, omega_fine):
 
 
 def test_s2_map_matches_the_independent_tracer(s2_map):
-    scene, ref, proj, m, var = s2_map
+    scene, ref, proj, m, var, _ = s2_map
     ref_fine = ref["phase_per_sr"].astype(float)
     ref_map = _bin4(ref_fine, EquirectProjection(1440, 720).solid_angles())
     omega = proj.solid_angles()
@@ -243,9 +307,24 @@ def test_s2_map_matches_the_independent_tracer(s2_map):
     assert err < NOISE_FACTOR * expected + TRUNCATION_ALLOWANCE, (err, expected)
 
 
+def test_s2_coarse_metric_against_the_independent_tracer(s2_map):
+    # DESIGN §4 coarse metric (metrics.relative_l1: disk, 0.5° blur, 1° bins, 2° excluded) on
+    # 0.25° maps. Its noise is measured with the same operator: two independent half samples
+    # differ by L1 ≈ 2 × the full sample's noise (√2 for half the rays, √2 for the difference).
+    from halo_addon.core.conventions import sun_direction
+    from halo_addon.core.metrics import relative_l1
+
+    scene, ref, _, _, _, (fine, halves) = s2_map
+    sun = sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
+    expected = 0.5 * relative_l1(halves[0], halves[1], sun, metric="coarse") * math.sqrt(1.0 + S2_RAYS / float(ref["n_rays"]))
+    err = relative_l1(fine, ref["phase_per_sr"].astype(float), sun, metric="coarse")
+    print(f"coarse-metric relative L1 {err:.4f} (expected noise {expected:.4f})")
+    assert err < NOISE_FACTOR * expected + TRUNCATION_ALLOWANCE
+
+
 def test_s2_map_mirror_symmetric_about_the_suns_vertical(s2_map):
     # sun at azimuth 90° (+X, the centre column): the mirror y → −y flips columns
-    _, _, proj, m, var = s2_map
+    _, _, proj, m, var, _ = s2_map
     mirrored = m[:, ::-1]
     omega = proj.solid_angles()
     diff = np.sum(np.abs(m - mirrored) * omega) / np.sum(m * omega)

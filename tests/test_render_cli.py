@@ -63,7 +63,6 @@ def test_cli_writes_exr_with_header(tmp_path):
 
 
 def test_cli_preview_png(tmp_path):
-    pytest.importorskip("halo_addon.core.png", reason="png.py (imaging helper) not committed yet")
     scene_path = _write(tmp_path, GOOD)
     r = _cli(scene_path, "--out", tmp_path / "sky.exr", *SMALL, "--preview", tmp_path / "sky.png")
     assert r.returncode == 0, r.stderr
@@ -142,7 +141,6 @@ def test_cli_bad_options(tmp_path, options, word):
 
 
 def test_cli_scene_outside_the_methods_cover(tmp_path):
-    pytest.importorskip("halo_addon.core.paper", reason="paper.py (paper helper) not committed yet")
     r = _cli(_write(tmp_path, GOOD), "--out", tmp_path / "sky.exr", "--method", "paper", "--width", "64", "--height", "32")
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
