@@ -145,13 +145,10 @@ def _required(obj, key, path):
 
 
 def _spread_wavelengths_nm(count):
-    """Midpoints of ``count`` equal bands over the ice index table's range, nm."""
-    try:
-        from .spectrum import spread_wavelengths_nm
-    except ImportError:
-        lo, hi = wavelength_range_nm()
-        step = (hi - lo) / count
-        return tuple(lo + step * (k + 0.5) for k in range(count))
+    """Midpoints of ``count`` equal bands over the ice index table's range, nm (one
+    implementation: :func:`halo_addon.core.spectrum.spread_wavelengths_nm`)."""
+    from .spectrum import spread_wavelengths_nm
+
     return tuple(float(w) for w in spread_wavelengths_nm(count))
 
 
