@@ -30,6 +30,8 @@ TABLE_ABS_OF_PEAK = 1e-7
 FORWARD_REL = 1e-4
 #: The same within 1.5° of D_max, where the deviation is sqrt-like across a cell.
 FORWARD_GRAZING_REL = 3e-3
+#: Reference quadrature with jumps at the path edges on 9e-6 σ steps, and float32 maps.
+QUADRATURE_REL = 1e-5
 #: The paper's test of its own figures (issue 3): one pixel of this lens at 22°.
 ONE_PIXEL_AT_22_DEG = 0.59
 #: Issue 3: both methods peak within this of the minimum deviation.
@@ -206,6 +208,32 @@ def test_normal_law_matches_a_forward_quadrature_of_the_same_model():
     np.testing.assert_allclose(rows[significant & ~grazing], expected[significant & ~grazing], rtol=FORWARD_REL)
     np.testing.assert_allclose(rows[significant & grazing], expected[significant & grazing], rtol=FORWARD_GRAZING_REL)
     assert rows[~significant].sum() < 1e-3 * rows.sum()
+
+
+@pytest.mark.parametrize("sigma", [0.002, 0.05, 0.3, 2.0])
+def test_path_b_fraction_of_normal_laws_matches_direct_quadrature(sigma):
+    """⟨Σ_valid cos ω⟩ / ⟨Σ_lit cos α⟩ over N(μ, σ) on a fine grid, against the map's integral.
+
+    σ = 2 rad is beyond the hexagon's period (π/3): the law acts as uniform, 1 − sin ω_lim.
+    """
+    mu = 0.1
+    if sigma > 1.0:
+        expected = 1.0 - math.sin(entry_limit_rad(N_ICE))
+    else:
+        z = np.linspace(-9.0, 9.0, 2_000_001)  # the valid-path edges are jumps: fine steps
+        pdf = np.exp(-0.5 * z * z)
+        num = den = 0.0
+        for k in range(6):
+            alpha = np.angle(np.exp(1j * (0.5 * math.pi + k * math.pi / 3 + mu + sigma * z)))
+            cos_a = np.cos(alpha)
+            valid = (np.abs(alpha) >= entry_limit_rad(N_ICE)) & (np.abs(alpha) <= 0.5 * math.pi)
+            num += np.sum(np.where(valid, cos_a, 0.0) * pdf)
+            den += np.sum(np.maximum(cos_a, 0.0) * pdf)
+        expected = num / den
+    proj = EquirectProjection(180, 90)
+    res = render_paper(scene_with(AxisLaw("normal", mu, sigma)), proj, [N_ICE])
+    assert res.info["path_b_fraction"][0] == pytest.approx(expected, rel=QUADRATURE_REL)
+    assert float((res.maps[0] * proj.solid_angles()).sum()) == pytest.approx(expected, rel=QUADRATURE_REL)
 
 
 def test_solar_disk_moves_the_inner_edge_in_by_its_radius():

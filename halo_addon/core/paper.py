@@ -101,7 +101,8 @@ DISK_NODES_IN_PLANE = 8
 DISK_NODES_ACROSS = 4
 #: Offset putting a point sun's line a hair to each side of a pixel boundary, radians.
 POINT_SUN_SPLIT_RAD = 1e-7
-#: Fourier terms of the sun-facing hexagon width (coefficients fall as 1/q²; σ = 0 is exact).
+#: Fourier terms of the sun-facing hexagon width (normal law: term q is damped by
+#: exp(−18 q² σ²); narrower laws, where that damping has not set in, are integrated directly).
 WIDTH_SERIES_TERMS = 400
 
 COVERS = (
@@ -152,6 +153,13 @@ class _AxisLawX:
         theta = theta0_rad
         if self.sigma_rad == 0.0:
             return float(np.sum(np.maximum(np.cos(theta + np.arange(6) * math.pi / 3.0), 0.0)))
+        if 18.0 * WIDTH_SERIES_TERMS**2 * self.sigma_rad**2 < 30.0:
+            # Narrow law: the series would be truncated while its terms are still ~1/q²;
+            # integrate the (kinked) width over ±9σ directly instead.
+            z = np.linspace(-9.0, 9.0, 36001)
+            pdf = np.exp(-0.5 * z * z)
+            width = np.maximum(np.cos(theta + z[:, None] * self.sigma_rad + np.arange(6) * math.pi / 3.0), 0.0).sum(axis=1)
+            return float(np.sum(width * pdf) / np.sum(pdf))
         q = np.arange(1, WIDTH_SERIES_TERMS + 1)
         terms = (-1.0) ** (q + 1) * np.cos(6.0 * q * theta) * np.exp(-18.0 * q * q * self.sigma_rad**2) / (36.0 * q * q - 1.0)
         return 6.0 / math.pi * (1.0 + 2.0 * float(np.sum(terms)))
