@@ -278,7 +278,7 @@ def store_image(world, rgb, metadata):
     height, width = rgb.shape[:2]
     name = image_name(world)
     image = bpy.data.images.get(name)
-    if image is not None and (not image.is_float or image.source != "GENERATED"):
+    if image is not None and (not image.is_float or image.source not in {"GENERATED", "FILE"}):
         bpy.data.images.remove(image)
         image = None
     if image is None:

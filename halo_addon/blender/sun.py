@@ -117,7 +117,8 @@ def _single_prop(driver, name, id_type, id_data, data_path):
 def add_azimuth_driver(tree, data_path, world, sun):
     """Drive ``tree.<data_path>`` (a float) with the sun azimuth, radians.
 
-    ``LAMP``: ``atan2(x, y)`` of the lamp's world +Z axis read from ``matrix_world``;
+    ``LAMP``: ``atan2(x, y)`` of the lamp's world +Z axis read from ``matrix_world``
+    (single-property variables: no Python, so they run in untrusted files);
     ``SKY``: the Sky Texture's ``sun_rotation``. ``MANUAL``: no driver, the value is set.
     """
     tree.driver_remove(data_path)
@@ -127,8 +128,9 @@ def add_azimuth_driver(tree, data_path, world, sun):
         return None
     fcurve, driver = _new_driver(tree, data_path)
     if sun.source == "LAMP":
-        _single_prop(driver, "x", "OBJECT", sun.lamp, "matrix_world[0][2]")
-        _single_prop(driver, "y", "OBJECT", sun.lamp, "matrix_world[1][2]")
+        # RNA stores matrix_world column-major: path [2][0] is row 0 of column 2 (the +Z axis).
+        _single_prop(driver, "x", "OBJECT", sun.lamp, "matrix_world[2][0]")
+        _single_prop(driver, "y", "OBJECT", sun.lamp, "matrix_world[2][1]")
         driver.expression = "atan2(x, y)"
     else:
         _single_prop(driver, "r", "WORLD", world, f'node_tree.nodes["{sun.sky_node}"].sun_rotation')
