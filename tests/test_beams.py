@@ -495,9 +495,6 @@ def test_short_path_codes_are_base9_digits():
     assert all(int(c) == _documented_code(row) for c, row in zip(b.code[short], b.path[short]))
 
 
-@pytest.mark.xfail(strict=True, reason="tracer bug (notes_tracer.md): code * 9 overflows int64 before the "
-                   "reduction modulo PATH_CODE_MODULUS (from 20 faces on), so long-path codes are wrapped products, "
-                   "not the documented base-9 digits mod 2^61 - 1")
 def test_long_path_codes_are_base9_digits_mod_prime():
     res = _long_path_trace()
     b = res.beams
@@ -590,8 +587,6 @@ def test_bad_input_names_the_argument(kwargs, name):
         trace_beams(args.pop("crystal"), args.pop("refractive_index"), args.pop("towards_light"), **args)
 
 
-@pytest.mark.xfail(strict=True, reason="tracer bug (notes_tracer.md): int(nan) raises 'cannot convert float NaN "
-                   "to integer' and int(inf) an OverflowError before the max_internal check runs")
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
 def test_bad_max_internal_non_finite_names_the_argument(bad):
     with pytest.raises(ValueError, match="max_internal"):

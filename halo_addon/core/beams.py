@@ -217,8 +217,22 @@ def angle_tangents(towards_light):
     return np.stack([d_theta, d_phi], axis=1)
 
 
-#: Path codes: base-9 digits (face + 1), reduced modulo this Mersenne prime past 19 faces.
+#: Path codes: base-9 digits (face + 1), reduced modulo this Mersenne prime (exact below 20 faces).
 PATH_CODE_MODULUS = (1 << 61) - 1
+
+
+def _append_face(code, face):
+    """``(9·code + face + 1) mod (2⁶¹ − 1)`` without overflowing 64 bits.
+
+    ``8·code mod M`` is a 3-bit rotation within 61 bits for the Mersenne prime M.
+    """
+    c = code.astype(np.uint64)
+    m = np.uint64(PATH_CODE_MODULUS)
+    eight = ((c << np.uint64(3)) & m) | (c >> np.uint64(58))
+    y = eight + c + (np.asarray(face).astype(np.uint64) + np.uint64(1))  # < 3M < 2⁶³
+    y = np.where(y >= m, y - m, y)
+    y = np.where(y >= m, y - m, y)
+    return y.astype(np.int64)
 
 
 def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
@@ -259,7 +273,8 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value < 1.0):
             raise ValueError(f"{name} must be a number in [0, 1), got {value!r}")
     if max_internal is not None:
-        if isinstance(max_internal, bool) or int(max_internal) != max_internal or max_internal < 0:
+        ok = isinstance(max_internal, (int, float, np.integer, np.floating)) and not isinstance(max_internal, bool)
+        if not ok or not math.isfinite(max_internal) or int(max_internal) != max_internal or max_internal < 0:
             raise ValueError(f"max_internal must be a non-negative integer, got {max_internal!r}")
         max_internal = int(max_internal)
     n_dir = s.shape[0]
@@ -323,9 +338,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         bsrc = src[b]
         r_int = fresnel_reflectance(cj, 1.0 / n)
         exit_dir, exit_jac, tir = _refract_jac(t[b], dt[b], nj, 1.0 / n)
-        new_code = code[b] * 9 + (j + 1)
-        if level >= 18:
-            new_code %= PATH_CODE_MODULUS
+        new_code = _append_face(code[b], j)
         new_path = np.concatenate([path[b], j[:, None].astype(np.int8)], axis=1) if keep_paths else None
         exit_pow = sub_power * (1.0 - r_int)
         ok = ~tir & (exit_pow > 0.0)

@@ -212,11 +212,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
 
 def _cell_weights(table):
     """Cross-section × solid angle of every table cell, normalised to sum to 1 (random law)."""
-    dth, dph = table.d_theta_rad, table.d_phi_rad
-    lo = table.theta_rad - 0.5 * dth
-    hi = table.theta_rad + 0.5 * dth
-    omega = (np.cos(lo) - np.cos(hi))[:, None] * dph * np.ones(table.phi_rad.size)[None, :]
-    w = omega.ravel() * table.cross_section
+    t_lo, t_hi, p_lo, p_hi = table.cell_bounds()
+    w = (np.cos(t_lo) - np.cos(t_hi)) * (p_hi - p_lo) * table.cross_section
     return w / w.sum()
 
 
@@ -255,10 +252,17 @@ def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
     dev, grad_d, weight = dev[keep], grad_d[keep], weight[keep]
     pg = table.power_grad.astype(np.float64)[keep]
     pw = table.power.astype(np.float64)[keep]
-    h = (table.d_theta_rad, table.d_phi_rad)
+    # Each cell's extent about its node (cells are cut in half at the domain's edges).
+    t_lo, t_hi, p_lo, p_hi = table.cell_bounds()
+    nk = node[keep]
+    node_t = np.repeat(table.theta_rad, table.phi_rad.size)[nk]
+    node_p = np.tile(table.phi_rad, table.theta_rad.size)[nk]
+    h = (t_hi[nk] - t_lo[nk], p_hi[nk] - p_lo[nk])
+    off = (0.5 * (t_lo[nk] + t_hi[nk]) - node_t, 0.5 * (p_lo[nk] + p_hi[nk]) - node_p)
     # Power-weighted centre of the cell's deviation distribution (first-order power gradient).
     with np.errstate(divide="ignore", invalid="ignore"):
         shift = np.where(pw > 0, (grad_d[:, 0] * pg[:, 0] * h[0] ** 2 + grad_d[:, 1] * pg[:, 1] * h[1] ** 2) / (12.0 * pw), 0.0)
+    shift = shift + grad_d[:, 0] * off[0] + grad_d[:, 1] * off[1]
     # Near a TIR edge the exit direction moves infinitely fast (and the power tends to 0):
     # no cell can spread its light wider than MAX_CELL_SPREAD_RAD.
     w1 = np.minimum(np.abs(grad_d[:, 0]) * h[0], MAX_CELL_SPREAD_RAD)
@@ -400,8 +404,6 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     tiers = _tiers(table, keep)
 
     dims = 5 if (disk_in_samples and disk_diameter_rad > 0.0) else 3
-    n_t, n_p = table.theta_rad.size, table.phi_rad.size
-    dth, dph = table.d_theta_rad, table.d_phi_rad
     total_area = 0.0
     forward = 0.0
     out = np.zeros((projection.height, projection.width))
@@ -416,11 +418,9 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
         s_c = np.einsum("nji,nj->ni", rot, s)  # Rᵀ s
         area = crystal.cross_section(s_c)
         theta, phi, g = reduce_to_domain(s_c)
-        i = np.clip((theta / dth).astype(np.int64), 0, n_t - 1)
-        j = np.clip((phi / dph).astype(np.int64), 0, n_p - 1)
-        dt = (theta - table.theta_rad[i]).astype(np.float32)
-        dp = (phi - table.phi_rad[j]).astype(np.float32)
-        k = i * n_p + j
+        k, dt, dp = table.nearest_node(theta, phi)
+        dt = dt.astype(np.float32)
+        dp = dp.astype(np.float32)
         total_area += area.sum()
         forward += np.sum(area * fwd_node[k])
         mat = -np.einsum("nij,njk->nik", rot, g).astype(np.float32)  # domain crystal → world, reversed

@@ -1,9 +1,10 @@
 """3-D incidence tables: every outgoing beam for incident directions over the D6h fundamental domain.
 
 This is the paper's intensity table (Furuta et al. 2011, §4.1) grown to any incident direction
-(its own stated future work). For each node — the centre of a cell of the grid over polar angle
-θ ∈ [0°, 90°] (from the c-axis) and azimuth φ ∈ [0°, 30°] (from face 0's normal) of the
-direction *towards* the light — the table holds every beam the exact tracer
+(its own stated future work). For each node of a regular grid over polar angle θ ∈ [0°, 90°]
+(from the c-axis) and azimuth φ ∈ [0°, 30°] (from face 0's normal) of the direction *towards*
+the light — boundaries included, so that the exact symmetry planes (light perpendicular to the
+c-axis, along a face normal or a vertex) are nodes — the table holds every beam the exact tracer
 (:mod:`halo_addon.core.beams`) finds: its power fraction, its exit direction, the exit
 direction's Jacobian w.r.t. (θ, φ) and the power's gradient (central differences between nodes
 on the same face path, one-sided where the path switches off next door). Hexagonal symmetry
@@ -46,10 +47,11 @@ from .ice import check_refractive_index
 #: Beams below this power fraction are not stored (their power is reported as ``pruned``).
 TABLE_PRUNE_TOL = 1e-5
 #: Bump when the stored layout or the physics changes: cached tables are keyed by it.
-TABLE_FORMAT_VERSION = 1
+TABLE_FORMAT_VERSION = 2
 #: A beam whose direction is within this angle of the incident travel direction is the forward
-#: beam (through parallel faces): left out of maps, reported as ``forward_fraction``.
-FORWARD_ANGLE_RAD = 1e-6
+#: beam (through parallel faces): left out of maps, reported as ``forward_fraction``. Far above
+#: the float32 storage error of directions (~1e-7) and far below any real deviation.
+FORWARD_ANGLE_RAD = 1e-5
 
 _INT_FIELDS = ("path_id", "length", "entry_face", "exit_face", "node")
 
@@ -75,11 +77,13 @@ class TableSpec:
 
     @property
     def n_theta(self):
-        return max(1, int(round(90.0 / self.resolution_deg)))
+        """Nodes along θ (0° and 90° included)."""
+        return max(1, int(round(90.0 / self.resolution_deg))) + 1
 
     @property
     def n_phi(self):
-        return max(1, int(round(30.0 / self.resolution_deg)))
+        """Nodes along φ (0° and 30° included)."""
+        return max(1, int(round(30.0 / self.resolution_deg))) + 1
 
     def key(self):
         """Hex digest of the inputs and the table format version."""
@@ -95,7 +99,8 @@ class IncidenceTable:
     ----------
     spec : TableSpec
     theta_rad, phi_rad : ndarray, shapes (nθ,), (nφ,)
-        Node (cell-centre) angles; node index = ``i * nφ + j``.
+        Node angles (regular, boundaries included); node index = ``i * nφ + j``. Node (i, j)
+        stands for the cell of half-widths (dθ/2, dφ/2) around it, cut at the domain's edges.
     node_start : ndarray of int64, shape (nθ·nφ + 1,)
         Beams of node k are rows ``node_start[k]:node_start[k+1]``.
     cross_section, truncated, pruned, forward : ndarray, shape (nθ·nφ,)
@@ -132,11 +137,27 @@ class IncidenceTable:
 
     @property
     def d_theta_rad(self):
-        return math.radians(90.0) / self.theta_rad.size
+        return math.radians(90.0) / max(self.theta_rad.size - 1, 1)
 
     @property
     def d_phi_rad(self):
-        return math.radians(30.0) / self.phi_rad.size
+        return math.radians(30.0) / max(self.phi_rad.size - 1, 1)
+
+    def cell_bounds(self):
+        """``(theta_lo, theta_hi, phi_lo, phi_hi)`` of every node's cell, each shape (nθ·nφ,)."""
+        ht, hp = 0.5 * self.d_theta_rad, 0.5 * self.d_phi_rad
+        t_lo = np.clip(self.theta_rad - ht, 0.0, math.pi / 2)
+        t_hi = np.clip(self.theta_rad + ht, 0.0, math.pi / 2)
+        p_lo = np.clip(self.phi_rad - hp, 0.0, math.pi / 6)
+        p_hi = np.clip(self.phi_rad + hp, 0.0, math.pi / 6)
+        n_p = self.phi_rad.size
+        return (np.repeat(t_lo, n_p), np.repeat(t_hi, n_p), np.tile(p_lo, t_lo.size), np.tile(p_hi, t_lo.size))
+
+    def nearest_node(self, theta_rad, phi_rad):
+        """Node index and offsets (θ − θ_i, φ − φ_j) of domain angles (see :func:`reduce_to_domain`)."""
+        i = np.clip(np.rint(theta_rad / self.d_theta_rad).astype(np.int64), 0, self.theta_rad.size - 1)
+        j = np.clip(np.rint(phi_rad / self.d_phi_rad).astype(np.int64), 0, self.phi_rad.size - 1)
+        return i * self.phi_rad.size + j, theta_rad - self.theta_rad[i], phi_rad - self.phi_rad[j]
 
     @property
     def node(self):
@@ -151,8 +172,8 @@ class IncidenceTable:
     def forward_mask(self):
         """True for the forward beams (deviation < FORWARD_ANGLE_RAD), shape (B,)."""
         s = self.node_directions()[self.node]
-        cos_dev = -np.einsum("bk,bk->b", s, self.direction.astype(np.float64))
-        return cos_dev > math.cos(FORWARD_ANGLE_RAD)
+        chord = np.linalg.norm(self.direction.astype(np.float64) + s, axis=1)
+        return chord < FORWARD_ANGLE_RAD
 
     def forward_power(self):
         """Power of the forward beams per node, shape (nθ·nφ,)."""
@@ -250,8 +271,7 @@ def bake_table(spec, workers=None):
     """
     t0 = time.perf_counter()
     n_t, n_p = spec.n_theta, spec.n_phi
-    theta = (np.arange(n_t) + 0.5) * (math.radians(90.0) / n_t)
-    phi = (np.arange(n_p) + 0.5) * (math.radians(30.0) / n_p)
+    theta, phi = _grid(n_t, n_p)
     workers = default_workers() if workers is None else max(1, int(workers))
     n_chunks = min(n_t, max(1, 4 * workers)) if workers > 1 else 1
     # Interleave rows so that every chunk gets a similar mix of cheap and costly directions.
@@ -292,7 +312,7 @@ def bake_table(spec, workers=None):
     node_start = np.zeros(n_nodes + 1, dtype=np.int64)
     np.cumsum(np.bincount(node, minlength=n_nodes), out=node_start[1:])
     grad = _power_gradient(node, path_id, power, n_t, n_p, path_codes.size,
-                           math.radians(90.0) / n_t, math.radians(30.0) / n_p)
+                           math.radians(90.0) / max(n_t - 1, 1), math.radians(30.0) / max(n_p - 1, 1))
     table = IncidenceTable(
         spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start, cross_section=cross,
         truncated=truncated, pruned=pruned, power=power.astype(np.float32),
@@ -304,6 +324,12 @@ def bake_table(spec, workers=None):
         stats={"energy_residual_max": max(r["resid"] for r in pieces), "levels": max(r["levels"] for r in pieces)},
     )
     return table
+
+
+def _grid(n_t, n_p):
+    theta = np.linspace(0.0, math.radians(90.0), n_t) if n_t > 1 else np.array([math.radians(45.0)])
+    phi = np.linspace(0.0, math.radians(30.0), n_p) if n_p > 1 else np.array([math.radians(15.0)])
+    return theta, phi
 
 
 def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
@@ -415,8 +441,8 @@ def save_table(path, table):
         "halo.table.key": table.spec.key(),
         "halo.table.format": str(TABLE_FORMAT_VERSION),
         "halo.table.grid": json.dumps({"n_theta": int(table.theta_rad.size), "n_phi": int(table.phi_rad.size),
-                                       "theta": "cell centres over [0, 90] deg from the c-axis",
-                                       "phi": "cell centres over [0, 30] deg from face 0 towards +Y"}),
+                                       "theta": "regular nodes over [0, 90] deg from the c-axis, ends included",
+                                       "phi": "regular nodes over [0, 30] deg from face 0 towards +Y, ends included"}),
         "halo.table.lengths": json.dumps(lengths, sort_keys=True),
         "halo.table.normalisation": "beam.power: fraction of the power intercepted from that direction; "
                                     "per node sum(power) + truncated + pruned = 1; node.cross_section: "
@@ -448,12 +474,13 @@ def load_table(path):
     spec = TableSpec(**json.loads(header["halo.table.spec"]))
     grid = json.loads(header["halo.table.grid"])
     n_t, n_p = grid["n_theta"], grid["n_phi"]
+    theta, phi = _grid(n_t, n_p)
     faces = get("beam.faces", True)
     stats = json.loads(header.get("halo.table.stats", "{}"))
     return IncidenceTable(
         spec=spec,
-        theta_rad=(np.arange(n_t) + 0.5) * (math.radians(90.0) / n_t),
-        phi_rad=(np.arange(n_p) + 0.5) * (math.radians(30.0) / n_p),
+        theta_rad=theta,
+        phi_rad=phi,
         node_start=get("node.start_lo", True).astype(np.int64) | (get("node.start_hi", True).astype(np.int64) << 32),
         cross_section=get("node.cross_section").astype(np.float64),
         truncated=get("node.truncated").astype(np.float64),
