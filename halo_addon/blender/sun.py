@@ -11,10 +11,10 @@ import math
 
 import bpy
 
-#: Solid angle factor for the Sky Texture sun: its disk is limb-darkened; the mean radiance over
-#: the disk is taken as the centre radiance times this (Neckel & Labs 1994 give ≈ 0.84 in the
-#: visible; Blender's Nishita sun uses a comparable limb-darkening law).
-SKY_SUN_LIMB_MEAN = 0.84
+#: Mean over centre radiance of the Sky Texture's limb-darkened sun disc. Measured headless
+#: (Blender 4.5 Cycles, Nishita defaults, sun at 20°, the disc integrated over a 96 px render):
+#: E = 97.1 against centre radiance × disc solid angle = 121.4, so 0.80.
+SKY_SUN_LIMB_MEAN = 0.80
 
 
 class SunError(ValueError):
