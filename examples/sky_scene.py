@@ -37,6 +37,7 @@ def parse_args(argv):
     parser.add_argument("--size", type=int, nargs=2, default=(960, 540), metavar=("W", "H"))
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--quality", choices=("PREVIEW", "FINAL"), default="FINAL")
+    parser.add_argument("--monochrome", action="store_true", help="one wavelength instead of 8 (faster)")
     parser.add_argument("--no-blend", action="store_true", help="do not save the .blend next to the PNG")
     return parser.parse_args(argv)
 
@@ -95,6 +96,7 @@ def main(argv=None):
     halo_addon.register()
     scene = build_scene(bpy)
     scene.world.halo.quality = args.quality
+    scene.world.halo.spectral = not args.monochrome
 
     started = time.perf_counter()
     if bpy.ops.halo.bake() != {"FINISHED"}:
