@@ -129,6 +129,17 @@ def direction_from_angles(theta_rad, phi_rad):
     return np.stack(np.broadcast_arrays(np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)), axis=-1)
 
 
+def _max_min_last(f):
+    """Max and min over a short last axis (a loop over it beats numpy's reduction there)."""
+    fmax = f[..., 0].copy()
+    fmin = fmax.copy()
+    for m in range(1, f.shape[-1]):
+        col = f[..., m]
+        np.maximum(fmax, col, out=fmax)
+        np.minimum(fmin, col, out=fmin)
+    return fmax, fmin
+
+
 def _pad_to(verts, width):
     m = verts.shape[1]
     if m == width:
@@ -156,8 +167,7 @@ def _hit_face(j, verts, count, t, aperp, cos_j, n_j, d_j, edge_m, edge_c):
     v = flat.reshape(p, m, 3)
     em, ec = edge_m[:n_edges], edge_c[:n_edges]
     f = (em @ flat.T - ec[:, None]).reshape(n_edges, p, m)  # (E, P, M)
-    fmax = f.max(axis=2)
-    fmin = f.min(axis=2)
+    fmax, fmin = _max_min_last(f)
     hit = ~np.any(fmin > 0.0, axis=0)
     full = np.all(fmax <= 0.0, axis=0)
     cnt = count[b]

@@ -49,8 +49,11 @@ def clip_halfspace(verts, count, normal, offset):
         return verts, count
     f = np.einsum("pmk,pk->pm", verts, normal)
     f -= offset[:, None]
-    fmax = f.max(axis=1)
-    fmin = f.min(axis=1)
+    fmax = f[:, 0].copy()
+    fmin = fmax.copy()
+    for k in range(1, m):
+        np.maximum(fmax, f[:, k], out=fmax)
+        np.minimum(fmin, f[:, k], out=fmin)
     count = np.where(fmin > 0.0, 0, count)
     straddle = np.nonzero((fmax > 0.0) & (fmin <= 0.0) & (count > 0))[0]
     if straddle.size == 0:
