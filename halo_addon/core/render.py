@@ -158,6 +158,9 @@ def render_scene(scene, method="table", width=1440, height=720, projection=None,
     RenderResult
         ``rgb`` (H, W, 3) float32 in 1/sr, finite everywhere.
     """
+    from .scene import validate_scene
+
+    validate_scene(scene)
     fn = method_function(method)
     if projection is None:
         from .projection import EquirectProjection

@@ -38,6 +38,7 @@ import numpy as np
 
 from .conventions import sun_direction
 from .crystal import HexPrism
+from .scene import PATH_CLASSES
 from .table3d import FORWARD_ANGLE_RAD, TableCache, TableSpec, reduce_to_domain
 
 #: Deviation grid step of the ``random`` profile, radians (0.005°: 50× finer than a map pixel).
@@ -106,8 +107,8 @@ def r3_lattice(n, dims=3, offset=0.5, start=0):
 # --- path classes -------------------------------------------------------------------------
 
 PATH_CLASS_REFLECTION, PATH_CLASS_60, PATH_CLASS_90, PATH_CLASS_INTERNAL, PATH_CLASS_PARALLEL = range(5)
-PATH_CLASS_NAMES = {"reflection": PATH_CLASS_REFLECTION, "60": PATH_CLASS_60, "90": PATH_CLASS_90,
-                    "internal": PATH_CLASS_INTERNAL}
+#: Class ids of the names a scene's ``path_filter`` uses (:data:`scene.PATH_CLASSES`).
+PATH_CLASS_NAMES = dict(zip(PATH_CLASSES, (PATH_CLASS_REFLECTION, PATH_CLASS_60, PATH_CLASS_90, PATH_CLASS_INTERNAL)))
 
 
 def beam_classes(table):

@@ -13,6 +13,10 @@ import math
 ORIENTATION_KINDS = ("random", "plate", "column", "parry", "lowitz", "axes")
 #: Kinds that take a tilt σ (all but ``random`` and ``axes``).
 TILTED_KINDS = ("plate", "column", "parry", "lowitz")
+#: Ray-path classes a ``path_filter`` may name: external reflection; the 60° wedge (prism face →
+#: alternate prism face) and the 90° wedge (basal ↔ prism) with no internal reflection; any
+#: path with at least one internal reflection.
+PATH_CLASSES = ("reflection", "60", "90", "internal")
 
 
 @dataclass(frozen=True)
@@ -81,3 +85,63 @@ class Scene:
     optics: Optics = field(default_factory=Optics)
     max_internal: int | None = None
     path_filter: tuple[str, ...] | None = None
+
+
+def _check_number(value, field, lo=None, hi=None, lo_open=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{field} must be a finite number, got {value!r}")
+    if lo is not None and (value < lo or (lo_open and value <= lo)):
+        raise ValueError(f"{field} must be {'>' if lo_open else '>='} {lo:g}, got {value!r}")
+    if hi is not None and value > hi:
+        raise ValueError(f"{field} must be <= {hi:g}, got {value!r}")
+
+
+def validate_scene(scene):
+    """Check a :class:`Scene` built in code (the JSON reader checks its own input).
+
+    Raises
+    ------
+    ValueError
+        Naming the first offending field (``sun.elevation_rad``, ``populations[1].aspect``, …):
+        non-finite numbers, out-of-range values, unknown kinds, empty populations.
+    """
+    from .ice import wavelength_range_nm
+
+    sun = scene.sun
+    _check_number(sun.elevation_rad, "sun.elevation_rad", -math.pi / 2 - 1e-12, math.pi / 2 + 1e-12)
+    _check_number(sun.azimuth_rad, "sun.azimuth_rad")
+    _check_number(sun.disk_diameter_rad, "sun.disk_diameter_rad", 0.0, math.pi / 2)
+    if not scene.populations:
+        raise ValueError("populations must not be empty")
+    for i, pop in enumerate(scene.populations):
+        where = f"populations[{i}]"
+        _check_number(pop.aspect, f"{where}.aspect", 0.0, lo_open=True)
+        _check_number(pop.weight, f"{where}.weight", 0.0, lo_open=True)
+        o = pop.orientation
+        if o.kind not in ORIENTATION_KINDS:
+            raise ValueError(f"{where}.orientation.kind must be one of {ORIENTATION_KINDS}, got {o.kind!r}")
+        _check_number(o.tilt_sigma_rad, f"{where}.orientation.tilt_sigma_rad", 0.0)
+        if o.kind == "axes":
+            if o.axes is None or len(o.axes) != 3:
+                raise ValueError(f"{where}.orientation.axes must hold three AxisLaw (x, y, z) for kind 'axes'")
+            for name, law in zip("xyz", o.axes):
+                if law.dist not in ("uniform", "normal"):
+                    raise ValueError(f"{where}.orientation.axes.{name}.dist must be 'uniform' or 'normal', got {law.dist!r}")
+                _check_number(law.mean_rad, f"{where}.orientation.axes.{name}.mean_rad")
+                _check_number(law.sigma_rad, f"{where}.orientation.axes.{name}.sigma_rad", 0.0)
+    optics = scene.optics
+    if optics.spectral:
+        lo, hi = wavelength_range_nm()
+        for k, wl in enumerate(optics.wavelengths_nm):
+            _check_number(wl, f"optics.wavelengths_nm[{k}]", lo, hi)
+    else:
+        _check_number(optics.refractive_index, "optics.refractive_index", 1.0, lo_open=True)
+    if scene.max_internal is not None:
+        mi = scene.max_internal
+        if isinstance(mi, bool) or not isinstance(mi, int) or mi < 0:
+            raise ValueError(f"max_internal must be a non-negative integer or None, got {mi!r}")
+    if scene.path_filter is not None:
+        bad = [p for p in scene.path_filter if p not in PATH_CLASSES]
+        if bad or not scene.path_filter:
+            raise ValueError(f"path_filter entries must be from {PATH_CLASSES}, got {list(scene.path_filter)!r}")
+    return scene

@@ -45,7 +45,7 @@ import json
 import math
 
 from .ice import wavelength_range_nm
-from .scene import ORIENTATION_KINDS, TILTED_KINDS, AxisLaw, Optics, Orientation, Population, Scene, Sun
+from .scene import ORIENTATION_KINDS, PATH_CLASSES, TILTED_KINDS, AxisLaw, Optics, Orientation, Population, Scene, Sun
 
 #: Ray-path classes a ``path_filter`` may name.
 #:
@@ -62,7 +62,6 @@ from .scene import ORIENTATION_KINDS, TILTED_KINDS, AxisLaw, Optics, Orientation
 #:
 #: The undeviated beam through two parallel faces is never part of a map; it is reported as
 #: the forward fraction whatever the filter.
-PATH_CLASSES = ("reflection", "60", "90", "internal")
 
 _OPTICS_KEYS = ("refractive_index", "wavelengths_nm", "spectral")
 _TOP_KEYS = ("sun", "populations", "max_internal", "path_filter") + _OPTICS_KEYS
