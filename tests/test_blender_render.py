@@ -105,3 +105,103 @@ def test_turning_the_sun_lamp_moves_the_halo_without_a_rebake(tmp_path):
     assert lum[:, :32][left].mean() == pytest.approx(lum[:, 32:][right].mean(), rel=0.2)
     assert np.array_equal(before, nodes.read_image(bpy.data.images[nodes.image_name(world)]))
     assert world.halo.bake_info == info
+
+
+#: The bake's disc measurement (48 px over 2.2 disc diameters) and this test's own (96 px over
+#: 1.2°) sample the disc's edge differently: they agree to within this.
+SKY_IRRADIANCE_RTOL = 0.08
+#: Monte Carlo noise of the 16-sample Cycles renders in the lighting comparisons (relative).
+LIGHTING_NOISE_RTOL = 0.03
+
+
+def _black_background(world):
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+
+
+def test_manual_sun_places_the_ring_around_the_typed_in_sun(tmp_path):
+    scene = bh.fresh_file()
+    world = nodes.ensure_world(scene)
+    halo = world.halo
+    halo.sun_source, halo.sun_elevation, halo.sun_azimuth, halo.sun_irradiance = "MANUAL", math.radians(30.0), math.radians(70.0), 2.0
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    target = bh.sun_direction(30.0, 70.0)
+    cam = bh.add_camera(scene, target, 60.0)
+    bh.setup_cycles(scene, 64, samples=8)
+    rgb = bh.render_to_array(scene, str(tmp_path / "manual.exr"))
+    assert abs(_ring_radius_deg(rgb, bh.camera_pixel_directions(cam, 64, 64), target) - HALO_22_DEG) <= RING_TOLERANCE_DEG
+    halo.sun_azimuth = math.radians(-20.0)  # no re-bake: the node input follows the property
+    target = bh.sun_direction(30.0, -20.0)
+    cam.matrix_world = bh.add_camera(scene, target, 60.0).matrix_world
+    rgb = bh.render_to_array(scene, str(tmp_path / "manual2.exr"))
+    assert abs(_ring_radius_deg(rgb, bh.camera_pixel_directions(cam, 64, 64), target) - HALO_22_DEG) <= RING_TOLERANCE_DEG
+
+
+def _diffuse_floor(scene):
+    bpy.ops.mesh.primitive_plane_add(size=50.0)
+    floor = bpy.context.active_object
+    material = bpy.data.materials.new("Floor")
+    material.use_nodes = True
+    floor.data.materials.append(material)
+    return floor
+
+
+def test_camera_only_halo_does_not_light_the_scene_and_otherwise_does(tmp_path):
+    scene = bh.fresh_file()
+    bh.add_sun_lamp(scene, 40.0, 0.0)
+    _diffuse_floor(scene)
+    world = nodes.ensure_world(scene)
+    _black_background(world)
+    cam = bh.add_camera(scene, (0.0, 0.2, -1.0), 30.0)
+    cam.location = (0.0, 0.0, 5.0)
+    bh.setup_cycles(scene, 16, samples=16)
+    without = bh.render_to_array(scene, str(tmp_path / "none.exr")).mean()
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    assert world.halo.camera_only
+    camera_only = bh.render_to_array(scene, str(tmp_path / "camera_only.exr")).mean()
+    world.halo.camera_only = False
+    lit = bh.render_to_array(scene, str(tmp_path / "lit.exr")).mean()
+    assert camera_only == pytest.approx(without, rel=LIGHTING_NOISE_RTOL)
+    assert lit > without * (1.0 + 5 * LIGHTING_NOISE_RTOL)
+
+
+def test_sky_texture_sun_sets_the_halo_brightness_to_the_sky_suns_irradiance(tmp_path):
+    """A uniform map of 1/sr: the added radiance equals strength × E of the Nishita sun disc."""
+    elevation_deg = 35.0
+    scene = bh.fresh_file()
+    world = nodes.ensure_world(scene)
+    tree = world.node_tree
+    sky = tree.nodes.new("ShaderNodeTexSky")
+    sky.name = "Sky Texture"
+    sky.sky_type, sky.sun_elevation, sky.sun_rotation, sky.sun_disc = "NISHITA", math.radians(elevation_deg), 0.0, True
+    tree.links.new(sky.outputs["Color"], tree.nodes["Background"].inputs["Color"])
+    sun_dir = bh.sun_direction(elevation_deg, 0.0)
+    disc_cam = bh.add_camera(scene, sun_dir, 1.2)
+    bh.setup_cycles(scene, 96, samples=16)
+    disc = bh.render_to_array(scene, str(tmp_path / "disc.exr"))
+    pixel_sr = (math.radians(1.2) / 96) ** 2  # a 1.2° frame: the tangent-plane pixel is flat to 1e-4
+    irradiance = disc.reshape(-1, 3).sum(axis=0) * pixel_sr
+    world.halo.sun_source = "SKY"
+    world.halo.strength = 0.5
+    state = sun_mod.find_sun(world, scene)
+    assert state.elevation_rad == pytest.approx(math.radians(elevation_deg))
+    down_cam = bh.add_camera(scene, (0.0, 0.3, -1.0), 20.0)
+    scene.camera = down_cam
+    bh.setup_cycles(scene, 8, samples=4)
+    ground = bh.render_to_array(scene, str(tmp_path / "ground.exr")).reshape(-1, 3).mean(axis=0)
+    nodes.install(world, np.ones((90, 180, 3), np.float32), {}, state)
+    with_halo = bh.render_to_array(scene, str(tmp_path / "halo.exr")).reshape(-1, 3).mean(axis=0)
+    np.testing.assert_allclose(with_halo - ground, 0.5 * irradiance, rtol=SKY_IRRADIANCE_RTOL)
+    assert disc_cam.name in bpy.data.objects
+
+
+def test_auto_rebake_follows_the_sun_elevation():
+    scene = bh.fresh_file()
+    lamp = bh.add_sun_lamp(scene, 20.0)
+    bpy.ops.halo.bake()
+    halo = scene.world.halo
+    halo.auto_rebake = True
+    bh.set_sun_angles(lamp, 28.0, 0.0)  # view_layer.update() runs depsgraph_update_post
+    assert halo.baked_elevation == pytest.approx(math.radians(28.0), abs=1e-5) and not halo.is_stale
+    halo.auto_rebake = False
+    bh.set_sun_angles(lamp, 31.0, 0.0)
+    assert halo.is_stale

@@ -13,7 +13,6 @@ scaled by strength × sun irradiance × sun colour and added, through a Light Pa
 "Is Camera Ray" mix when the halo should not light the scene.
 """
 
-import math
 
 import bpy
 import numpy as np
@@ -147,31 +146,14 @@ def build_group(world, image, sun):
 
 
 def _wire_sun_colour(tree, world, sun, colour):
-    """Sun colour factor: the lamp's colour, the Sky sun's irradiance (probe), or white."""
+    """Sun colour factor: the lamp's colour, the Sky sun's measured RGB irradiance, or white."""
     colour_path = 'nodes["Halo Sun Colour"].inputs[1].default_value'
     for index in range(3):
         tree.driver_remove(colour_path, index)
-    for name in ("Halo Sky Probe", "Halo Sun Direction", "Halo Sky Sun"):
-        node = tree.nodes.get(name)
-        if node is not None and sun.source != "SKY":
-            if node.bl_idname == "ShaderNodeTexSky":
-                for prop in ("sun_elevation", "sun_rotation", "sun_size", "sun_intensity", "altitude", "air_density", "dust_density", "ozone_density"):
-                    tree.driver_remove(f'nodes["{name}"].{prop}')
-            tree.nodes.remove(node)
-    if sun.source == "SKY":
-        direction = _node(tree, "Halo Sun Direction", "ShaderNodeCombineXYZ", (-1000, -700))
-        probe = _node(tree, "Halo Sky Probe", "ShaderNodeTexSky", (-800, -700))
-        sky_sun = _node(tree, "Halo Sky Sun", "ShaderNodeVectorMath", (-600, -700))
-        sky_sun.operation = "SCALE"
-        sun_mod.add_sky_probe_drivers(tree, "Halo Sky Probe", "Halo Sun Direction", world, sun)
-        # E_sun = L_centre × limb mean × Ω_disk, Ω_disk = 2π(1 − cos(θ/2)) for disk diameter θ.
-        omega_sr = 2.0 * math.pi * (1.0 - math.cos(0.5 * sun.disk_diameter_rad))
-        _socket(sky_sun.inputs, "Scale").default_value = omega_sr * sun_mod.SKY_SUN_LIMB_MEAN
-        _link(tree, direction, "Vector", probe, "Vector")
-        _link(tree, probe, "Color", sky_sun, "Vector")
-        _link(tree, sky_sun, "Vector", colour, "Vector_001")
-        return
     _unlink(tree, colour, "Vector_001")
+    if sun.source == "SKY":
+        _socket(colour.inputs, "Vector_001").default_value = sun_mod.measure_sky_sun_irradiance(world, sun)
+        return
     if sun.source == "LAMP":
         for index in range(3):
             fcurve = tree.driver_add(colour_path, index)

@@ -11,10 +11,10 @@ import math
 
 import bpy
 
-#: Mean over centre radiance of the Sky Texture's limb-darkened sun disc. Measured headless
-#: (Blender 4.5 Cycles, Nishita defaults, sun at 20°, the disc integrated over a 96 px render):
-#: E = 97.1 against centre radiance × disc solid angle = 121.4, so 0.80.
-SKY_SUN_LIMB_MEAN = 0.80
+#: Pixels across the frame of the disc measurement (the disc spans ~45% of it).
+SKY_PROBE_PIXELS = 48
+#: Cycles samples per pixel of the disc measurement (only the disc's edge pixels need them).
+SKY_PROBE_SAMPLES = 16
 
 
 class SunError(ValueError):
@@ -133,7 +133,7 @@ def add_azimuth_driver(tree, data_path, world, sun):
         _single_prop(driver, "y", "OBJECT", sun.lamp, "matrix_world[2][1]")
         driver.expression = "atan2(x, y)"
     else:
-        _single_prop(driver, "r", "WORLD", world, f'node_tree.nodes["{sun.sky_node}"].sun_rotation')
+        _single_prop(driver, "r", "NODETREE", world.node_tree, f'nodes["{sun.sky_node}"].sun_rotation')
         driver.expression = "r"
     return fcurve
 
@@ -142,7 +142,7 @@ def add_irradiance_driver(tree, data_path, world, sun, manual_irradiance):
     """Drive ``tree.<data_path>`` with the sun irradiance (W/m², Blender's sun strength).
 
     ``LAMP``: the lamp's ``energy``. ``SKY`` and ``MANUAL``: no driver; the value is set
-    (``SKY`` gets its irradiance from the probe in :mod:`.nodes` and this input is 1).
+    (``SKY`` carries its measured RGB irradiance in the sun colour input and this one is 1).
     """
     tree.driver_remove(data_path)
     if sun.source == "LAMP":
@@ -154,31 +154,81 @@ def add_irradiance_driver(tree, data_path, world, sun, manual_irradiance):
     return None
 
 
-def add_sky_probe_drivers(tree, probe_name, direction_name, world, sun):
-    """Copy the user's Sky Texture onto the probe node and drive its sun and look-up vector.
+def measure_sky_sun_irradiance(world, sun):
+    """Irradiance (R, G, B) of the Sky Texture's sun disc, by rendering it (Cycles, headless).
 
-    The probe evaluates the user's sky exactly at the sun's centre; :mod:`.nodes` turns that
-    radiance into an irradiance with the disk's solid angle and :data:`SKY_SUN_LIMB_MEAN`.
+    Blender exposes no formula for the Nishita sun's brightness, and a second Sky Texture
+    evaluated at the sun direction inside the World shader returns black (measured, Cycles
+    4.5), so the bake renders the disc alone — a copy of the sky node in a temporary scene,
+    a pinhole camera framing 2.2 disc diameters — and integrates radiance × pixel solid angle.
+    Everything temporary is removed again. Elevation changes make the bake stale anyway;
+    a later change of ``sun_intensity`` needs a re-bake to be followed.
     """
+    import os
+    import tempfile
+
+    import numpy as np
+
     source = world.node_tree.nodes[sun.sky_node]
-    probe = tree.nodes[probe_name]
-    probe.sky_type = "NISHITA"
-    for name in ("sun_size", "sun_intensity", "altitude", "air_density", "dust_density", "ozone_density"):
-        setattr(probe, name, getattr(source, name))
-    probe.sun_disc = True
-    src = f'node_tree.nodes["{sun.sky_node}"]'
-    for prop in ("sun_elevation", "sun_rotation", "sun_size", "sun_intensity", "altitude", "air_density", "dust_density", "ozone_density"):
-        path = f'nodes["{probe_name}"].{prop}'
-        _, driver = _new_driver(tree, path)
-        _single_prop(driver, "v", "WORLD", world, f"{src}.{prop}")
-        driver.expression = "v"
-    # An unlinked texture Vector input means "default coordinates", so the direction comes from
-    # a Combine XYZ node (``direction_name``) whose three inputs are driven.
-    for index, expression in enumerate(("cos(h) * sin(r)", "cos(h) * cos(r)", "sin(h)")):
-        _, driver = _new_driver(tree, f'nodes["{direction_name}"].inputs[{index}].default_value')
-        _single_prop(driver, "h", "WORLD", world, f"{src}.sun_elevation")
-        _single_prop(driver, "r", "WORLD", world, f"{src}.sun_rotation")
-        driver.expression = expression
+    probe_world = bpy.data.worlds.new("Halo Sun Probe")
+    probe_world.use_nodes = True
+    tree = probe_world.node_tree
+    sky = tree.nodes.new("ShaderNodeTexSky")
+    for prop in ("sky_type", "sun_elevation", "sun_rotation", "sun_size", "sun_intensity", "altitude", "air_density", "dust_density", "ozone_density"):
+        setattr(sky, prop, getattr(source, prop))
+    sky.sun_disc = True
+    background = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeBackground")
+    background.inputs["Strength"].default_value = 1.0
+    tree.links.new(sky.outputs["Color"], background.inputs["Color"])
+    scene = bpy.data.scenes.new("Halo Sun Probe")
+    scene.world = probe_world
+    cam_data = bpy.data.cameras.new("Halo Sun Probe")
+    cam_data.sensor_fit = "HORIZONTAL"
+    fov_rad = max(2.2 * float(source.sun_size), 1e-4)
+    cam_data.angle = fov_rad
+    cam = bpy.data.objects.new("Halo Sun Probe", cam_data)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    h, r = sun.elevation_rad, sun.azimuth_rad
+    import mathutils
+
+    sun_dir = mathutils.Vector((math.cos(h) * math.sin(r), math.cos(h) * math.cos(r), math.sin(h)))
+    cam.rotation_euler = sun_dir.to_track_quat("-Z", "Y").to_euler()
+    n = SKY_PROBE_PIXELS
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = SKY_PROBE_SAMPLES
+    scene.cycles.use_denoising = False
+    scene.cycles.pixel_filter_type = "BOX"
+    scene.cycles.filter_width = 1.0
+    scene.render.resolution_x = scene.render.resolution_y = n
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    handle, path = tempfile.mkstemp(suffix=".exr", prefix="halo_sun_probe_")
+    os.close(handle)
+    image = None
+    try:
+        scene.render.filepath = path
+        with bpy.context.temp_override(scene=scene):
+            bpy.ops.render.render(write_still=True, scene=scene.name)
+        image = bpy.data.images.load(path, check_existing=False)
+        rgba = np.empty(n * n * 4, dtype=np.float32)
+        image.pixels.foreach_get(rgba)
+        rgb = rgba.reshape(n, n, 4)[..., :3].astype(np.float64)
+    finally:
+        if image is not None:
+            bpy.data.images.remove(image)
+        bpy.data.objects.remove(cam)
+        bpy.data.cameras.remove(cam_data)
+        bpy.data.scenes.remove(scene)
+        bpy.data.worlds.remove(probe_world)
+        os.remove(path)
+    # Pinhole pixel solid angle: dx dy / (1 + x² + y²)^(3/2) on the tangent plane at distance 1.
+    half = math.tan(0.5 * fov_rad)
+    centres = ((np.arange(n) + 0.5) / n * 2.0 - 1.0) * half
+    x, y = np.meshgrid(centres, centres)
+    omega = (2.0 * half / n) ** 2 / (1.0 + x * x + y * y) ** 1.5
+    return tuple(float(v) for v in (rgb * omega[..., None]).sum(axis=(0, 1)))
 
 
 def _set_path(id_data, data_path, value):
