@@ -285,3 +285,24 @@ def test_ui_list_draws_its_items_with_a_stub_layout():
     item = world.halo.populations[0]
     panels.HALO_UL_populations.draw_item(None, bpy.context, _StubLayout(log), world.halo, item, 0, world.halo, "active_population_index", 0)
     assert {"enabled", "name", "orientation", "weight"} <= {name for kind, name in log if kind == "prop"}
+
+
+def test_bake_job_computes_in_a_worker_thread_and_stores_on_finish():
+    """The interactive button's job: nothing stored until finish(); then the same as a bake."""
+    scene = bh.fresh_file()
+    bh.add_sun_lamp(scene, 20.0)
+    job = ops.BakeJob(scene)
+    assert nodes.image_name(scene.world) not in bpy.data.images
+    job.start()
+    message = job.finish()
+    assert job.done and "Halo baked" in message
+    assert scene.world.halo.bake_method and nodes.image_name(scene.world) in bpy.data.images
+    first = _tree_signature(scene.world)
+    assert bpy.ops.halo.bake() == {"FINISHED"} and _tree_signature(scene.world) == first
+
+
+def test_bake_job_refuses_bad_settings_before_touching_the_file():
+    scene = bh.fresh_file()
+    with pytest.raises(ops.BakeError, match="Sun lamp"):
+        ops.BakeJob(scene)
+    assert scene.world is None and not bpy.data.worlds

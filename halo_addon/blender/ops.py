@@ -5,6 +5,7 @@ handler and scripts call it): find the sun, gather, validate — and only then t
 """
 
 import math
+import threading
 import time
 from types import SimpleNamespace
 
@@ -105,33 +106,33 @@ def bake_problem(scene):
     return None
 
 
-def bake_world(scene, wm=None):
-    """Bake the halo of ``scene``'s World; returns ``(ok, message)``.
+class BakeError(ValueError):
+    """The scene cannot be baked; the message says what to fix."""
 
-    On a settings error nothing in the file changes (not even a missing World is created).
+
+def prepare_bake(scene):
+    """Validate, then create what a bake needs: ``(world, sun, core_scene)``.
+
+    Raises :class:`BakeError` before anything in the file changes (not even a missing World
+    is created); afterwards the World exists and has its default population if untouched.
     """
     problem = bake_problem(scene)
     if problem:
-        return False, problem
+        raise BakeError(problem)
     world = nodes.ensure_world(scene)
-    settings = world.halo
-    ensure_initialised(settings)
+    ensure_initialised(world.halo)
     try:
         sun = find_sun(world, scene)
-        core_scene = gather_scene(settings, sun)
+        return world, sun, gather_scene(world.halo, sun)
     except (SunError, GatherError) as exc:
-        return False, str(exc)
-    started = time.perf_counter()
-    if wm is not None:
-        wm.progress_begin(0, 1)
-    try:
-        result, note = compute_halo(core_scene, settings.quality)
-    finally:
-        if wm is not None:
-            wm.progress_end()
-    seconds = time.perf_counter() - started
+        raise BakeError(str(exc)) from None
+
+
+def finish_bake(world, sun, result, note, seconds):
+    """Store a computed halo in the file (image, nodes, bookkeeping); returns the report text."""
     from ..core.render import exr_header
 
+    settings = world.halo
     nodes.install(world, result.rgb, exr_header(result), sun)
     settings.baked_elevation = sun.elevation_rad
     settings.bake_method = result.method
@@ -140,7 +141,61 @@ def bake_world(scene, wm=None):
     message = f"Halo baked ({settings.bake_info})" + (f"; {note}" if note else "")
     for warning in result.info.get("warnings", []):
         message += f"; warning: {warning}"
-    return True, message
+    return message
+
+
+def bake_world(scene, wm=None):
+    """Bake the halo of ``scene``'s World synchronously; returns ``(ok, message)``."""
+    try:
+        world, sun, core_scene = prepare_bake(scene)
+    except BakeError as exc:
+        return False, str(exc)
+    started = time.perf_counter()
+    if wm is not None:
+        wm.progress_begin(0, 1)
+    try:
+        result, note = compute_halo(core_scene, world.halo.quality)
+    finally:
+        if wm is not None:
+            wm.progress_end()
+    return True, finish_bake(world, sun, result, note, time.perf_counter() - started)
+
+
+class BakeJob:
+    """A bake whose computation runs in a worker thread, for the interactive (modal) button.
+
+    Only the pure-numpy core runs in the thread (it never touches ``bpy``); gathering before and
+    storing after happen on Blender's main thread. Cancelling drops the result: the worker
+    finishes in the background and nothing in the file changes.
+    """
+
+    def __init__(self, scene):
+        self.world, self.sun, self.core_scene = prepare_bake(scene)
+        self.quality = self.world.halo.quality
+        self.result = self.note = self.error = None
+        self.started = time.perf_counter()
+        self._thread = threading.Thread(target=self._run, name="halo-bake", daemon=True)
+
+    def _run(self):
+        try:
+            self.result, self.note = compute_halo(self.core_scene, self.quality)
+        except Exception as exc:  # handed to the main thread by finish()
+            self.error = exc
+
+    def start(self):
+        self._thread.start()
+        return self
+
+    @property
+    def done(self):
+        return not self._thread.is_alive()
+
+    def finish(self):
+        """Wait for the worker and store its halo; returns the report text (re-raises its error)."""
+        self._thread.join()
+        if self.error is not None:
+            raise self.error
+        return finish_bake(self.world, self.sun, self.result, self.note, time.perf_counter() - self.started)
 
 
 class HALO_OT_bake(bpy.types.Operator):
@@ -169,6 +224,49 @@ class HALO_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         self.report({"INFO"}, message)
         return {"FINISHED"}
+
+    def invoke(self, context, event):
+        """The button: bake in a worker thread, progress on the cursor and status bar, Esc cancels."""
+        if context.window is None:
+            return self.execute(context)
+        try:
+            self._job = BakeJob(context.scene).start()
+        except BakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        self._ticks = 0
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.progress_begin(0, 100)
+        context.workspace.status_text_set("Baking halo… Esc to cancel")
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._end(context)
+            self.report({"WARNING"}, "Halo bake cancelled; nothing changed")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        self._ticks += 1
+        context.window_manager.progress_update(self._ticks % 100)
+        if not self._job.done:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        try:
+            message = self._job.finish()
+        except Exception as exc:
+            self.report({"ERROR"}, f"Halo bake failed: {exc}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+    def _end(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
 
 
 class HALO_OT_remove(bpy.types.Operator):
