@@ -403,6 +403,15 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     fwd_node = np.bincount(table.node[fwd_beam], weights=table.power[fwd_beam].astype(np.float64),
                            minlength=table.n_nodes)
     tiers = _tiers(table, keep)
+    # Every law but `axes` has a uniform azimuth, so its map is mirror-symmetric about the
+    # sun's vertical (known_values.md): average the map with its mirror image (half the
+    # lattice noise, for free), or splat each beam's mirror image too.
+    symmetric = population.orientation.kind != "axes"
+    mirror_columns = _equirect_mirror_columns(projection, s_world) if symmetric else None
+    mirror_normal = None
+    if symmetric and mirror_columns is None and abs(s_world[2]) < 1.0 - 1e-12:
+        h = np.array([s_world[0], s_world[1], 0.0])
+        mirror_normal = np.array([h[1], -h[0], 0.0]) / np.linalg.norm(h)
 
     dims = 5 if (disk_in_samples and disk_diameter_rad > 0.0) else 3
     total_area = 0.0
@@ -446,10 +455,32 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
             pw = np.maximum(pw, 0.0) * (area32[sample] * tier.stride)
             ms = mat[sample]
             view = np.einsum("bij,bj->bi", ms, e)
+            if mirror_normal is not None:
+                flipped = view - 2.0 * (view @ mirror_normal)[:, None] * mirror_normal
+                view = np.concatenate([view, flipped])
+                pw = np.concatenate([pw, pw]) * 0.5
             out += projection.splat(view, pw, mode="bilinear")
+    if mirror_columns is not None:
+        out = 0.5 * (out + out[:, mirror_columns])
     if total_area <= 0.0:
         return out, 0.0
     return out / total_area, forward / total_area
+
+
+def _equirect_mirror_columns(projection, s_world):
+    """Column permutation mirroring an equirect map about the sun's vertical, or None.
+
+    Exact only when the sun's column coordinate is a whole or half pixel (the default bake's
+    sun at azimuth 0 and the benchmark scenes are).
+    """
+    if type(projection).__name__ != "EquirectProjection" or abs(s_world[2]) >= 1.0 - 1e-12:
+        return None
+    width = projection.width
+    u_sun = (0.5 - math.atan2(s_world[1], s_world[0]) / (2.0 * math.pi)) % 1.0
+    twice = 2.0 * u_sun * width
+    if abs(twice - round(twice)) > 1e-6:
+        return None
+    return (int(round(twice)) - 1 - np.arange(width)) % width
 
 
 def _jitter_sun(s_world, disk_diameter_rad, u1, u2):
