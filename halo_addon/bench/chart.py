@@ -1,0 +1,80 @@
+"""The speed–accuracy chart: log–log error against time, one panel per scene (matplotlib)."""
+
+from __future__ import annotations
+
+import math
+
+STYLE = {"table": ("tab:blue", "o"), "montecarlo": ("tab:red", "s"), "paper": ("tab:green", "D")}
+
+
+def write_chart(doc, path):
+    """Draw ``doc`` (the speed–accuracy JSON document) into a PNG at ``path``.
+
+    Table points joined in setting order, measured Monte Carlo solid, extrapolated Monte Carlo
+    hollow on a dashed line, the paper method a diamond; the speed–accuracy target as a shaded
+    box (error and time both within it), the reference's own error estimate as a dotted line.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(doc["scenes"])
+    cols = min(4, max(1, len(names)))
+    rows = math.ceil(len(names) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.6 * rows), squeeze=False)
+    for ax in axes.flat[len(names):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.flat, names):
+        s = doc["scenes"][name]
+        pts = s["points"]
+        for method in ("table", "paper"):
+            sel = [p for p in pts if p["method"] == method]
+            if sel:
+                c, mk = STYLE[method]
+                ax.plot([p["time_s"] for p in sel], [100 * p["error"] for p in sel], marker=mk, color=c,
+                        label=method, lw=1.2)
+                for p in sel:
+                    ax.annotate(p["label"].replace("table ", ""), (p["time_s"], 100 * p["error"]), fontsize=6,
+                                xytext=(3, 3), textcoords="offset points", color=c)
+        mc = sorted((p for p in pts if p["method"] == "montecarlo"), key=lambda p: p["setting"]["rays"])
+        c, mk = STYLE["montecarlo"]
+        if mc:
+            ax.plot([p["time_s"] for p in mc], [100 * p["error"] for p in mc], marker=mk, color=c,
+                    label="montecarlo", lw=1.2)
+            ext = [mc[-1]] + s.get("mc_extrapolated", [])
+            if len(ext) > 1:
+                ax.plot([p["time_s"] for p in ext], [100 * p["error"] for p in ext], ls="--", color=c, lw=1.0)
+                ax.plot([p["time_s"] for p in ext[1:]], [100 * p["error"] for p in ext[1:]], ls="none", marker=mk,
+                        mfc="none", color=c, label="MC extrapolated N^-½")
+        t = s.get("targets", {}).get("speed_accuracy")
+        if t:
+            ax.fill_between([1e-3, t[1]], 1e-3, 100 * t[0], color="tab:green", alpha=0.12, lw=0,
+                            label=f"target ≤{100 * t[0]:g}% ≤{t[1]:g} s")
+        ref = s.get("reference", {})
+        if ref.get("error_estimate"):
+            ax.axhline(100 * ref["error_estimate"], color="grey", ls=":", lw=1.0, label="reference's own error")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(f"{name}: {s['description']}", fontsize=7)
+        ax.set_xlabel("wall time, s (median)", fontsize=7)
+        ax.set_ylabel(f"relative L1, % ({s['metric']} metric)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.grid(True, which="both", alpha=0.25)
+        all_t = [p["time_s"] for p in pts + s.get("mc_extrapolated", [])]
+        all_e = [100 * p["error"] for p in pts + s.get("mc_extrapolated", [])]
+        if ref.get("error_estimate"):
+            all_e.append(100 * ref["error_estimate"])
+        if t:
+            all_t.append(t[1])
+            all_e.append(100 * t[0])
+        ax.set_xlim(min(all_t) / 2, max(all_t) * 2)
+        ax.set_ylim(min(all_e) / 2, max(all_e) * 2)
+        ax.legend(fontsize=5, loc="upper right")
+    m = doc["machine"]
+    fig.suptitle(f"halo_addon speed vs accuracy ({'quick CI' if doc.get('quick') else 'full'} run, one machine)\n"
+                 f"{m['cores']} cores, {m['cpu']}, {doc['started_utc']}", fontsize=7)
+    fig.tight_layout(rect=(0, 0, 1, 1.0 - 0.1 / rows))
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

@@ -1,0 +1,124 @@
+"""Renders, timings, peak memory and errors for the benchmark.
+
+Every render goes through :func:`render_rgb`, which calls the ``table`` method with an explicit
+:class:`~halo_addon.core.table3d.TableCache` (so the benchmark can time cold, disk-cached and
+in-memory tables) and the façade :func:`~halo_addon.core.render.render_scene` for the others.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import os
+import time
+
+import numpy as np
+
+from ..core.conventions import sun_direction
+from ..core.metrics import relative_l1
+from ..core.projection import EquirectProjection
+from ..core.render import refractive_indices, render_scene
+from ..core.render_table import TableQuality, render_table
+from ..core.table3d import TableCache, TableSpec
+
+#: Runs per point (DESIGN §4: time is the median of ≥ 3).
+DEFAULT_REPEATS = 3
+
+
+def bench_dir():
+    """``$HALO_BENCH_DIR``, else ``~/.cache/halo_addon/bench`` (references and bench tables)."""
+    root = os.environ.get("HALO_BENCH_DIR")
+    if root:
+        return root
+    return os.path.join(os.path.expanduser("~"), ".cache", "halo_addon", "bench")
+
+
+def table_cache(root=None):
+    """The benchmark's table cache: ``<bench_dir>/tables`` unless ``root`` is given."""
+    return TableCache(root or os.path.join(bench_dir(), "tables"))
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One method setting: ``table`` (resolution, orientations), ``montecarlo`` (rays), ``paper``."""
+
+    method: str
+    table_resolution_deg: float | None = None
+    orientations: int | None = None
+    rays: int | None = None
+
+    def label(self, random_only=False):
+        if self.method == "table":
+            if random_only:
+                return f"table {self.table_resolution_deg:g}°"
+            return f"table {self.table_resolution_deg:g}° 2^{int(round(np.log2(self.orientations)))}"
+        if self.method == "montecarlo":
+            return f"MC 2^{int(round(np.log2(self.rays)))} rays"
+        return self.method
+
+    def as_dict(self):
+        d = {"method": self.method}
+        for key in ("table_resolution_deg", "orientations", "rays"):
+            value = getattr(self, key)
+            if value is not None:
+                d[key] = value
+        return d
+
+    def quality(self):
+        return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations))
+
+
+def _rgb_from_maps(maps, wavelengths):
+    if wavelengths is None:
+        return np.repeat(np.asarray(maps[0], dtype=np.float64)[..., None], 3, axis=-1)
+    from ..core.spectrum import spectral_rgb_weights
+
+    w = np.asarray(spectral_rgb_weights(wavelengths), dtype=float)
+    return np.einsum("lhw,lc->hwc", np.asarray(maps, dtype=np.float64), w)
+
+
+def render_rgb(scene, setting, width, height, cache=None, seed=0):
+    """Render one scene with one setting on a ``width × height`` equirect.
+
+    Returns
+    -------
+    rgb : ndarray, shape (H, W, 3), float32
+        Phase function, 1/sr (monochrome: R = G = B).
+    info : dict
+        The method's info.
+    """
+    projection = EquirectProjection(int(width), int(height))
+    if setting.method == "table":
+        n_values, wavelengths = refractive_indices(scene.optics)
+        result = render_table(scene, projection, n_values, quality=setting.quality(), cache=cache or table_cache())
+        rgb = _rgb_from_maps(result.maps, wavelengths)
+        return np.nan_to_num(rgb, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32), dict(result.info)
+    result = render_scene(scene, method=setting.method, projection=projection, rays=setting.rays, seed=seed)
+    return result.rgb, dict(result.info)
+
+
+def scene_sun_dir(scene):
+    """Unit vector towards the sun of ``scene``, world frame."""
+    return sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
+
+
+def error(rgb, ref_rgb, scene, metric):
+    """DESIGN §4 relative L1 of ``rgb`` against ``ref_rgb`` (fraction; see :mod:`..core.metrics`)."""
+    a = np.asarray(rgb, dtype=np.float64)
+    b = np.asarray(ref_rgb, dtype=np.float64)
+    if _is_mono(a) and _is_mono(b):
+        a, b = a[..., 0], b[..., 0]
+    return relative_l1(a, b, scene_sun_dir(scene), metric=metric, disk_diameter_rad=scene.sun.disk_diameter_rad)
+
+
+def _is_mono(rgb):
+    return rgb.ndim == 3 and np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])
+
+
+def preload_tables(scene, setting, cache):
+    """Load (or bake) every table a ``table`` setting needs; seconds taken."""
+    t0 = time.perf_counter()
+    n_values, _ = refractive_indices(scene.optics)
+    for n in n_values:
+        for pop in scene.populations:
+            cache.get(TableSpec(pop.aspect, float(n), setting.table_resolution_deg, scene.max_internal))
+    return time.perf_counter() - t0

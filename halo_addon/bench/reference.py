@@ -1,0 +1,220 @@
+"""The benchmark's reference maps (DESIGN §4, issue 5 §2): a far finer ``table`` setting.
+
+Reaching the standard metric's noise floor with Monte Carlo would take 10¹⁰+ rays, so each
+scene's reference is the ``table`` method at a setting far finer than any benchmarked one,
+
+- its own error estimated as the standard-metric difference to the next-finer setting
+  (half the orientations for oriented laws, twice the table cell for random ones), which
+  bounds the reference's error if the method converges monotonically;
+- cross-checked against ``montecarlo`` at the coarse metric (stated ray count), and for S1
+  and S2 against the independent tracer of ``shared/reference/independent_mc``.
+
+References live in ``<bench_dir>/reference_<scene>_<key>.npz`` with a JSON sidecar (never
+committed: 4–12 MB each); ``scripts/build_reference.py`` rebuilds them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import hashlib
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+from ..core.scene_json import scene_to_dict
+from ..core.table3d import TABLE_FORMAT_VERSION
+from .measure import Setting, bench_dir, error, render_rgb, scene_sun_dir, table_cache
+from .scenes import build_scenes, is_random_only
+
+#: The independent Monte Carlo references (read-only, shared with the team).
+INDEPENDENT_DIR = os.environ.get("HALO_INDEPENDENT_MC", "/work/shared/reference/independent_mc")
+#: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
+CROSSCHECK_RAYS = 1 << 22
+#: … and for the 16-wavelength S6 (every ray is traced once per wavelength).
+CROSSCHECK_RAYS_SPECTRAL = 1 << 20
+#: Radial-profile bins for the S1 check against the independent profile, degrees.
+PROFILE_BIN_DEG = 0.5
+PROFILE_RANGE_DEG = (3.0, 60.0)
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """How one scene's reference is made."""
+
+    scene: str
+    setting: Setting
+    check: Setting
+    mc_rays: int
+    width: int = 1440
+    height: int = 720
+
+    def key(self, scene):
+        payload = json.dumps({"scene": scene_to_dict(scene), "setting": self.setting.as_dict(),
+                              "check": self.check.as_dict(), "size": [self.width, self.height],
+                              "mc_rays": self.mc_rays, "table_format": TABLE_FORMAT_VERSION}, sort_keys=True)
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def full_reference_specs():
+    """The full run's references: S1 a 0.25° table; oriented (0.5°, 2^22); S6 (1°, 2^20).
+
+    S6 needs 48 tables (3 aspects × 16 wavelengths) and 32 oriented renders, so its reference
+    is one step coarser than the monochrome scenes' (stated in every report).
+    """
+    specs = {}
+    for name, (scene, _) in build_scenes().items():
+        if is_random_only(scene):
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS)
+        elif scene.optics.spectral:
+            specs[name] = ReferenceSpec(name, Setting("table", 1.0, 1 << 20), Setting("table", 1.0, 1 << 19),
+                                        CROSSCHECK_RAYS_SPECTRAL)
+        else:
+            specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 22), Setting("table", 0.5, 1 << 21),
+                                        CROSSCHECK_RAYS)
+    return specs
+
+
+def quick_reference_spec(name="S2"):
+    """The CI reference: 720×360, (2°, 2^15), checked against (2°, 2^14), 2^16 MC rays."""
+    return ReferenceSpec(name, Setting("table", 2.0, 1 << 15), Setting("table", 2.0, 1 << 14), 1 << 16, 720, 360)
+
+
+def _paths(spec, scene, root):
+    stem = os.path.join(root, f"reference_{spec.scene}_{spec.key(scene)}")
+    return stem + ".npz", stem + ".json"
+
+
+def _store(rgb):
+    rgb = np.asarray(rgb, dtype=np.float32)
+    if np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2]):
+        return rgb[..., 0]
+    return rgb
+
+
+def _restore(a):
+    return np.repeat(a[..., None], 3, axis=-1) if a.ndim == 2 else a
+
+
+def load_reference(spec, scenes=None, root=None):
+    """``(rgb (H, W, 3) float32, meta dict)`` from the cache, or ``None`` if not built."""
+    scene = (scenes or build_scenes())[spec.scene][0]
+    npz, meta_path = _paths(spec, scene, root or bench_dir())
+    if not (os.path.exists(npz) and os.path.exists(meta_path)):
+        return None
+    with np.load(npz) as f:
+        rgb = _restore(f["rgb"])
+    with open(meta_path) as f:
+        meta = json.load(f)
+    return rgb, meta
+
+
+def get_reference(spec, scenes=None, root=None, cache=None, log=print, rebuild=False):
+    """Load the reference of ``spec`` or build, check and store it."""
+    if not rebuild:
+        got = load_reference(spec, scenes, root)
+        if got is not None:
+            return got
+    return build_reference(spec, scenes, root, cache, log)
+
+
+def build_reference(spec, scenes=None, root=None, cache=None, log=print):
+    """Render, self-check, cross-check and store one scene's reference.
+
+    Returns
+    -------
+    rgb : ndarray (H, W, 3) float32
+    meta : dict
+        ``setting``, ``check_setting``, ``error_estimate_standard`` (difference to the next-finer
+        setting, standard metric when the size allows, else coarse), ``mc_crosscheck_coarse``,
+        ``mc_rays``, ``independent`` (S1/S2 figures or None), timings.
+    """
+    scenes = scenes or build_scenes()
+    scene = scenes[spec.scene][0]
+    root = root or bench_dir()
+    cache = cache or table_cache(os.path.join(root, "tables"))
+    os.makedirs(root, exist_ok=True)
+    metric = "standard" if spec.height % 720 == 0 else "coarse"
+    log(f"[reference {spec.scene}] {spec.setting.label()} at {spec.width}x{spec.height} ...")
+    t0 = time.perf_counter()
+    rgb, info = render_rgb(scene, spec.setting, spec.width, spec.height, cache=cache)
+    t_ref = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    check, _ = render_rgb(scene, spec.check, spec.width, spec.height, cache=cache)
+    t_check = time.perf_counter() - t0
+    est = error(check, rgb, scene, metric)
+    log(f"[reference {spec.scene}] {t_ref:.1f} s; own error estimate ({spec.check.label()} vs it, {metric}): {100 * est:.3f}%")
+    t0 = time.perf_counter()
+    mc, _ = render_rgb(scene, Setting("montecarlo", rays=spec.mc_rays), spec.width, spec.height, seed=12345)
+    t_mc = time.perf_counter() - t0
+    mc_err = error(mc, rgb, scene, "coarse")
+    log(f"[reference {spec.scene}] cross-check montecarlo 2^{round(math.log2(spec.mc_rays))} rays/index ({t_mc:.1f} s): "
+        f"coarse-metric difference {100 * mc_err:.2f}% (includes MC noise)")
+    independent = independent_check(spec.scene, scene, rgb)
+    if independent:
+        log(f"[reference {spec.scene}] independent tracer: {independent['summary']}")
+    meta = {
+        "scene": spec.scene, "key": spec.key(scene), "size": [spec.width, spec.height],
+        "setting": spec.setting.as_dict(), "setting_label": spec.setting.label(is_random_only(scene)),
+        "check_setting": spec.check.as_dict(), "error_estimate": est, "error_estimate_metric": metric,
+        "mc_rays_per_index": spec.mc_rays, "mc_crosscheck_coarse": mc_err, "independent": independent,
+        "render_seconds": t_ref, "check_seconds": t_check, "mc_seconds": t_mc,
+        "tables": info.get("tables", []), "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    npz, meta_path = _paths(spec, scene, root)
+    np.savez(npz + ".tmp.npz", rgb=_store(rgb))
+    os.replace(npz + ".tmp.npz", npz)
+    with open(meta_path, "w") as f:
+        json.dump(meta, f, indent=1, default=float)
+    return rgb, meta
+
+
+def independent_check(name, scene, rgb):
+    """Compare a reference with the independent tracer's S1 profile or S2 map (None otherwise)."""
+    from ..core.maps import bin_equirect, convolve_solar_disk
+    from ..core.metrics import max_relative_profile_error, radial_profile, relative_l1
+
+    mono = np.asarray(rgb[..., 0], dtype=np.float64)
+    if name == "S2":
+        path = os.path.join(INDEPENDENT_DIR, "s2_plates_sun20.npz")
+        if not os.path.exists(path):
+            return None
+        with np.load(path) as f:
+            ind = np.asarray(f["phase_per_sr"], dtype=np.float64)
+        # The independent map has a point sun: give it the same disk as ours before the metric.
+        ind = convolve_solar_disk(ind, scene.sun.disk_diameter_rad)
+        if ind.shape != mono.shape:
+            if ind.shape[0] % mono.shape[0]:
+                return None
+            ind = bin_equirect(ind, ind.shape[0] // mono.shape[0])
+        e = relative_l1(mono, ind, scene_sun_dir(scene), metric="coarse")
+        return {"kind": "s2_map", "coarse_l1": e, "rays": 3e7,
+                "summary": f"coarse-metric difference to the 3e7-ray independent S2 map: {100 * e:.2f}% (includes its noise)"}
+    if name == "S1":
+        path = os.path.join(INDEPENDENT_DIR, "s1_random_columns_profile.npz")
+        if not os.path.exists(path):
+            return None
+        with np.load(path) as f:
+            edges_deg = np.asarray(f["deviation_edges_deg"], dtype=float)
+            prof = np.asarray(f["phase_per_sr"], dtype=float)
+        lo, hi = PROFILE_RANGE_DEG
+        bins = np.arange(lo, hi + PROFILE_BIN_DEG / 2, PROFILE_BIN_DEG)
+        # Re-bin the independent 0.05° profile by solid angle into the coarser rings.
+        ring_omega = np.cos(np.radians(edges_deg[:-1])) - np.cos(np.radians(edges_deg[1:]))
+        idx = np.searchsorted(bins, 0.5 * (edges_deg[:-1] + edges_deg[1:]), side="right") - 1
+        ok = (idx >= 0) & (idx < bins.size - 1)
+        num = np.bincount(idx[ok], weights=(prof * ring_omega)[ok], minlength=bins.size - 1)
+        den = np.bincount(idx[ok], weights=ring_omega[ok], minlength=bins.size - 1)
+        ind = num / den
+        ours = radial_profile(mono, scene_sun_dir(scene), np.radians(bins))
+        w = np.cos(np.radians(bins[:-1])) - np.cos(np.radians(bins[1:]))
+        l1 = float(np.sum(np.abs(ours - ind) * w) / np.sum(ind * w))
+        mx = max_relative_profile_error(ours, ind, 0.05)
+        return {"kind": "s1_profile", "profile_l1": l1, "profile_max_rel": mx, "bin_deg": PROFILE_BIN_DEG,
+                "range_deg": list(PROFILE_RANGE_DEG), "rays": 4e7,
+                "summary": (f"radial profile ({PROFILE_BIN_DEG}° rings, {lo:g}–{hi:g}°) vs the 4e7-ray independent profile: "
+                            f"L1 {100 * l1:.2f}%, max relative {100 * mx:.1f}% where ≥ 5% of peak "
+                            "(independent: point sun; includes its noise)")}
+    return None

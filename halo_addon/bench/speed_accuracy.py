@@ -1,0 +1,267 @@
+"""``python -m halo_addon.bench speed-accuracy``: error against time for every method (issue 5 §1).
+
+Per scene (S1–S6, DESIGN §4), in one run on one machine: ``table`` at several (table cell,
+orientations) settings, ``paper`` on S5, ``montecarlo`` at several ray counts. Each point is
+rendered at 1440×720 and scored at the standard metric against the scene's reference
+(:mod:`.reference`). Time is the median of ≥ 3 runs; the first run is traced by tracemalloc
+for the peak memory (numpy reports its buffers; the tracing costs a few per cent on these
+array-heavy loops). ``table`` points load their tables before the runs (reported as
+``tables_seconds``: disk reload, or a bake the first time), so every run is a warm render.
+
+Monte Carlo beyond the ray counts run is extrapolated as N^−½ from the largest measured point,
+its time as linear in N; those points are flagged ``extrapolated`` and drawn hollow and dashed.
+The ratio against Monte Carlo at equal error interpolates the MC curve (log–log between
+measured points, N^−½ beyond) at each table point's error (issue 5 §5).
+
+Writes ``speed_accuracy.json``, ``speed_accuracy.png`` and ``speed_accuracy.md`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+from .measure import DEFAULT_REPEATS, Setting, bench_dir, error, preload_tables, render_rgb, table_cache
+from .reference import full_reference_specs, get_reference, quick_reference_spec
+from .reference_cli import select_scenes
+from .scenes import PAPER_SCENES, build_scenes, is_random_only, targets
+
+#: Extrapolated Monte Carlo points: every factor 4 in rays up to this many (per index).
+MC_EXTRAPOLATE_MAX_RAYS = 1 << 36
+DEFAULT_OUT = os.path.join("out", "bench")
+
+
+def full_plan(name, scene):
+    """The full run's settings for one scene (list of :class:`Setting`)."""
+    if is_random_only(scene):
+        table = [Setting("table", r, 1) for r in (4.0, 2.0, 1.0, 0.5)]
+    elif scene.optics.spectral:
+        table = [Setting("table", 2.0, 1 << 15), Setting("table", 2.0, 1 << 17), Setting("table", 1.0, 1 << 18)]
+    else:
+        table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 1.0, 1 << 19),
+                 Setting("table", 0.5, 1 << 20)]
+    rays = (1 << 16, 1 << 18, 1 << 20) if scene.optics.spectral else (1 << 18, 1 << 20, 1 << 22)
+    plan = table + [Setting("montecarlo", rays=r) for r in rays]
+    if name in PAPER_SCENES:
+        plan.append(Setting("paper"))
+    return plan
+
+
+def quick_plan():
+    """CI: S2 at 720×360, coarse metric, tiny settings."""
+    return [Setting("table", 4.0, 1 << 12), Setting("table", 2.0, 1 << 13),
+            Setting("montecarlo", rays=1 << 14), Setting("montecarlo", rays=1 << 16)]
+
+
+def measure_point(scene, setting, ref_rgb, metric, width, height, cache, repeats):
+    """Time, peak memory and error of one setting (dict)."""
+    import statistics
+    import tracemalloc
+
+    tables_s = preload_tables(scene, setting, cache) if setting.method == "table" else 0.0
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    rgb, info = render_rgb(scene, setting, width, height, cache=cache)
+    first = time.perf_counter() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    times = [first]
+    for _ in range(max(0, int(repeats) - 1)):
+        t0 = time.perf_counter()
+        render_rgb(scene, setting, width, height, cache=cache)
+        times.append(time.perf_counter() - t0)
+    err = error(rgb, ref_rgb, scene, metric)
+    point = {"label": setting.label(is_random_only(scene)), "method": setting.method, "setting": setting.as_dict(),
+             "time_s": statistics.median(times), "times_s": times, "peak_mib": peak / 2**20,
+             "tables_seconds": tables_s, "error": err, "metric": metric, "extrapolated": False}
+    if setting.method == "montecarlo":
+        point["rays_per_s"] = info.get("rays_per_s")
+    return point
+
+
+def mc_curve(points):
+    """Measured MC points sorted by rays: ``(rays (k,), time_s (k,), error (k,))``."""
+    mc = sorted((p for p in points if p["method"] == "montecarlo" and not p["extrapolated"]),
+                key=lambda p: p["setting"]["rays"])
+    return (np.array([p["setting"]["rays"] for p in mc], dtype=float), np.array([p["time_s"] for p in mc]),
+            np.array([p["error"] for p in mc]))
+
+
+def extrapolate_mc(points, down_to_error):
+    """MC points beyond the largest measured one, error ∝ N^−½ and time ∝ N (flagged extrapolated)."""
+    rays, t, e = mc_curve(points)
+    if rays.size == 0:
+        return []
+    out = []
+    n = rays[-1] * 4
+    while n <= MC_EXTRAPOLATE_MAX_RAYS:
+        err = e[-1] * math.sqrt(rays[-1] / n)
+        out.append({"label": f"MC 2^{round(math.log2(n))} rays (extrapolated)", "method": "montecarlo",
+                    "setting": {"method": "montecarlo", "rays": int(n)}, "time_s": float(t[-1] * n / rays[-1]),
+                    "error": float(err), "extrapolated": True})
+        if err < down_to_error:
+            break
+        n *= 4
+    return out
+
+
+def mc_time_at_error(points, target_error):
+    """MC time reaching ``target_error``: ``(seconds, extrapolated)`` (None if no MC points)."""
+    rays, t, e = mc_curve(points)
+    if rays.size == 0 or not target_error > 0:
+        return None, False
+    if target_error < e.min():
+        k = int(np.argmin(e))
+        return float(t[k] * (e[k] / target_error) ** 2), True
+    if target_error >= e[0]:
+        return float(t[0] * (e[0] / target_error) ** 2), target_error > e[0]
+    # log–log interpolation between the bracketing measured points (errors fall with rays).
+    order = np.argsort(e)
+    le, lt = np.log(e[order]), np.log(t[order])
+    return float(np.exp(np.interp(math.log(target_error), le, lt))), False
+
+
+def ratios(points):
+    """Per table point: MC time at equal error over the table's time."""
+    out = []
+    for p in points:
+        if p["method"] != "table":
+            continue
+        t_mc, extrap = mc_time_at_error(points, p["error"])
+        if t_mc is None:
+            continue
+        out.append({"label": p["label"], "error": p["error"], "time_s": p["time_s"], "mc_time_s": t_mc,
+                    "mc_extrapolated": extrap, "ratio": t_mc / p["time_s"]})
+    return out
+
+
+def machine_info():
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": sys.version.split()[0], "numpy": np.__version__,
+            "platform": platform.platform(), "load_average_at_start": load}
+
+
+def run_benchmark(names, quick=False, repeats=DEFAULT_REPEATS, log=print, out_dir=DEFAULT_OUT):
+    """Run the speed–accuracy benchmark; returns the JSON document (also written to ``out_dir``)."""
+    started = time.time()
+    t_start = time.perf_counter()
+    scenes = build_scenes()
+    specs = {"S2": quick_reference_spec()} if quick else full_reference_specs()
+    cache = table_cache()
+    doc = {"command": "python -m halo_addon.bench speed-accuracy" + (" --quick" if quick else ""),
+           "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)), "machine": machine_info(),
+           "quick": bool(quick), "repeats": int(repeats), "scenes": {}}
+    os.makedirs(out_dir, exist_ok=True)
+    for name in names:
+        scene, description = scenes[name]
+        spec = specs[name]
+        metric = "standard" if spec.height % 720 == 0 else "coarse"
+        ref_rgb, ref_meta = get_reference(spec, scenes, log=log)
+        plan = quick_plan() if quick else full_plan(name, scene)
+        log(f"[{name}] {description}: {len(plan)} settings, {metric} metric at {spec.width}x{spec.height}")
+        points = []
+        for setting in plan:
+            p = measure_point(scene, setting, ref_rgb, metric, spec.width, spec.height, cache, repeats)
+            points.append(p)
+            log(f"[{name}]   {p['label']:<24} {p['time_s']:9.3f} s  {p['peak_mib']:8.0f} MiB  error {100 * p['error']:8.3f}%")
+        best = min(p["error"] for p in points if p["method"] == "table")
+        extra = extrapolate_mc(points, best / 2)
+        entry = {"description": description, "targets": targets(name), "metric": metric, "size": [spec.width, spec.height],
+                 "reference": ref_meta, "points": points, "mc_extrapolated": extra, "ratios": ratios(points)}
+        doc["scenes"][name] = entry
+        doc["elapsed_s"] = time.perf_counter() - t_start
+        write_outputs(doc, out_dir)
+    doc["elapsed_s"] = time.perf_counter() - t_start
+    write_outputs(doc, out_dir, chart=True)
+    return doc
+
+
+def write_outputs(doc, out_dir, chart=False):
+    """JSON and markdown always; the PNG chart when ``chart``."""
+    with open(os.path.join(out_dir, "speed_accuracy.json"), "w") as f:
+        json.dump(doc, f, indent=1, default=float)
+    with open(os.path.join(out_dir, "speed_accuracy.md"), "w") as f:
+        f.write(markdown(doc))
+    if chart:
+        from .chart import write_chart
+
+        write_chart(doc, os.path.join(out_dir, "speed_accuracy.png"))
+
+
+def _pct(x):
+    return f"{100 * x:.3g}%"
+
+
+def markdown(doc):
+    """The results as a markdown table (one row per point, extrapolated MC rows marked)."""
+    m = doc["machine"]
+    lines = [f"Speed against accuracy ({'quick CI run' if doc.get('quick') else 'full run'}, "
+             f"{doc['started_utc']}, {m['cores']} cores {m['cpu']}, load {m.get('load_average_at_start')}; "
+             f"time = median of {doc['repeats']} runs; took {doc.get('elapsed_s', 0):.0f} s)", ""]
+    lines += ["| scene | method | setting | time s | peak MiB | error | vs MC at equal error |",
+              "|---|---|---|---|---|---|---|"]
+    for name, s in doc["scenes"].items():
+        ratio_by_label = {r["label"]: r for r in s["ratios"]}
+        for p in s["points"] + s["mc_extrapolated"]:
+            r = ratio_by_label.get(p["label"])
+            rtxt = f"{r['ratio']:.0f}×{' (MC extrap.)' if r['mc_extrapolated'] else ''}" if r else ""
+            mem = f"{p['peak_mib']:.0f}" if "peak_mib" in p else "—"
+            setting = p["label"] + (" *" if p["extrapolated"] else "")
+            lines.append(f"| {name} | {p['method']} | {setting} | {p['time_s']:.3g} | {mem} | {_pct(p['error'])} | {rtxt} |")
+    lines += ["", f"Error: relative L1 at the {'standard' if not doc.get('quick') else 'coarse'} metric (DESIGN §4) "
+              "against each scene's reference; * = Monte Carlo extrapolated as N^−½ from the largest measured point.", "",
+              "| scene | reference | its own error estimate | MC cross-check (coarse) | independent tracer | targets |",
+              "|---|---|---|---|---|---|"]
+    for name, s in doc["scenes"].items():
+        ref = s["reference"]
+        ind = ref.get("independent")
+        t = s["targets"].get("speed_accuracy")
+        ttxt = f"≤ {_pct(t[0])} in ≤ {t[1]:g} s, ≥ {t[2]:g}× MC" if t else "paper's error floor"
+        lines.append(f"| {name} | {ref['setting_label']} | {_pct(ref['error_estimate'])} ({ref['error_estimate_metric']}) | "
+                     f"{_pct(ref['mc_crosscheck_coarse'])} ({ref['mc_rays_per_index']} rays) | "
+                     f"{ind['summary'] if ind else '—'} | {ttxt} |")
+    return "\n".join(lines) + "\n"
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser("speed-accuracy", help="error vs time of every method on S1–S6 (issue 5 §1)")
+    p.add_argument("--quick", action="store_true", help="CI mode: S2 only, 720x360, coarse metric, tiny settings (< 60 s)")
+    p.add_argument("--scenes", default=None, help="comma-separated scene names (default: all)")
+    p.add_argument("--repeats", type=int, default=DEFAULT_REPEATS, help="runs per point (median; ≥ 3)")
+    p.add_argument("--out", default=DEFAULT_OUT, help="output folder for JSON, PNG and markdown")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    if args.repeats < 3:
+        print("--repeats must be >= 3 (DESIGN §4: median of at least 3 runs)", file=sys.stderr)
+        return 2
+    available = ["S2"] if args.quick else list(build_scenes())
+    names = select_scenes(args.scenes, available)
+    print(f"speed-accuracy: scenes {', '.join(names)}; references in {bench_dir()}; output in {args.out}", flush=True)
+    doc = run_benchmark(names, quick=args.quick, repeats=args.repeats,
+                        log=lambda s: print(s, flush=True), out_dir=args.out)
+    for name, s in doc["scenes"].items():
+        for r in s["ratios"]:
+            print(f"[{name}] {r['label']}: error {_pct(r['error'])} in {r['time_s']:.3g} s; MC needs {r['mc_time_s']:.3g} s "
+                  f"{'(extrapolated) ' if r['mc_extrapolated'] else ''}→ {r['ratio']:.0f}×")
+    print(f"wrote {os.path.join(args.out, 'speed_accuracy.json')}, .png, .md; took {doc['elapsed_s']:.0f} s")
+    return 0

@@ -1,0 +1,152 @@
+"""``python -m halo_addon.bench tables``: 3-D table bake time, size, reload time; tracer throughput.
+
+Issue 2 §5. Targets on the project's 2-core machine: a 0.25° table with default reflections and
+one wavelength baked in ≤ 10 s, reloaded from the cache in ≤ 0.5 s. Bakes are fresh (no cache);
+the reload is :func:`~halo_addon.core.table3d.load_table` of the EXR just written (median of 3).
+Throughput is :func:`~halo_addon.core.beams.trace_beams` in one process on directions spread
+evenly (by solid angle, an R2 lattice) over the D6h fundamental domain.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import tempfile
+import time
+
+import numpy as np
+
+from ..core.beams import direction_from_angles, trace_beams
+from ..core.table3d import TABLE_PRUNE_TOL, TableSpec, bake_table, load_table, save_table
+
+BAKE_TARGET_S = 10.0
+RELOAD_TARGET_S = 0.5
+DEFAULT_ASPECTS = (0.2, 1.0, 3.0)
+DEFAULT_RESOLUTION_DEG = 0.25
+N_ICE = 1.31
+#: Internal-reflection caps whose throughput is printed (None = the adaptive default).
+THROUGHPUT_K = (0, 3, 7, None)
+RELOAD_REPEATS = 3
+#: R2 lattice constant (Roberts 2018): 1/φ₂ and 1/φ₂² with φ₂ the plastic number.
+_R2 = (0.7548776662466927, 0.5698402909980532)
+
+
+def domain_directions(n):
+    """``n`` directions towards the light spread evenly over the fundamental domain, shape (n, 3).
+
+    θ ∈ [0°, 90°] from the c-axis with cos θ uniform (equal solid angle), φ ∈ [0°, 30°].
+    """
+    k = np.arange(int(n))
+    u = (0.5 + k * _R2[0]) % 1.0
+    v = (0.5 + k * _R2[1]) % 1.0
+    theta = np.arccos(1.0 - u)
+    phi = v * math.radians(30.0)
+    return direction_from_angles(theta, phi)
+
+
+def tracer_throughput(aspect, n_directions, repeats=1, ks=THROUGHPUT_K):
+    """Incident directions per second of ``trace_beams`` for each cap K (one process).
+
+    Returns a list of ``{"max_internal", "directions", "seconds", "directions_per_s", "beams_per_direction"}``.
+    """
+    s = domain_directions(n_directions)
+    rows = []
+    for k in ks:
+        times = []
+        for _ in range(max(1, int(repeats))):
+            t0 = time.perf_counter()
+            res = trace_beams(aspect, N_ICE, s, max_internal=k, prune_tol=TABLE_PRUNE_TOL, keep_paths=False)
+            times.append(time.perf_counter() - t0)
+        t = statistics.median(times)
+        rows.append({"max_internal": k, "directions": int(n_directions), "seconds": t,
+                     "directions_per_s": n_directions / t, "beams_per_direction": res.beams.power.size / n_directions,
+                     "max_truncated": float(res.truncated.max())})
+    return rows
+
+
+def table_figures(aspect, resolution_deg, workers=None, tmpdir=None):
+    """Bake, save, reload one table; its size, timings and bookkeeping figures (dict)."""
+    spec = TableSpec(aspect, N_ICE, resolution_deg, None)
+    table = bake_table(spec, workers=workers)
+    summary = table.summary()
+    with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
+        path = os.path.join(tmp, "table.exr")
+        t0 = time.perf_counter()
+        save_table(path, table)
+        save_s = time.perf_counter() - t0
+        disk_bytes = os.path.getsize(path)
+        reloads = []
+        for _ in range(RELOAD_REPEATS):
+            t0 = time.perf_counter()
+            back = load_table(path)
+            reloads.append(time.perf_counter() - t0)
+    assert back.power.size == table.power.size
+    return {**summary, "bake_target_s": BAKE_TARGET_S, "bytes_in_memory": table.nbytes, "bytes_on_disk": disk_bytes,
+            "save_seconds": save_s, "reload_seconds": statistics.median(reloads), "reload_seconds_all": reloads,
+            "reload_target_s": RELOAD_TARGET_S, "table_prune_tol": TABLE_PRUNE_TOL}
+
+
+def _mb(b):
+    return f"{b / 1e6:.1f} MB"
+
+
+def format_report(rows, throughput):
+    out = ["3-D incidence tables (n = 1.31, one wavelength, default reflections: until the untraced remainder < "
+           f"{rows[0]['remainder_tol'] if rows else 1e-3:g}; beams below TABLE_PRUNE_TOL = {TABLE_PRUNE_TOL:g} pruned)", ""]
+    head = (f"{'aspect':>6} {'res':>6} {'dirs':>7} {'beams/dir':>9} {'memory':>9} {'disk':>9} {'bake s':>8} "
+            f"{'(≤10)':>6} {'reload s':>8} {'(≤0.5)':>6} {'max trunc':>9} {'mean trunc':>10} {'max pruned':>10} {'K max':>5}")
+    out.append(head)
+    for r in rows:
+        ok_b = "ok" if r["bake_seconds"] <= BAKE_TARGET_S else "MISS"
+        ok_r = "ok" if r["reload_seconds"] <= RELOAD_TARGET_S else "MISS"
+        out.append(f"{r['aspect']:>6g} {r['resolution_deg']:>5g}° {r['directions']:>7d} {r['beams_per_direction']:>9.1f} "
+                   f"{_mb(r['bytes_in_memory']):>9} {_mb(r['bytes_on_disk']):>9} {r['bake_seconds']:>8.2f} {ok_b:>6} "
+                   f"{r['reload_seconds']:>8.3f} {ok_r:>6} {r['max_truncated']:>9.2e} {r['mean_truncated']:>10.2e} "
+                   f"{r['max_pruned']:>10.2e} {r['max_internal_traced']:>5d}")
+    if throughput:
+        out += ["", "beam tracer throughput (one process, directions spread over the fundamental domain)",
+                f"{'aspect':>6} {'K':>8} {'dirs':>6} {'seconds':>8} {'dirs/s':>9} {'beams/dir':>9} {'max trunc':>9}"]
+        for aspect, trows in throughput.items():
+            for t in trows:
+                k = "default" if t["max_internal"] is None else str(t["max_internal"])
+                out.append(f"{aspect:>6g} {k:>8} {t['directions']:>6d} {t['seconds']:>8.2f} {t['directions_per_s']:>9.0f} "
+                           f"{t['beams_per_direction']:>9.1f} {t['max_truncated']:>9.2e}")
+    return "\n".join(out)
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser("tables", help="table bake/reload time and size, tracer throughput (issue 2 §5)")
+    p.add_argument("--aspects", default=",".join(f"{a:g}" for a in DEFAULT_ASPECTS), help="comma-separated aspects")
+    p.add_argument("--resolution-deg", type=float, default=DEFAULT_RESOLUTION_DEG, help="table cell (default 0.25°)")
+    p.add_argument("--workers", type=int, default=None, help="bake processes (default: the core's rule)")
+    p.add_argument("--directions", type=int, default=2000, help="directions for the throughput figures")
+    p.add_argument("--no-throughput", action="store_true")
+    p.add_argument("--json", default=None, metavar="PATH", help="also write the figures as JSON ('-': stdout)")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    aspects = [float(a) for a in args.aspects.split(",") if a.strip()]
+    t_start = time.perf_counter()
+    rows = []
+    for a in aspects:
+        rows.append(table_figures(a, args.resolution_deg, workers=args.workers))
+        print(f"baked aspect {a:g} at {args.resolution_deg:g}° in {rows[-1]['bake_seconds']:.1f} s", flush=True)
+    throughput = {}
+    if not args.no_throughput:
+        for a in aspects:
+            throughput[a] = tracer_throughput(a, args.directions)
+    print(format_report(rows, throughput))
+    print(f"\n(benchmark took {time.perf_counter() - t_start:.0f} s)")
+    if args.json:
+        doc = {"tables": rows, "throughput": {f"{a:g}": t for a, t in throughput.items()},
+               "targets": {"bake_s": BAKE_TARGET_S, "reload_s": RELOAD_TARGET_S}}
+        text = json.dumps(doc, indent=1, default=float)
+        if args.json == "-":
+            print(text)
+        else:
+            with open(args.json, "w") as f:
+                f.write(text)
+    return 0
