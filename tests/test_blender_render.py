@@ -205,3 +205,57 @@ def test_auto_rebake_follows_the_sun_elevation():
     halo.auto_rebake = False
     bh.set_sun_angles(lamp, 31.0, 0.0)
     assert halo.is_stale
+
+
+#: Elevation spacing of the synthetic stack: wide, so a wrong slice or blend is far off.
+STACK_STEP_DEG = 5.0
+
+
+@pytest.mark.parametrize("elevation_deg", [12.5, 20.0, 31.0])
+def test_stacked_maps_follow_the_sun_elevation_and_blend_neighbours(tmp_path, elevation_deg):
+    """Map k of a stack has a spot at its own sun (10° + 5°·k); any elevation in between puts
+    the blended spot at the sun, so slice choice, blend and the hand-made (u, v) are right."""
+    scene = bh.fresh_file()
+    lamp = bh.add_sun_lamp(scene, 10.0, 0.0)
+    world = nodes.ensure_world(scene)
+    _black_background(world)
+    state = sun_mod.find_sun(world, scene)
+    low_deg, count = 10.0, 5
+    maps = [_spot_map(bh.sun_direction(low_deg + k * STACK_STEP_DEG, 0.0), sigma_deg=3.0) for k in range(count)]
+    tall = np.concatenate(maps[::-1], axis=0)
+    nodes.install(world, tall, {}, state, stack=(math.radians(low_deg), math.radians(STACK_STEP_DEG), count))
+    bh.set_sun_angles(lamp, elevation_deg, 35.0)
+    target = bh.sun_direction(elevation_deg, 35.0)
+    cam = bh.add_camera(scene, target, 24.0)
+    bh.setup_cycles(scene, 32, samples=4)
+    rgb = bh.render_to_array(scene, str(tmp_path / "stack.exr"))
+    assert rgb.max() > 0.3, "the spot is missing from the frame"
+    # A blend of two spots 5° apart peaks between them; its centroid sits at the blended sun.
+    assert _centroid_deg(rgb, bh.camera_pixel_directions(cam, 32, 32), target) < 2 * SPOT_TOLERANCE_DEG
+
+
+def test_animated_sun_bake_covers_the_frame_range_without_going_stale(tmp_path):
+    scene = bh.fresh_file()
+    lamp = bh.add_sun_lamp(scene, 15.0, 0.0)
+    scene.frame_start, scene.frame_end = 1, 5
+    for frame, elevation_deg in ((1, 15.0), (5, 19.0)):
+        bh.set_sun_angles(lamp, elevation_deg, 10.0 * frame)
+        lamp.keyframe_insert("rotation_euler", frame=frame)
+    scene.frame_set(1)
+    halo = nodes.ensure_world(scene).halo
+    halo.bake_animation = True
+    halo.elevation_step = math.radians(1.0)
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    assert halo.baked_elevation_count == 5 and halo.baked_elevation == pytest.approx(math.radians(15.0), abs=1e-5)
+    assert scene.frame_current == 1
+    for frame in range(1, 6):
+        scene.frame_set(frame)
+        assert not halo.is_stale, frame
+    image = bpy.data.images[nodes.image_name(scene.world)]
+    assert tuple(image.size) == (720, 5 * 360)
+    scene.frame_set(3)
+    rgb, directions, sun_dir = _render_halo(scene, tmp_path, "animated")
+    assert abs(_ring_radius_deg(rgb, directions, sun_dir) - HALO_22_DEG) <= RING_TOLERANCE_DEG
+    bh.set_sun_angles(lamp, 25.0, 0.0)
+    lamp.animation_data_clear()
+    assert halo.is_stale

@@ -92,8 +92,20 @@ def _ensure_interface(tree):
         tree.interface.new_socket(name="Shader", in_out="OUTPUT", socket_type="NodeSocketShader")
 
 
-def build_group(world, image, sun):
-    """Get or create the halo node group of ``world`` and wire it for ``sun``; returns it."""
+#: Nodes of the stacked (animated-sun) look-up; removed again for a single-elevation bake.
+STACK_NODES = (
+    "Halo Separate", "Halo Atan2", "Halo U", "Halo Acos", "Halo V", "Halo Slice", "Halo Slice Floor",
+    "Halo Slice Up", "Halo Slice Next", "Halo Slice T", "Halo V0 Offset", "Halo V0", "Halo V1 Offset",
+    "Halo V1", "Halo UV0", "Halo UV1", "Halo Texture 0", "Halo Texture 1", "Halo Slice Mix",
+)
+
+
+def build_group(world, image, sun, stack=None):
+    """Get or create the halo node group of ``world`` and wire it for ``sun``; returns it.
+
+    ``stack = (lowest_elevation_rad, step_rad, count)`` describes an image of ``count``
+    equirect maps stacked bottom-up (an animated sun); ``None`` or ``count == 1`` is one map.
+    """
     tree = bpy.data.node_groups.get(group_name(world))
     if tree is None or tree.bl_idname != "ShaderNodeTree":
         tree = bpy.data.node_groups.new(group_name(world), "ShaderNodeTree")
@@ -129,7 +141,6 @@ def build_group(world, image, sun):
     _link(tree, geometry, "Incoming", view, "Vector")
     _link(tree, view, "Vector", rotate, "Vector")
     _link(tree, rotate, "Vector", texture, "Vector")
-    _link(tree, texture, "Color", colour, "Vector")
     _link(tree, colour, "Vector", scale, "Vector")
     _link(tree, irradiance, "Value", scale, "Scale")
     _link(tree, scale, "Vector", background, "Color")
@@ -138,11 +149,92 @@ def build_group(world, image, sun):
     _link(tree, mix, "Shader", add, "Shader_001")
     _link(tree, add, "Shader", gout, "Shader")
 
+    if stack is not None and stack[2] > 1:
+        texture.image = None
+        _build_stack_lookup(tree, image, world, sun, *stack)
+    else:
+        for name in STACK_NODES:
+            if name in tree.nodes:
+                if name == "Halo Slice":
+                    tree.driver_remove('nodes["Halo Slice"].outputs[0].default_value')
+                tree.nodes.remove(tree.nodes[name])
+        _link(tree, texture, "Color", colour, "Vector")
     sun_mod.add_azimuth_driver(tree, 'nodes["Halo Rotate"].inputs["Angle"].default_value', world, sun)
     sun_mod.add_irradiance_driver(tree, 'nodes["Halo Irradiance"].inputs[0].default_value', world, sun, world.halo.sun_irradiance)
     _wire_sun_colour(tree, world, sun, colour)
     update_live_settings(world, tree)
     return tree
+
+
+def _math(tree, name, operation, location, *values):
+    node = _node(tree, name, "ShaderNodeMath", location)
+    node.operation = operation
+    for index, value in enumerate(values):
+        if value is not None:
+            node.inputs[index].default_value = value
+    return node
+
+
+def _build_stack_lookup(tree, image, world, sun, low_rad, step_rad, count):
+    """Equirect (u, v) by hand (DESIGN §1), two neighbouring maps of the stack, blended.
+
+    The slice index ``f = clamp((h − h₀)/Δh, 0, K − 1)`` comes from a simple-expression driver
+    on the sun elevation; ``v`` of map k is ``(k + v₁)/K`` with ``v₁ = 1 − acos(z)/π`` (Blender
+    image rows run bottom-up). Linear filtering blends neighbouring maps only in the zenith
+    and nadir rows.
+    """
+    import math
+
+    x0, y0 = -600, -900
+    rotate = tree.nodes["Halo Rotate"]
+    separate = _node(tree, "Halo Separate", "ShaderNodeSeparateXYZ", (x0, y0))
+    _link(tree, rotate, "Vector", separate, "Vector")
+    atan2 = _math(tree, "Halo Atan2", "ARCTAN2", (x0 + 200, y0))
+    _link(tree, separate, "Y", atan2, "Value")
+    _link(tree, separate, "X", atan2, "Value_001")
+    u = _math(tree, "Halo U", "MULTIPLY_ADD", (x0 + 400, y0), None, -1.0 / (2.0 * math.pi), 0.5)
+    _link(tree, atan2, "Value", u, "Value")
+    acos = _math(tree, "Halo Acos", "ARCCOSINE", (x0 + 200, y0 - 200))
+    _link(tree, separate, "Z", acos, "Value")
+    v = _math(tree, "Halo V", "MULTIPLY_ADD", (x0 + 400, y0 - 200), None, -1.0 / math.pi, 1.0)
+    _link(tree, acos, "Value", v, "Value")
+
+    slice_node = _node(tree, "Halo Slice", "ShaderNodeValue", (x0, y0 - 400))
+    sun_mod.add_elevation_slice_driver(tree, 'nodes["Halo Slice"].outputs[0].default_value', world, sun, low_rad, step_rad, count)
+    floor = _math(tree, "Halo Slice Floor", "FLOOR", (x0 + 200, y0 - 400))
+    _link(tree, slice_node, "Value", floor, "Value")
+    up = _math(tree, "Halo Slice Up", "ADD", (x0 + 400, y0 - 400), None, 1.0)
+    _link(tree, floor, "Value", up, "Value")
+    nxt = _math(tree, "Halo Slice Next", "MINIMUM", (x0 + 600, y0 - 400), None, float(count - 1))
+    _link(tree, up, "Value", nxt, "Value")
+    t = _math(tree, "Halo Slice T", "SUBTRACT", (x0 + 400, y0 - 600))
+    _link(tree, slice_node, "Value", t, "Value")
+    _link(tree, floor, "Value", t, "Value_001")
+
+    textures = []
+    for k, index_node in enumerate((floor, nxt)):
+        offset = _math(tree, f"Halo V{k} Offset", "DIVIDE", (x0 + 800, y0 - 300 - 200 * k), None, float(count))
+        _link(tree, index_node, "Value", offset, "Value")
+        vk = _math(tree, f"Halo V{k}", "MULTIPLY_ADD", (x0 + 1000, y0 - 300 - 200 * k), None, 1.0 / count)
+        _link(tree, v, "Value", vk, "Value")
+        _link(tree, offset, "Value", vk, "Value_002")
+        uv = _node(tree, f"Halo UV{k}", "ShaderNodeCombineXYZ", (x0 + 1200, y0 - 300 - 200 * k))
+        _link(tree, u, "Value", uv, "X")
+        _link(tree, vk, "Value", uv, "Y")
+        tex = _node(tree, f"Halo Texture {k}", "ShaderNodeTexImage", (x0 + 1400, y0 - 300 - 250 * k))
+        tex.image = image
+        tex.interpolation = "Linear"
+        tex.extension = "REPEAT"
+        _link(tree, uv, "Vector", tex, "Vector")
+        textures.append(tex)
+    mix = _node(tree, "Halo Slice Mix", "ShaderNodeMix", (x0 + 1650, y0 - 400))
+    mix.data_type = "RGBA"
+    mix.blend_type = "MIX"
+    mix.clamp_factor = True
+    _link(tree, t, "Value", mix, "Factor_Float")
+    _link(tree, textures[0], "Color", mix, "A_Color")
+    _link(tree, textures[1], "Color", mix, "B_Color")
+    _link(tree, mix, "Result_Color", tree.nodes["Halo Sun Colour"], "Vector")
 
 
 def _wire_sun_colour(tree, world, sun, colour):
@@ -286,9 +378,9 @@ def read_image(image):
     return rgba.reshape(height, width, 4)[::-1, :, :3].copy()
 
 
-def install(world, rgb, metadata, sun):
+def install(world, rgb, metadata, sun, stack=None):
     """Store the map, build the group and insert it; returns ``(image, group)``."""
     image = store_image(world, rgb, metadata)
-    group = build_group(world, image, sun)
+    group = build_group(world, image, sun, stack)
     insert_group(world, group)
     return image, group

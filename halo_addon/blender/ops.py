@@ -4,6 +4,7 @@
 handler and scripts call it): find the sun, gather, validate — and only then touch the file.
 """
 
+import dataclasses
 import math
 import threading
 import time
@@ -110,8 +111,28 @@ class BakeError(ValueError):
     """The scene cannot be baked; the message says what to fix."""
 
 
+def animation_elevations(scene, world, step_rad):
+    """Elevations (radians, ascending, spacing ``step_rad``) covering every frame's sun.
+
+    Visits each frame of the scene's range (the current frame is restored).
+    """
+    current = scene.frame_current
+    visited = []
+    try:
+        for frame in range(scene.frame_start, scene.frame_end + 1):
+            scene.frame_set(frame)
+            visited.append(find_sun(world, scene).elevation_rad)
+    finally:
+        scene.frame_set(current)
+    low, high = min(visited), max(visited)
+    count = max(1, int(math.ceil((high - low) / step_rad - 1e-9)) + 1)
+    return [low + k * step_rad for k in range(count)]
+
+
 def prepare_bake(scene):
-    """Validate, then create what a bake needs: ``(world, sun, core_scene)``.
+    """Validate, then create what a bake needs: ``(world, sun, core_scenes)``.
+
+    ``core_scenes`` holds one scene per baked elevation (one, unless ``bake_animation``).
 
     Raises :class:`BakeError` before anything in the file changes (not even a missing World
     is created); afterwards the World exists and has its default population if untouched.
@@ -121,23 +142,54 @@ def prepare_bake(scene):
         raise BakeError(problem)
     world = nodes.ensure_world(scene)
     ensure_initialised(world.halo)
+    settings = world.halo
     try:
         sun = find_sun(world, scene)
-        return world, sun, gather_scene(world.halo, sun)
+        core_scene = gather_scene(settings, sun)
+        elevations = [sun.elevation_rad]
+        if settings.bake_animation and sun.source != "MANUAL":
+            elevations = animation_elevations(scene, world, settings.elevation_step)
     except (SunError, GatherError) as exc:
         raise BakeError(str(exc)) from None
+    return world, sun, [dataclasses.replace(core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=h)) for h in elevations]
 
 
-def finish_bake(world, sun, result, note, seconds):
-    """Store a computed halo in the file (image, nodes, bookkeeping); returns the report text."""
+def compute_halos(core_scenes, quality):
+    """Bake each scene (:func:`compute_halo`); returns ``(results, note)``."""
+    results, notes = [], []
+    for core_scene in core_scenes:
+        result, note = compute_halo(core_scene, quality)
+        results.append(result)
+        if note and note not in notes:
+            notes.append(note)
+    return results, "; ".join(notes)
+
+
+def finish_bake(world, sun, results, note, seconds):
+    """Store computed halos in the file (image, nodes, bookkeeping); returns the report text.
+
+    Several results (ascending, evenly spaced elevations) are stacked into one image: map k
+    fills rows ``[k·H, (k+1)·H)`` counted from the bottom, as Blender stores pixels.
+    """
+    import numpy as np
+
     from ..core.render import exr_header
 
     settings = world.halo
-    nodes.install(world, result.rgb, exr_header(result), sun)
-    settings.baked_elevation = sun.elevation_rad
+    result = results[0]
+    elevations = [r.scene.sun.elevation_rad for r in results]
+    step_rad = elevations[1] - elevations[0] if len(results) > 1 else 0.0
+    rgb = np.concatenate([r.rgb for r in reversed(results)], axis=0)  # top-down rows: last map on top
+    metadata = exr_header(result)
+    metadata["halo.elevations_deg"] = ", ".join(f"{math.degrees(h):.4f}" for h in elevations)
+    nodes.install(world, rgb, metadata, sun, stack=(elevations[0], step_rad, len(results)))
+    settings.baked_elevation = elevations[0]
+    settings.baked_elevation_step = step_rad
+    settings.baked_elevation_count = len(results)
     settings.bake_method = result.method
     height, width = result.rgb.shape[:2]
-    settings.bake_info = f"{result.method}, {width}×{height}, {seconds:.1f} s, forward beam {result.forward_fraction:.3f}"
+    span = f", {len(results)} elevations {math.degrees(elevations[0]):.1f}°–{math.degrees(elevations[-1]):.1f}°" if len(results) > 1 else ""
+    settings.bake_info = f"{result.method}, {width}×{height}{span}, {seconds:.1f} s, forward beam {result.forward_fraction:.3f}"
     message = f"Halo baked ({settings.bake_info})" + (f"; {note}" if note else "")
     for warning in result.info.get("warnings", []):
         message += f"; warning: {warning}"
@@ -147,14 +199,14 @@ def finish_bake(world, sun, result, note, seconds):
 def bake_world(scene, wm=None):
     """Bake the halo of ``scene``'s World synchronously; returns ``(ok, message)``."""
     try:
-        world, sun, core_scene = prepare_bake(scene)
+        world, sun, core_scenes = prepare_bake(scene)
     except BakeError as exc:
         return False, str(exc)
     started = time.perf_counter()
     if wm is not None:
         wm.progress_begin(0, 1)
     try:
-        result, note = compute_halo(core_scene, world.halo.quality)
+        result, note = compute_halos(core_scenes, world.halo.quality)
     finally:
         if wm is not None:
             wm.progress_end()
@@ -170,7 +222,7 @@ class BakeJob:
     """
 
     def __init__(self, scene):
-        self.world, self.sun, self.core_scene = prepare_bake(scene)
+        self.world, self.sun, self.core_scenes = prepare_bake(scene)
         self.quality = self.world.halo.quality
         self.result = self.note = self.error = None
         self.started = time.perf_counter()
@@ -178,7 +230,7 @@ class BakeJob:
 
     def _run(self):
         try:
-            self.result, self.note = compute_halo(self.core_scene, self.quality)
+            self.result, self.note = compute_halos(self.core_scenes, self.quality)
         except Exception as exc:  # handed to the main thread by finish()
             self.error = exc
 

@@ -116,6 +116,11 @@ class HALO_PT_world_halo_sun(_HaloSubPanel, bpy.types.Panel):
         layout.use_property_decorate = False
         settings = context.world.halo
         layout.prop(settings, "sun_source")
+        if settings.sun_source != "MANUAL":
+            layout.prop(settings, "bake_animation")
+            row = layout.row()
+            row.enabled = settings.bake_animation
+            row.prop(settings, "elevation_step")
         if settings.sun_source == "LAMP":
             layout.prop(settings, "sun_object")
         elif settings.sun_source == "MANUAL":

@@ -85,7 +85,11 @@ def _get_is_stale(self):
     if not self.bake_method:
         return False
     elevation_rad = _current_elevation(self)
-    return elevation_rad is not None and abs(elevation_rad - self.baked_elevation) > STALE_ELEVATION_RAD
+    if elevation_rad is None:
+        return False
+    # An animation bake covers [baked_elevation, baked_elevation + (count − 1) × step].
+    top_rad = self.baked_elevation + max(0, self.baked_elevation_count - 1) * self.baked_elevation_step
+    return not (self.baked_elevation - STALE_ELEVATION_RAD <= elevation_rad <= top_rad + STALE_ELEVATION_RAD)
 
 
 class HALO_PG_world_halo(bpy.types.PropertyGroup):
@@ -108,10 +112,18 @@ class HALO_PG_world_halo(bpy.types.PropertyGroup):
     wavelength_count: IntProperty(name="Wavelengths", min=2, max=64, default=8)
     quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="PREVIEW")
     camera_only: BoolProperty(name="Visible to Camera Only", description="The halo is seen but does not light the scene", default=True, update=_redraw_halo_nodes)
+    bake_animation: BoolProperty(
+        name="Animated Sun",
+        description="Bake every sun elevation the frame range visits into one image; the shader picks and blends them, so the animation needs no re-bake",
+        default=False,
+    )
+    elevation_step: FloatProperty(name="Elevation Step", description="Spacing of the baked elevations of an animated sun", subtype="ANGLE", min=math.radians(0.1), max=math.radians(10.0), default=math.radians(1.0))
     auto_rebake: BoolProperty(name="Auto Re-bake", description="Re-bake when the sun elevation changes", default=False)
 
     initialised: BoolProperty(name="Initialised", description="Defaults applied (an emptied population list stays empty)", default=False, options={"HIDDEN"})
-    baked_elevation: FloatProperty(name="Baked Elevation", subtype="ANGLE", default=0.0)
+    baked_elevation: FloatProperty(name="Baked Elevation", description="Sun elevation of the bake (the lowest one of an animation bake)", subtype="ANGLE", default=0.0)
+    baked_elevation_step: FloatProperty(name="Baked Elevation Step", subtype="ANGLE", default=0.0)
+    baked_elevation_count: IntProperty(name="Baked Elevations", description="Maps stacked in the halo image", default=1, min=1)
     bake_method: StringProperty(name="Bake Method", description="Method of the last bake; empty = not baked")
     bake_info: StringProperty(name="Bake Info")
     is_stale: BoolProperty(name="Stale", description="The sun elevation moved since the bake", get=_get_is_stale)

@@ -154,6 +154,22 @@ def add_irradiance_driver(tree, data_path, world, sun, manual_irradiance):
     return None
 
 
+def add_elevation_slice_driver(tree, data_path, world, sun, low_rad, step_rad, count):
+    """Drive ``tree.<data_path>`` with ``clamp((h − low)/step, 0, count − 1)``, h the sun elevation.
+
+    ``LAMP``: ``h = asin(z)`` of the lamp's world +Z axis; ``SKY``: the node's ``sun_elevation``.
+    """
+    fcurve, driver = _new_driver(tree, data_path)
+    if sun.source == "LAMP":
+        _single_prop(driver, "z", "OBJECT", sun.lamp, "matrix_world[2][2]")
+        h = "asin(z)"
+    else:
+        _single_prop(driver, "h", "NODETREE", world.node_tree, f'nodes["{sun.sky_node}"].sun_elevation')
+        h = "h"
+    driver.expression = f"min(max(({h} - {low_rad!r}) / {step_rad!r}, 0.0), {float(count - 1)!r})"
+    return fcurve
+
+
 def measure_sky_sun_irradiance(world, sun):
     """Irradiance (R, G, B) of the Sky Texture's sun disc, by rendering it (Cycles, headless).
 
