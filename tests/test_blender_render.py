@@ -207,6 +207,22 @@ def test_auto_rebake_follows_the_sun_elevation():
     assert halo.is_stale
 
 
+def test_auto_rebake_of_an_animated_sun_does_not_recurse_through_frame_handlers():
+    scene = bh.fresh_file()
+    lamp = bh.add_sun_lamp(scene, 15.0)
+    scene.frame_start, scene.frame_end = 1, 3
+    for frame, elevation_deg in ((1, 15.0), (3, 17.0)):
+        bh.set_sun_angles(lamp, elevation_deg, 0.0)
+        lamp.keyframe_insert("rotation_euler", frame=frame)
+    halo = nodes.ensure_world(scene).halo
+    halo.bake_animation = True
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    halo.auto_rebake = True
+    lamp.animation_data_clear()
+    bh.set_sun_angles(lamp, 40.0, 0.0)  # leaves the baked range: one re-bake, of the range again
+    assert not halo.is_stale and halo.baked_elevation == pytest.approx(math.radians(40.0), abs=1e-5)
+
+
 #: Elevation spacing of the synthetic stack: wide, so a wrong slice or blend is far off.
 STACK_STEP_DEG = 5.0
 

@@ -16,6 +16,8 @@ import pytest
 import blender_helpers as bh
 from blender_helpers import blender_clean_exit, bpy  # noqa: F401 (the fixture is autouse)
 
+from halo_addon.blender import nodes
+
 #: Children import bpy and render once: seconds before a child counts as hung.
 CHILD_TIMEOUT_S = 120
 #: Cycles with a fixed seed is deterministic on one machine; allow float round-off only.
@@ -64,6 +66,42 @@ def test_saved_file_renders_the_same_in_a_fresh_process_without_the_addon_and_wi
         """,
     )
     assert result["addon"] is False and result["packed"], result
+    there = bh.read_exr_pixels(str(tmp_path / "there.exr"))
+    assert here.max() > 0.1
+    np.testing.assert_allclose(there, here, atol=SAME_RENDER_ATOL)
+
+
+def test_saved_animated_sun_bake_renders_the_same_frame_in_a_fresh_process(tmp_path):
+    """The stacked elevations and their slice driver also work with no add-on and no scripts."""
+    scene = bh.fresh_file()
+    lamp = bh.add_sun_lamp(scene, 15.0, 0.0)
+    scene.frame_start, scene.frame_end = 1, 5
+    for frame, elevation_deg, azimuth_deg in ((1, 15.0, 0.0), (5, 23.0, 60.0)):
+        bh.set_sun_angles(lamp, elevation_deg, azimuth_deg)
+        lamp.keyframe_insert("rotation_euler", frame=frame)
+    halo = nodes.ensure_world(scene).halo
+    halo.bake_animation = True
+    halo.elevation_step = math.radians(2.0)
+    assert bpy.ops.halo.bake() == {"FINISHED"} and halo.baked_elevation_count == 5
+    scene.frame_set(3)
+    bh.add_camera(scene, np.array(lamp.matrix_world.to_3x3().col[2]), 60.0)
+    bh.setup_cycles(scene, 32, samples=4)
+    here = bh.render_to_array(scene, str(tmp_path / "here.exr"))
+    blend = str(tmp_path / "animated.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    _run_child(
+        tmp_path,
+        f"""
+        import bpy
+        bpy.context.preferences.filepaths.use_scripts_auto_execute = False
+        bpy.ops.wm.open_mainfile(filepath={blend!r}, load_ui=False)
+        scene = bpy.context.scene
+        scene.frame_set(3)
+        scene.render.filepath = {str(tmp_path / "there.exr")!r}
+        bpy.ops.render.render(write_still=True)
+        result = {{"addon": hasattr(bpy.types.World, "halo")}}
+        """,
+    )
     there = bh.read_exr_pixels(str(tmp_path / "there.exr"))
     assert here.max() > 0.1
     np.testing.assert_allclose(there, here, atol=SAME_RENDER_ATOL)

@@ -18,7 +18,7 @@ _register_classes, _unregister_classes = bpy.utils.register_classes_factory(prop
 def _auto_rebake(scene, depsgraph=None):
     """Re-bake a stale halo of a World with ``auto_rebake`` on (never while rendering)."""
     world = scene.world
-    if world is None or not world.halo.auto_rebake or not world.halo.bake_method or bpy.app.is_job_running("RENDER"):
+    if world is None or not world.halo.auto_rebake or not world.halo.bake_method or ops.BAKE_IN_PROGRESS.active or bpy.app.is_job_running("RENDER"):
         return
     if world.halo.is_stale:
         ops.bake_world(scene)

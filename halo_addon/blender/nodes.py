@@ -344,7 +344,7 @@ def remove_halo(world):
 def store_image(world, rgb, metadata):
     """Write an (H, W, 3) float map (row 0 = top) into the World's packed float image.
 
-    The image keeps its datablock across re-bakes (rescaled if the size changed), is packed
+    The image keeps its datablock across re-bakes of the same size, is packed
     into the .blend (float images pack as EXR, DESIGN §5) and carries ``metadata`` (the
     ``halo.*`` keys of DESIGN §1) as custom properties.
     """
@@ -352,13 +352,12 @@ def store_image(world, rgb, metadata):
     height, width = rgb.shape[:2]
     name = image_name(world)
     image = bpy.data.images.get(name)
-    if image is not None and (not image.is_float or image.source not in {"GENERATED", "FILE"}):
+    # A packed image's buffer does not follow Image.scale() (measured): a new size is a new image.
+    if image is not None and (not image.is_float or image.source not in {"GENERATED", "FILE"} or tuple(image.size) != (width, height)):
         bpy.data.images.remove(image)
         image = None
     if image is None:
         image = bpy.data.images.new(name, width, height, alpha=False, float_buffer=True)
-    elif tuple(image.size) != (width, height):
-        image.scale(width, height)
     image.colorspace_settings.name = "Linear Rec.709"
     rgba = np.ones((height, width, 4), dtype=np.float32)
     rgba[..., :3] = rgb[::-1]  # Blender's pixel rows run bottom-up

@@ -196,8 +196,27 @@ def finish_bake(world, sun, results, note, seconds):
     return message
 
 
+class _BakeInProgress:
+    """Re-entry guard: an animation bake steps through frames, which fires frame handlers."""
+
+    active = False
+
+
+BAKE_IN_PROGRESS = _BakeInProgress()
+
+
 def bake_world(scene, wm=None):
     """Bake the halo of ``scene``'s World synchronously; returns ``(ok, message)``."""
+    if BAKE_IN_PROGRESS.active:
+        return False, "A halo bake is already running"
+    BAKE_IN_PROGRESS.active = True
+    try:
+        return _bake_world(scene, wm)
+    finally:
+        BAKE_IN_PROGRESS.active = False
+
+
+def _bake_world(scene, wm):
     try:
         world, sun, core_scenes = prepare_bake(scene)
     except BakeError as exc:
