@@ -306,3 +306,22 @@ def test_bake_job_refuses_bad_settings_before_touching_the_file():
     with pytest.raises(ops.BakeError, match="Sun lamp"):
         ops.BakeJob(scene)
     assert scene.world is None and not bpy.data.worlds
+
+
+@pytest.mark.parametrize("animated", [False, True])
+def test_every_driver_is_a_simple_expression_that_runs_without_trusted_scripts(animated):
+    scene = bh.fresh_file()
+    lamp = bh.add_sun_lamp(scene, 20.0, 30.0)
+    if animated:
+        scene.frame_start, scene.frame_end = 1, 2
+        lamp.keyframe_insert("rotation_euler", frame=1)
+        bh.set_sun_angles(lamp, 22.0, 30.0)
+        lamp.keyframe_insert("rotation_euler", frame=2)
+        nodes.ensure_world(scene).halo.bake_animation = True
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    drivers = bpy.data.node_groups[nodes.group_name(scene.world)].animation_data.drivers
+    assert len(drivers) >= 5 + (1 if animated else 0)
+    for fcurve in drivers:
+        driver = fcurve.driver
+        assert driver.is_valid and driver.is_simple_expression, (fcurve.data_path, driver.expression)
+        assert all(v.type == "SINGLE_PROP" for v in driver.variables)

@@ -10,9 +10,9 @@ Inside the group (DESIGN §1): view direction ``d = −Geometry.Incoming``, turn
 the sun azimuth (the map is baked for the sun at +Y), looked up in the packed equirect map
 through an Environment Texture node (Blender's own equirect mapping, pinned by a render test),
 scaled by strength × sun irradiance × sun colour and added, through a Light Path
-"Is Camera Ray" mix when the halo should not light the scene.
+"Is Camera Ray" mix when the halo should not light the scene. An animated-sun bake stacks
+one map per elevation in the image and looks two neighbours up by hand (``STACK_NODES``).
 """
-
 
 import bpy
 import numpy as np
