@@ -27,7 +27,7 @@ import numpy as np
 from ..core.scene_json import scene_to_dict
 from ..core.table3d import TABLE_FORMAT_VERSION
 from .measure import Setting, bench_dir, error, render_rgb, scene_sun_dir, table_cache
-from .scenes import build_scenes, is_random_only
+from .scenes import PAPER_SCENES, build_scenes, is_random_only
 
 #: The independent Monte Carlo references (read-only, shared with the team).
 INDEPENDENT_DIR = os.environ.get("HALO_INDEPENDENT_MC", "/work/shared/reference/independent_mc")
@@ -59,18 +59,24 @@ class ReferenceSpec:
 
 
 def full_reference_specs():
-    """The full run's references: S1 a 0.25° table; oriented (0.5°, 2^22); S6 (1°, 2^20).
+    """The full run's references.
 
-    S6 needs 48 tables (3 aspects × 16 wavelengths) and 32 oriented renders, so its reference
-    is one step coarser than the monochrome scenes' (stated in every report).
+    S1 (random): a 0.25° table, checked against 0.5°. S2–S4: (0.5°, 2^22), checked against
+    half the orientations. S5 (a one-parameter law, ξx only): (0.5°, 2^21) against 2^20. S6
+    needs 48 tables (3 aspects × 16 wavelengths) and 32 oriented renders per map, so on this
+    machine its reference is (2°, 2^18) against 2^17: it does not capture the table's
+    resolution error below 2° (stated in every report).
     """
     specs = {}
     for name, (scene, _) in build_scenes().items():
         if is_random_only(scene):
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS)
         elif scene.optics.spectral:
-            specs[name] = ReferenceSpec(name, Setting("table", 1.0, 1 << 20), Setting("table", 1.0, 1 << 19),
+            specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 18), Setting("table", 2.0, 1 << 17),
                                         CROSSCHECK_RAYS_SPECTRAL)
+        elif name in PAPER_SCENES:
+            specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 21), Setting("table", 0.5, 1 << 20),
+                                        CROSSCHECK_RAYS)
         else:
             specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 22), Setting("table", 0.5, 1 << 21),
                                         CROSSCHECK_RAYS)

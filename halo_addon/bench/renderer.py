@@ -52,13 +52,15 @@ def renderer_row(name, scene, preset, ref_rgb, ref_meta, cold=True, repeats=REPE
         rgb, info = render_rgb(scene, setting, 1440, 720, cache=fresh)
         cached.append(time.perf_counter() - t0)
     row["disk_cache_hits"] = all(t["cached"] for t in info.get("tables", []))
-    warm = []
+    warm, warm_cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         render_rgb(scene, setting, 1440, 720, cache=fresh)
         warm.append(time.perf_counter() - t0)
+        warm_cpu.append(time.process_time() - c0)
     row.update({"cached_s": statistics.median(cached), "cached_all_s": cached, "warm_s": statistics.median(warm),
-                "warm_all_s": warm, "error": error(rgb, ref_rgb, scene, "standard"), "metric": "standard",
+                "warm_all_s": warm, "warm_cpu_s": statistics.median(warm_cpu),
+                "load_average_1min": os.getloadavg()[0], "error": error(rgb, ref_rgb, scene, "standard"), "metric": "standard",
                 "reference": ref_meta["setting_label"], "reference_error_estimate": ref_meta["error_estimate"],
                 "target": targets(name).get("renderer")})
     return row
@@ -74,13 +76,13 @@ def add_parser(subparsers):
 
 
 def format_rows(rows):
-    out = [f"{'scene':<5} {'preset':<8} {'warm s':>8} {'cached s':>9} {'cold s':>8} {'error':>8}  {'target':<18} "
+    out = [f"{'scene':<5} {'preset':<8} {'warm s':>8} {'(cpu s)':>8} {'cached s':>9} {'cold s':>8} {'error':>8}  {'target':<18} "
            f"{'met':<4} reference (own error)"]
     for r in rows:
         t = r["target"]
         met = "yes" if t and r["error"] <= t[0] and r["warm_s"] <= t[1] else "no"
         cold = f"{r['cold_s']:8.1f}" if "cold_s" in r else f"{'—':>8}"
-        out.append(f"{r['scene']:<5} {r['preset']:<8} {r['warm_s']:8.2f} {r['cached_s']:9.2f} {cold} "
+        out.append(f"{r['scene']:<5} {r['preset']:<8} {r['warm_s']:8.2f} {r['warm_cpu_s']:8.2f} {r['cached_s']:9.2f} {cold} "
                    f"{100 * r['error']:7.3f}%  {f'≤{100 * t[0]:g}% in ≤{t[1]:g} s':<18} {met:<4} "
                    f"{r['reference']} ({100 * r['reference_error_estimate']:.3f}%)")
     return "\n".join(out)
@@ -101,7 +103,8 @@ def run(args):
         for preset in presets:
             rows.append(renderer_row(name, scenes[name][0], preset, ref_rgb, ref_meta, cold=not args.no_cold))
             print(format_rows(rows[-1:]).splitlines()[-1], flush=True)
-    print("\nrenderer (table method, 1440x720, standard metric; warm = tables in memory, cached = reloaded from disk)")
+    print("\nrenderer (table method, 1440x720, standard metric; warm = tables in memory, cached = reloaded from disk, "
+          f"cold = baked first; load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     print(format_rows(rows))
     print(f"\n(benchmark took {time.perf_counter() - t_start:.0f} s)")
     if args.json:

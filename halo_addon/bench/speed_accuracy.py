@@ -5,7 +5,8 @@ orientations) settings, ``paper`` on S5, ``montecarlo`` at several ray counts. E
 rendered at 1440×720 and scored at the standard metric against the scene's reference
 (:mod:`.reference`). Time is the median of ≥ 3 runs; the first run is traced by tracemalloc
 for the peak memory (numpy reports its buffers; the tracing costs a few per cent on these
-array-heavy loops). ``table`` points load their tables before the runs (reported as
+array-heavy loops). The process's CPU time (``cpu_s``, median) and the 1-minute load average are
+recorded beside the wall time: on a shared machine they show how much of it was waiting. ``table`` points load their tables before the runs (reported as
 ``tables_seconds``: disk reload, or a bake the first time), so every run is a warm render.
 
 Monte Carlo beyond the ray counts run is extrapolated as N^−½ from the largest measured point,
@@ -38,15 +39,26 @@ DEFAULT_OUT = os.path.join("out", "bench")
 
 
 def full_plan(name, scene):
-    """The full run's settings for one scene (list of :class:`Setting`)."""
+    """The full run's settings for one scene (list of :class:`Setting`).
+
+    Sized for a shared 2-core machine: S5's one-parameter laws get fewer settings, S6's 16
+    wavelengths fewer rays per index.
+    """
     if is_random_only(scene):
         table = [Setting("table", r, 1) for r in (4.0, 2.0, 1.0, 0.5)]
     elif scene.optics.spectral:
-        table = [Setting("table", 2.0, 1 << 15), Setting("table", 2.0, 1 << 17), Setting("table", 1.0, 1 << 18)]
+        table = [Setting("table", 4.0, 1 << 14), Setting("table", 4.0, 1 << 16), Setting("table", 2.0, 1 << 16)]
+    elif name in PAPER_SCENES:
+        table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 1.0, 1 << 19),
                  Setting("table", 0.5, 1 << 20)]
-    rays = (1 << 16, 1 << 18, 1 << 20) if scene.optics.spectral else (1 << 18, 1 << 20, 1 << 22)
+    if scene.optics.spectral:
+        rays = (1 << 16, 1 << 18, 1 << 20)
+    elif name in PAPER_SCENES:
+        rays = (1 << 18, 1 << 20, 1 << 21)
+    else:
+        rays = (1 << 18, 1 << 20, 1 << 22)
     plan = table + [Setting("montecarlo", rays=r) for r in rays]
     if name in PAPER_SCENES:
         plan.append(Setting("paper"))
@@ -65,20 +77,22 @@ def measure_point(scene, setting, ref_rgb, metric, width, height, cache, repeats
     import tracemalloc
 
     tables_s = preload_tables(scene, setting, cache) if setting.method == "table" else 0.0
+    load = _load_average()
     tracemalloc.start()
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     rgb, info = render_rgb(scene, setting, width, height, cache=cache)
-    first = time.perf_counter() - t0
+    times, cpu = [time.perf_counter() - t0], [time.process_time() - c0]
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    times = [first]
     for _ in range(max(0, int(repeats) - 1)):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         render_rgb(scene, setting, width, height, cache=cache)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     err = error(rgb, ref_rgb, scene, metric)
     point = {"label": setting.label(is_random_only(scene)), "method": setting.method, "setting": setting.as_dict(),
-             "time_s": statistics.median(times), "times_s": times, "peak_mib": peak / 2**20,
+             "time_s": statistics.median(times), "times_s": times, "cpu_s": statistics.median(cpu),
+             "peak_mib": peak / 2**20, "load_average_1min": load,
              "tables_seconds": tables_s, "error": err, "metric": metric, "extrapolated": False}
     if setting.method == "montecarlo":
         point["rays_per_s"] = info.get("rays_per_s")
@@ -141,6 +155,13 @@ def ratios(points):
     return out
 
 
+def _load_average():
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
+
+
 def machine_info():
     try:
         load = os.getloadavg()
@@ -181,14 +202,15 @@ def run_benchmark(names, quick=False, repeats=DEFAULT_REPEATS, log=print, out_di
         for setting in plan:
             p = measure_point(scene, setting, ref_rgb, metric, spec.width, spec.height, cache, repeats)
             points.append(p)
-            log(f"[{name}]   {p['label']:<24} {p['time_s']:9.3f} s  {p['peak_mib']:8.0f} MiB  error {100 * p['error']:8.3f}%")
+            log(f"[{name}]   {p['label']:<24} {p['time_s']:9.3f} s (cpu {p['cpu_s']:8.3f} s, load {p['load_average_1min']:.1f}) "
+                f"{p['peak_mib']:6.0f} MiB  error {100 * p['error']:8.3f}%")
         best = min(p["error"] for p in points if p["method"] == "table")
         extra = extrapolate_mc(points, best / 2)
         entry = {"description": description, "targets": targets(name), "metric": metric, "size": [spec.width, spec.height],
                  "reference": ref_meta, "points": points, "mc_extrapolated": extra, "ratios": ratios(points)}
         doc["scenes"][name] = entry
         doc["elapsed_s"] = time.perf_counter() - t_start
-        write_outputs(doc, out_dir)
+        write_outputs(doc, out_dir, chart=True)
     doc["elapsed_s"] = time.perf_counter() - t_start
     write_outputs(doc, out_dir, chart=True)
     return doc
@@ -216,16 +238,17 @@ def markdown(doc):
     lines = [f"Speed against accuracy ({'quick CI run' if doc.get('quick') else 'full run'}, "
              f"{doc['started_utc']}, {m['cores']} cores {m['cpu']}, load {m.get('load_average_at_start')}; "
              f"time = median of {doc['repeats']} runs; took {doc.get('elapsed_s', 0):.0f} s)", ""]
-    lines += ["| scene | method | setting | time s | peak MiB | error | vs MC at equal error |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["| scene | method | setting | time s | CPU s | peak MiB | error | vs MC at equal error |",
+              "|---|---|---|---|---|---|---|---|"]
     for name, s in doc["scenes"].items():
         ratio_by_label = {r["label"]: r for r in s["ratios"]}
         for p in s["points"] + s["mc_extrapolated"]:
             r = ratio_by_label.get(p["label"])
             rtxt = f"{r['ratio']:.0f}×{' (MC extrap.)' if r['mc_extrapolated'] else ''}" if r else ""
             mem = f"{p['peak_mib']:.0f}" if "peak_mib" in p else "—"
+            cpu = f"{p['cpu_s']:.3g}" if "cpu_s" in p else "—"
             setting = p["label"] + (" *" if p["extrapolated"] else "")
-            lines.append(f"| {name} | {p['method']} | {setting} | {p['time_s']:.3g} | {mem} | {_pct(p['error'])} | {rtxt} |")
+            lines.append(f"| {name} | {p['method']} | {setting} | {p['time_s']:.3g} | {cpu} | {mem} | {_pct(p['error'])} | {rtxt} |")
     lines += ["", f"Error: relative L1 at the {'standard' if not doc.get('quick') else 'coarse'} metric (DESIGN §4) "
               "against each scene's reference; * = Monte Carlo extrapolated as N^−½ from the largest measured point.", "",
               "| scene | reference | its own error estimate | MC cross-check (coarse) | independent tracer | targets |",

@@ -69,6 +69,7 @@ def tracer_throughput(aspect, n_directions, repeats=1, ks=THROUGHPUT_K):
 def table_figures(aspect, resolution_deg, workers=None, tmpdir=None):
     """Bake, save, reload one table; its size, timings and bookkeeping figures (dict)."""
     spec = TableSpec(aspect, N_ICE, resolution_deg, None)
+    load = os.getloadavg()[0]
     table = bake_table(spec, workers=workers)
     summary = table.summary()
     with tempfile.TemporaryDirectory(dir=tmpdir) as tmp:
@@ -85,7 +86,8 @@ def table_figures(aspect, resolution_deg, workers=None, tmpdir=None):
     assert back.power.size == table.power.size
     return {**summary, "bake_target_s": BAKE_TARGET_S, "bytes_in_memory": table.nbytes, "bytes_on_disk": disk_bytes,
             "save_seconds": save_s, "reload_seconds": statistics.median(reloads), "reload_seconds_all": reloads,
-            "reload_target_s": RELOAD_TARGET_S, "table_prune_tol": TABLE_PRUNE_TOL}
+            "reload_target_s": RELOAD_TARGET_S, "table_prune_tol": TABLE_PRUNE_TOL,
+            "load_average_1min_before_bake": load}
 
 
 def _mb(b):
@@ -139,7 +141,8 @@ def run(args):
         for a in aspects:
             throughput[a] = tracer_throughput(a, args.directions)
     print(format_report(rows, throughput))
-    print(f"\n(benchmark took {time.perf_counter() - t_start:.0f} s)")
+    print(f"\n(benchmark took {time.perf_counter() - t_start:.0f} s; load average now {os.getloadavg()[0]:.1f} "
+          f"on {os.cpu_count()} cores)")
     if args.json:
         doc = {"tables": rows, "throughput": {f"{a:g}": t for a, t in throughput.items()},
                "targets": {"bake_s": BAKE_TARGET_S, "reload_s": RELOAD_TARGET_S}}
