@@ -51,20 +51,22 @@ def test_quick_json_has_every_field_issue5_asks_for(quick_run):
     assert methods == {"table", "montecarlo"}
     for p in s["points"]:
         assert len(p["times_s"]) >= 3 and p["time_s"] == pytest.approx(float(np.median(p["times_s"])))
-        assert p["peak_mib"] > 0 and p["extrapolated"] is False
+        assert p["peak_mib"] > 0 and p["cpu_s"] > 0 and p["extrapolated"] is False
         assert math.isfinite(p["error"]) and p["error"] > 0 and p["metric"] == "coarse"
         assert p["setting"]["method"] == p["method"]
     ref = s["reference"]
     assert ref["error_estimate"] > 0 and ref["mc_crosscheck_coarse"] > 0 and ref["setting"]["method"] == "table"
     assert s["mc_extrapolated"] and all(p["extrapolated"] for p in s["mc_extrapolated"])
     assert {r["label"] for r in s["ratios"]} == {p["label"] for p in s["points"] if p["method"] == "table"}
+    assert all(r["ratio"] > 0 and r["ratio_cpu"] > 0 for r in s["ratios"])
 
 
 def test_quick_writes_png_and_markdown(quick_run):
     _, out, stdout = quick_run
-    with open(out / "speed_accuracy.png", "rb") as f:
-        head = f.read(8)
-    assert head == b"\x89PNG\r\n\x1a\n" and os.path.getsize(out / "speed_accuracy.png") > 10_000
+    for name in ("speed_accuracy.png", "speed_accuracy_cpu.png"):
+        with open(out / name, "rb") as f:
+            head = f.read(8)
+        assert head == b"\x89PNG\r\n\x1a\n" and os.path.getsize(out / name) > 10_000
     md = (out / "speed_accuracy.md").read_text()
     assert "| S2 | table |" in md and "(extrapolated) *" in md
     assert "took" in stdout  # the run says how long it took

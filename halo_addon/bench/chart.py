@@ -7,11 +7,12 @@ import math
 STYLE = {"table": ("tab:blue", "o"), "montecarlo": ("tab:red", "s"), "paper": ("tab:green", "D")}
 
 
-def write_chart(doc, path):
+def write_chart(doc, path, time_key="time_s"):
     """Draw ``doc`` (the speed–accuracy JSON document) into a PNG at ``path``.
 
     Table points joined in setting order, measured Monte Carlo solid, extrapolated Monte Carlo
-    hollow on a dashed line, the paper method a diamond; the speed–accuracy target as a shaded
+    hollow on a dashed line, the paper method a diamond; ``time_key`` ``"time_s"`` (wall time, the
+    protocol's figure) or ``"cpu_s"`` (the process's CPU time, robust on a shared machine); the speed–accuracy target as a shaded
     box (error and time both within it), the reference's own error estimate as a dotted line.
     """
     import matplotlib
@@ -27,25 +28,25 @@ def write_chart(doc, path):
         ax.set_visible(False)
     for ax, name in zip(axes.flat, names):
         s = doc["scenes"][name]
-        pts = s["points"]
+        pts = [p for p in s["points"] if time_key in p]
         for method in ("table", "paper"):
             sel = [p for p in pts if p["method"] == method]
             if sel:
                 c, mk = STYLE[method]
-                ax.plot([p["time_s"] for p in sel], [100 * p["error"] for p in sel], marker=mk, color=c,
+                ax.plot([p[time_key] for p in sel], [100 * p["error"] for p in sel], marker=mk, color=c,
                         label=method, lw=1.2)
                 for p in sel:
-                    ax.annotate(p["label"].replace("table ", ""), (p["time_s"], 100 * p["error"]), fontsize=6,
+                    ax.annotate(p["label"].replace("table ", ""), (p[time_key], 100 * p["error"]), fontsize=6,
                                 xytext=(3, 3), textcoords="offset points", color=c)
         mc = sorted((p for p in pts if p["method"] == "montecarlo"), key=lambda p: p["setting"]["rays"])
         c, mk = STYLE["montecarlo"]
         if mc:
-            ax.plot([p["time_s"] for p in mc], [100 * p["error"] for p in mc], marker=mk, color=c,
+            ax.plot([p[time_key] for p in mc], [100 * p["error"] for p in mc], marker=mk, color=c,
                     label="montecarlo", lw=1.2)
-            ext = [mc[-1]] + s.get("mc_extrapolated", [])
+            ext = [mc[-1]] + [p for p in s.get("mc_extrapolated", []) if time_key in p]
             if len(ext) > 1:
-                ax.plot([p["time_s"] for p in ext], [100 * p["error"] for p in ext], ls="--", color=c, lw=1.0)
-                ax.plot([p["time_s"] for p in ext[1:]], [100 * p["error"] for p in ext[1:]], ls="none", marker=mk,
+                ax.plot([p[time_key] for p in ext], [100 * p["error"] for p in ext], ls="--", color=c, lw=1.0)
+                ax.plot([p[time_key] for p in ext[1:]], [100 * p["error"] for p in ext[1:]], ls="none", marker=mk,
                         mfc="none", color=c, label="MC extrapolated N^-½")
         t = s.get("targets", {}).get("speed_accuracy")
         if t:
@@ -57,12 +58,13 @@ def write_chart(doc, path):
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title(f"{name}: {s['description']}", fontsize=7)
-        ax.set_xlabel("wall time, s (median)", fontsize=7)
+        ax.set_xlabel("wall time, s (median)" if time_key == "time_s" else "process CPU time, s (median)", fontsize=7)
         ax.set_ylabel(f"relative L1, % ({s['metric']} metric)", fontsize=7)
         ax.tick_params(labelsize=6)
         ax.grid(True, which="both", alpha=0.25)
-        all_t = [p["time_s"] for p in pts + s.get("mc_extrapolated", [])]
-        all_e = [100 * p["error"] for p in pts + s.get("mc_extrapolated", [])]
+        shown = pts + [p for p in s.get("mc_extrapolated", []) if time_key in p]
+        all_t = [p[time_key] for p in shown]
+        all_e = [100 * p["error"] for p in shown]
         if ref.get("error_estimate"):
             all_e.append(100 * ref["error_estimate"])
         if t:

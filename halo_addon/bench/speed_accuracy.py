@@ -99,35 +99,45 @@ def measure_point(scene, setting, ref_rgb, metric, width, height, cache, repeats
     return point
 
 
-def mc_curve(points):
-    """Measured MC points sorted by rays: ``(rays (k,), time_s (k,), error (k,))``."""
-    mc = sorted((p for p in points if p["method"] == "montecarlo" and not p["extrapolated"]),
+TIME_KEYS = ("time_s", "cpu_s")
+
+
+def mc_curve(points, time_key="time_s"):
+    """Measured MC points sorted by rays: ``(rays (k,), time (k,), error (k,))``."""
+    mc = sorted((p for p in points if p["method"] == "montecarlo" and not p["extrapolated"] and time_key in p),
                 key=lambda p: p["setting"]["rays"])
-    return (np.array([p["setting"]["rays"] for p in mc], dtype=float), np.array([p["time_s"] for p in mc]),
+    return (np.array([p["setting"]["rays"] for p in mc], dtype=float), np.array([p[time_key] for p in mc]),
             np.array([p["error"] for p in mc]))
 
 
 def extrapolate_mc(points, down_to_error):
-    """MC points beyond the largest measured one, error ∝ N^−½ and time ∝ N (flagged extrapolated)."""
+    """MC points beyond the largest measured one, error ∝ N^−½ and time ∝ N (flagged extrapolated).
+
+    Both the wall time (``time_s``) and the CPU time (``cpu_s``, when measured) scale linearly.
+    """
     rays, t, e = mc_curve(points)
     if rays.size == 0:
         return []
+    _, cpu, _ = mc_curve(points, "cpu_s")
     out = []
     n = rays[-1] * 4
     while n <= MC_EXTRAPOLATE_MAX_RAYS:
         err = e[-1] * math.sqrt(rays[-1] / n)
-        out.append({"label": f"MC 2^{round(math.log2(n))} rays (extrapolated)", "method": "montecarlo",
-                    "setting": {"method": "montecarlo", "rays": int(n)}, "time_s": float(t[-1] * n / rays[-1]),
-                    "error": float(err), "extrapolated": True})
+        p = {"label": f"MC 2^{round(math.log2(n))} rays (extrapolated)", "method": "montecarlo",
+             "setting": {"method": "montecarlo", "rays": int(n)}, "time_s": float(t[-1] * n / rays[-1]),
+             "error": float(err), "extrapolated": True}
+        if cpu.size == rays.size:
+            p["cpu_s"] = float(cpu[-1] * n / rays[-1])
+        out.append(p)
         if err < down_to_error:
             break
         n *= 4
     return out
 
 
-def mc_time_at_error(points, target_error):
+def mc_time_at_error(points, target_error, time_key="time_s"):
     """MC time reaching ``target_error``: ``(seconds, extrapolated)`` (None if no MC points)."""
-    rays, t, e = mc_curve(points)
+    rays, t, e = mc_curve(points, time_key)
     if rays.size == 0 or not target_error > 0:
         return None, False
     if target_error < e.min():
@@ -142,7 +152,7 @@ def mc_time_at_error(points, target_error):
 
 
 def ratios(points):
-    """Per table point: MC time at equal error over the table's time."""
+    """Per table point: MC time at equal error over the table's time (wall, and CPU when measured)."""
     out = []
     for p in points:
         if p["method"] != "table":
@@ -150,9 +160,22 @@ def ratios(points):
         t_mc, extrap = mc_time_at_error(points, p["error"])
         if t_mc is None:
             continue
-        out.append({"label": p["label"], "error": p["error"], "time_s": p["time_s"], "mc_time_s": t_mc,
-                    "mc_extrapolated": extrap, "ratio": t_mc / p["time_s"]})
+        r = {"label": p["label"], "error": p["error"], "time_s": p["time_s"], "mc_time_s": t_mc,
+             "mc_extrapolated": extrap, "ratio": t_mc / p["time_s"]}
+        cpu_mc, _ = mc_time_at_error(points, p["error"], "cpu_s")
+        if cpu_mc is not None and p.get("cpu_s"):
+            r.update({"cpu_s": p["cpu_s"], "mc_cpu_s": cpu_mc, "ratio_cpu": cpu_mc / p["cpu_s"]})
+        out.append(r)
     return out
+
+
+def refresh(doc):
+    """Recompute the derived entries (extrapolated MC points, ratios) of every scene from its points."""
+    for s in doc["scenes"].values():
+        best = min(p["error"] for p in s["points"] if p["method"] == "table")
+        s["mc_extrapolated"] = extrapolate_mc(s["points"], best / 2)
+        s["ratios"] = ratios(s["points"])
+    return doc
 
 
 def _load_average():
@@ -204,11 +227,9 @@ def run_benchmark(names, quick=False, repeats=DEFAULT_REPEATS, log=print, out_di
             points.append(p)
             log(f"[{name}]   {p['label']:<24} {p['time_s']:9.3f} s (cpu {p['cpu_s']:8.3f} s, load {p['load_average_1min']:.1f}) "
                 f"{p['peak_mib']:6.0f} MiB  error {100 * p['error']:8.3f}%")
-        best = min(p["error"] for p in points if p["method"] == "table")
-        extra = extrapolate_mc(points, best / 2)
-        entry = {"description": description, "targets": targets(name), "metric": metric, "size": [spec.width, spec.height],
-                 "reference": ref_meta, "points": points, "mc_extrapolated": extra, "ratios": ratios(points)}
-        doc["scenes"][name] = entry
+        doc["scenes"][name] = {"description": description, "targets": targets(name), "metric": metric,
+                               "size": [spec.width, spec.height], "reference": ref_meta, "points": points}
+        refresh(doc)
         doc["elapsed_s"] = time.perf_counter() - t_start
         write_outputs(doc, out_dir, chart=True)
     doc["elapsed_s"] = time.perf_counter() - t_start
@@ -226,6 +247,7 @@ def write_outputs(doc, out_dir, chart=False):
         from .chart import write_chart
 
         write_chart(doc, os.path.join(out_dir, "speed_accuracy.png"))
+        write_chart(doc, os.path.join(out_dir, "speed_accuracy_cpu.png"), time_key="cpu_s")
 
 
 def _pct(x):
@@ -244,7 +266,10 @@ def markdown(doc):
         ratio_by_label = {r["label"]: r for r in s["ratios"]}
         for p in s["points"] + s["mc_extrapolated"]:
             r = ratio_by_label.get(p["label"])
-            rtxt = f"{r['ratio']:.0f}×{' (MC extrap.)' if r['mc_extrapolated'] else ''}" if r else ""
+            rtxt = ""
+            if r:
+                rtxt = f"{r['ratio']:.0f}× wall" + (f", {r['ratio_cpu']:.0f}× CPU" if "ratio_cpu" in r else "")
+                rtxt += " (MC extrap.)" if r["mc_extrapolated"] else ""
             mem = f"{p['peak_mib']:.0f}" if "peak_mib" in p else "—"
             cpu = f"{p['cpu_s']:.3g}" if "cpu_s" in p else "—"
             setting = p["label"] + (" *" if p["extrapolated"] else "")
@@ -270,10 +295,31 @@ def add_parser(subparsers):
     p.add_argument("--scenes", default=None, help="comma-separated scene names (default: all)")
     p.add_argument("--repeats", type=int, default=DEFAULT_REPEATS, help="runs per point (median; ≥ 3)")
     p.add_argument("--out", default=DEFAULT_OUT, help="output folder for JSON, PNG and markdown")
+    p.add_argument("--from-json", default=None, metavar="PATH",
+                   help="run nothing: recompute ratios and extrapolations of a finished run's JSON, rewrite JSON/PNG/markdown into --out")
     p.set_defaults(func=run)
 
 
+def print_ratios(doc):
+    for name, s in doc["scenes"].items():
+        for r in s["ratios"]:
+            cpu = f"; CPU {r['cpu_s']:.3g} s vs MC {r['mc_cpu_s']:.3g} s → {r['ratio_cpu']:.0f}×" if "ratio_cpu" in r else ""
+            print(f"[{name}] {r['label']}: error {_pct(r['error'])} in {r['time_s']:.3g} s; MC needs {r['mc_time_s']:.3g} s "
+                  f"{'(extrapolated) ' if r['mc_extrapolated'] else ''}→ {r['ratio']:.0f}× (wall){cpu}")
+        paper = [p for p in s["points"] if p["method"] == "paper"]
+        for p in paper:
+            print(f"[{name}] paper method's error floor against full physics: {_pct(p['error'])} in {p['time_s']:.3g} s")
+
+
 def run(args):
+    if args.from_json:
+        with open(args.from_json) as f:
+            doc = refresh(json.load(f))
+        os.makedirs(args.out, exist_ok=True)
+        write_outputs(doc, args.out, chart=True)
+        print_ratios(doc)
+        print(f"rewrote {os.path.join(args.out, 'speed_accuracy.json')}, .png, _cpu.png, .md from {args.from_json}")
+        return 0
     if args.repeats < 3:
         print("--repeats must be >= 3 (DESIGN §4: median of at least 3 runs)", file=sys.stderr)
         return 2
@@ -282,9 +328,6 @@ def run(args):
     print(f"speed-accuracy: scenes {', '.join(names)}; references in {bench_dir()}; output in {args.out}", flush=True)
     doc = run_benchmark(names, quick=args.quick, repeats=args.repeats,
                         log=lambda s: print(s, flush=True), out_dir=args.out)
-    for name, s in doc["scenes"].items():
-        for r in s["ratios"]:
-            print(f"[{name}] {r['label']}: error {_pct(r['error'])} in {r['time_s']:.3g} s; MC needs {r['mc_time_s']:.3g} s "
-                  f"{'(extrapolated) ' if r['mc_extrapolated'] else ''}→ {r['ratio']:.0f}×")
+    print_ratios(doc)
     print(f"wrote {os.path.join(args.out, 'speed_accuracy.json')}, .png, .md; took {doc['elapsed_s']:.0f} s")
     return 0
