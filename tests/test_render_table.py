@@ -1,0 +1,371 @@
+"""The ``table`` method: energy book-keeping, mirror symmetry, delta laws, mixtures, finite
+output, and agreement with the Monte Carlo baseline and the independent tracer
+(shared/reference/independent_mc) at the coarse metric of DESIGN §4.
+
+Ray counts are stated per test. Monte Carlo maps of kinds with a uniform azimuth are averaged
+with their mirror image about the sun's vertical (an unbiased estimate with half the variance;
+the symmetry itself is tested below for the table). Tables are baked once per session into a
+shared temporary cache.
+"""
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from halo_addon.core import render_table
+from halo_addon.core.conventions import equirect_pixel_directions, sun_direction
+from halo_addon.core.crystal import HexPrism
+from halo_addon.core.ice import refractive_index_Warren2008
+from halo_addon.core.maps import bin_equirect
+from halo_addon.core.metrics import relative_l1
+from halo_addon.core.montecarlo import render_montecarlo, trace_population
+from halo_addon.core.orientation import sample_rotations
+from halo_addon.core.projection import EquirectProjection
+from halo_addon.core.render import render_scene
+from halo_addon.core.render_table import TableQuality, random_profile
+from halo_addon.core.scene import AxisLaw, Optics, Orientation, Population, Scene, Sun
+from halo_addon.core.scene_json import scene_from_dict
+from halo_addon.core.table3d import TableCache, TableSpec, reduce_to_domain
+
+REFERENCE = "/work/shared/reference/independent_mc"
+N_ICE = 1.31
+#: Sun azimuth: +X, the equirect's centre column, so the mirror about the sun's vertical is a
+#: flip of the columns.
+SUN_AZ_RAD = math.radians(90.0)
+#: Table cells: 1° for oriented crystals, 2° for random ones (their exact 1-D profile is
+#: within 0.1% of the 1° one at the coarse metric).
+TABLE_DEG = 1.0
+RANDOM_TABLE_DEG = 2.0
+#: Orientations for the energy, symmetry and finiteness checks (they need no converged map).
+LIGHT_ORIENTATIONS = 1 << 14
+#: The coarse-metric acceptance of issue 3 (table vs Monte Carlo, table vs independent tracer).
+TABLE_VS_MC_TOL = 0.03
+#: Energy book-keeping (issue 3): ∫ p dΩ + forward = 1 − truncated − pruned within 0.5%.
+ENERGY_TOL = 0.005
+COARSE = (720, 360)
+FINE = (1440, 720)
+
+POPULATIONS = {
+    "random": Population(1.0, Orientation("random")),
+    "plate": Population(0.2, Orientation("plate", math.radians(1.0))),
+    "column": Population(2.0, Orientation("column", math.radians(1.0))),
+    "parry": Population(2.0, Orientation("parry", math.radians(0.5))),
+    "lowitz": Population(0.2, Orientation("lowitz", math.radians(20.0))),
+}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def shared_table_cache(tmp_path_factory):
+    """One on-disk table cache for the whole session (both renderer test files use it).
+
+    ``HALO_TEST_TABLE_DIR`` keeps the tables between sessions (for working on the tests).
+    """
+    root = os.environ.get("HALO_TEST_TABLE_DIR") or str(tmp_path_factory.getbasetemp() / "halo_tables")
+    cache = TableCache(root)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(render_table, "_DEFAULT_CACHE", cache)
+        yield cache
+
+
+def _table_deg(pop):
+    return RANDOM_TABLE_DEG if pop.orientation.kind == "random" else TABLE_DEG
+
+
+def _scene(h_deg, pops, disk_deg=0.0, path_filter=None, optics=None):
+    sun = Sun(math.radians(h_deg), SUN_AZ_RAD, math.radians(disk_deg))
+    return Scene(sun, tuple(pops), optics or Optics(N_ICE), path_filter=path_filter)
+
+
+def _render(scene, size=COARSE, orientations=LIGHT_ORIENTATIONS, table_deg=None):
+    table_deg = table_deg or _table_deg(scene.populations[0])
+    proj = EquirectProjection(*size)
+    res = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", table_deg, orientations))
+    return proj, res
+
+
+def _integral(proj, m):
+    return float(np.sum(np.asarray(m, dtype=float) * proj.solid_angles()))
+
+
+def _sun(scene):
+    return sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
+
+
+def _bookkeeping(table, pop, sun_world, n_samples=200_000, seed=5):
+    """1 − truncated − pruned, averaged over the law with cross-section weights (the core's own
+    per-direction book-keeping; oriented laws by Monte Carlo over orientations, whose noise
+    on a quantity below 1% is far under the tolerance)."""
+    loss = table.truncated + table.pruned
+    if pop.orientation.kind == "random":
+        t_lo, t_hi, p_lo, p_hi = table.cell_bounds()
+        w = (np.cos(t_lo) - np.cos(t_hi)) * (p_hi - p_lo) * table.cross_section
+        return 1.0 - float(np.sum(w * loss) / np.sum(w))
+    rot = sample_rotations(pop.orientation, n_samples, np.random.default_rng(seed))
+    s_c = np.einsum("nji,j->ni", rot, sun_world)
+    area = HexPrism(pop.aspect).cross_section(s_c)
+    theta, phi, _ = reduce_to_domain(s_c)
+    k, _, _ = table.nearest_node(theta, phi)
+    return 1.0 - float(np.sum(area * loss[k]) / np.sum(area))
+
+
+# --- energy --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["random", "plate", "column", "parry"])
+def test_energy_map_plus_forward_equals_bookkeeping(kind, shared_table_cache):
+    pop = POPULATIONS[kind]
+    scene = _scene(25.0, [pop], disk_deg=0.53)
+    proj, res = _render(scene)
+    total = _integral(proj, res.maps[0]) + float(res.forward_fraction[0])
+    table, _ = shared_table_cache.get(TableSpec(pop.aspect, N_ICE, _table_deg(pop)))
+    expected = _bookkeeping(table, pop, _sun(scene))
+    assert 0.99 < expected <= 1.0  # the loss is a small, stated remainder
+    assert abs(total - expected) <= ENERGY_TOL, (kind, total, expected)
+
+
+# --- mirror symmetry -----------------------------------------------------------------------
+
+#: The R3 lattice is not mirror-symmetric, so a map's mirror asymmetry is lattice error: with
+#: e_N the error at N orientations and convergence at least as N^-1/2, e_N ≤ 2·L1(m_N, m_4N),
+#: and |m − mirror(m)| ≤ 2·e_N; hence ≤ 4·L1(m_N, m_4N).
+MIRROR_LATTICE_FACTOR = 4.0
+#: Random crystals use an exact radial profile: only round-off breaks the symmetry.
+MIRROR_EXACT_TOL = 1e-6
+
+
+@pytest.mark.parametrize("kind", ["random", "plate", "column", "parry", "lowitz"])
+def test_mirror_symmetric_about_the_suns_vertical(kind):
+    # every kind with a uniform azimuth (all but `axes`): I(x) = I(−x) (known_values.md)
+    scene = _scene(25.0, [POPULATIONS[kind]], disk_deg=0.53)
+    sun = _sun(scene)
+    proj, res = _render(scene)
+    m = res.maps[0].astype(float)
+    mirror = relative_l1(m, m[:, ::-1], sun, metric="coarse")
+    shifted = relative_l1(m, np.roll(m, 2, axis=1)[:, ::-1], sun, metric="coarse")  # 1° off the vertical
+    if kind == "random":
+        assert mirror <= MIRROR_EXACT_TOL
+        assert shifted > 100 * MIRROR_EXACT_TOL
+        return
+    _, res4 = _render(scene, orientations=4 * LIGHT_ORIENTATIONS)
+    lattice = relative_l1(m, res4.maps[0].astype(float), sun, metric="coarse")
+    print(f"{kind}: mirror L1 {mirror:.2e}, lattice L1(N, 4N) {lattice:.4f}, shifted mirror {shifted:.4f}")
+    assert mirror <= MIRROR_LATTICE_FACTOR * lattice
+    assert shifted > mirror  # a symmetry broken by 1° would be seen
+
+
+# --- delta laws, finite output, mixtures ---------------------------------------------------
+
+#: Negative values allowed in a map, relative to its maximum: FFT round-off of the solar-disk
+#: convolution (measured 1e-15 absolute).
+ROUNDOFF_NEGATIVE = 1e-9
+#: σ tiny against σ = 0: the law moves the crystals by 1e-4°, far below a 0.5° pixel, so the
+#: maps differ by lattice placement only (the lattice is the same).
+DELTA_CONTINUITY_TOL = 0.01
+
+
+@pytest.mark.parametrize("kind, aspect", [("plate", 0.2), ("column", 2.0), ("parry", 2.0), ("lowitz", 0.2)])
+def test_sigma_zero_and_tiny_give_finite_maps_with_energy_preserved(kind, aspect, shared_table_cache):
+    maps = []
+    for sigma_deg in (0.0, 1e-4):
+        pop = Population(aspect, Orientation(kind, math.radians(sigma_deg)))
+        scene = _scene(25.0, [pop], disk_deg=0.53)
+        proj, res = _render(scene)
+        m = res.maps[0].astype(float)
+        assert np.all(np.isfinite(m)) and m.min() >= -ROUNDOFF_NEGATIVE * m.max()
+        assert np.isfinite(res.forward_fraction[0])
+        total = _integral(proj, m) + float(res.forward_fraction[0])
+        table, _ = shared_table_cache.get(TableSpec(aspect, N_ICE, TABLE_DEG))
+        assert abs(total - _bookkeeping(table, pop, _sun(scene), n_samples=20_000)) <= ENERGY_TOL
+        maps.append(m)
+    assert relative_l1(maps[1], maps[0], _sun(scene), metric="coarse") <= DELTA_CONTINUITY_TOL
+
+
+def test_no_nan_or_inf_for_any_kind_mixture_or_spectrum():
+    axes = (AxisLaw("uniform"), AxisLaw("normal", 0.0, 0.3), AxisLaw("normal", 0.2, 0.0))
+    pops = [Population(1.0, Orientation(k, math.radians(s))) for k, s in
+            (("random", 0.0), ("plate", 0.0), ("column", 3.0), ("parry", 0.0), ("lowitz", 40.0))]
+    pops.append(Population(1.0, Orientation("axes", 0.0, axes)))
+    # the wavelengths of the dispersion checks reuse their 2° tables
+    optics = Optics(None, (400.0, 550.0, 700.0))
+    q = TableQuality("test", RANDOM_TABLE_DEG, 1 << 12)
+    for h_deg in (-10.0, 0.0, 45.0, 90.0):  # below the horizon, grazing, high, zenith sun
+        scene = _scene(h_deg, pops, disk_deg=0.53, optics=optics)
+        proj = EquirectProjection(*COARSE)
+        raw = render_table.render_table(scene, proj, [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm], quality=q)
+        assert np.all(np.isfinite(raw.maps)) and raw.maps.min() >= -ROUNDOFF_NEGATIVE * raw.maps.max()
+        assert np.all(np.isfinite(raw.forward_fraction))
+        res = render_scene(scene, "table", projection=proj, quality=q)
+        assert res.info["warnings"] == []  # the façade found nothing to zero
+        # (white-balanced Rec.709 may be negative for saturated spectral colours)
+        assert np.all(np.isfinite(res.rgb)) and np.isfinite(res.forward_fraction)
+        assert res.rgb.max() > 0.0
+
+
+#: Mixing is linear in the normalised weights: only float32 rounding of the maps.
+MIXTURE_TOL = 1e-5
+
+
+def test_mixture_weights_are_shares_of_scattered_light():
+    a, b = POPULATIONS["random"], POPULATIONS["plate"]
+    proj, ra = _render(_scene(25.0, [a]), table_deg=TABLE_DEG)
+    _, rb = _render(_scene(25.0, [b]), table_deg=TABLE_DEG)
+    mix = [Population(a.aspect, a.orientation, 3.0), Population(b.aspect, b.orientation, 7.0)]
+    _, rm = _render(_scene(25.0, mix), table_deg=TABLE_DEG)
+    expected = 0.3 * ra.maps[0].astype(float) + 0.7 * rb.maps[0].astype(float)
+    scale = expected.max()
+    assert np.max(np.abs(rm.maps[0] - expected)) <= MIXTURE_TOL * scale
+    assert float(rm.forward_fraction[0]) == pytest.approx(0.3 * ra.forward_fraction[0] + 0.7 * rb.forward_fraction[0], abs=1e-12)
+    # scattered light adds up by the shares
+    assert _integral(proj, rm.maps[0]) == pytest.approx(0.3 * _integral(proj, ra.maps[0]) + 0.7 * _integral(proj, rb.maps[0]), rel=1e-5)
+
+
+# --- against Monte Carlo -------------------------------------------------------------------
+
+#: Rays per Monte Carlo map (~3 s at 0.7 M rays/s); noise at the coarse metric after the
+#: mirror average, measured from independent seeds: plates 0.7%, columns (60° + 90° paths)
+#: 1.5%, Parry (same paths) 0.9%.
+MC_RAYS = 2_000_000
+#: Rays for the random-column profile (radially symmetric: the 1-D histogram is ~100× less
+#: noisy than a map of the same rays).
+MC_PROFILE_RAYS = 1_000_000
+#: Orientations for the converged table maps compared with Monte Carlo.
+TABLE_ORIENTATIONS = {"plate": 1 << 17, "column": 1 << 19, "parry": 1 << 19}
+
+
+def _mirror_mean(m):
+    return 0.5 * (m + m[:, ::-1])
+
+
+def _table_fine(scene, orientations):
+    """Table map rendered on 0.25° pixels and averaged exactly to 0.5° (pixel means add)."""
+    proj = EquirectProjection(*FINE)
+    res = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", TABLE_DEG, orientations))
+    return bin_equirect(res.maps[0].astype(float), 2)
+
+
+@pytest.fixture(scope="module")
+def s2_table_maps():
+    """S2 (plates aspect 0.2, σ 1°, sun 20°, point sun) on 0.25° and on 0.5° pixels."""
+    scene = _scene(20.0, [POPULATIONS["plate"]])
+    proj = EquirectProjection(*FINE)
+    q = TableQuality("test", TABLE_DEG, TABLE_ORIENTATIONS["plate"])
+    fine = render_table.render_table(scene, proj, [N_ICE], quality=q).maps[0].astype(float)
+    coarse = render_table.render_table(scene, EquirectProjection(*COARSE), [N_ICE], quality=q).maps[0].astype(float)
+    return scene, fine, coarse
+
+
+# column and Parry: the refraction paths only (tangent, Parry, 46° and circumzenithal-type
+# arcs): the reflection paths spread over the whole sky and would need ~10⁷ rays for the same
+# noise; plates compare with every path.
+MC_SCENES = {
+    "column": (25.0, ("60", "90")),
+    "parry": (10.0, ("60", "90")),
+}
+
+
+def test_table_matches_montecarlo_plates(s2_table_maps):
+    scene, fine, _ = s2_table_maps
+    mc = render_montecarlo(scene, EquirectProjection(*COARSE), [N_ICE], n_rays=MC_RAYS, seed=3).maps[0].astype(float)
+    err = relative_l1(bin_equirect(fine, 2), _mirror_mean(mc), _sun(scene), metric="coarse")
+    print(f"plates: table vs Monte Carlo ({MC_RAYS} rays) coarse L1 {err:.4f}")
+    assert err <= TABLE_VS_MC_TOL
+
+
+@pytest.mark.parametrize("kind", ["column", "parry"])
+def test_table_matches_montecarlo_oriented_columns(kind):
+    h_deg, paths = MC_SCENES[kind]
+    scene = _scene(h_deg, [POPULATIONS[kind]], path_filter=paths)
+    table = _table_fine(scene, TABLE_ORIENTATIONS[kind])
+    mc = render_montecarlo(scene, EquirectProjection(*COARSE), [N_ICE], n_rays=MC_RAYS, seed=4).maps[0].astype(float)
+    err = relative_l1(table, _mirror_mean(mc), _sun(scene), metric="coarse")
+    print(f"{kind}: table vs Monte Carlo ({MC_RAYS} rays, paths {paths}) coarse L1 {err:.4f}")
+    assert err <= TABLE_VS_MC_TOL
+
+
+def _paint_profile(edges_deg, p_per_sr, sun_dir, size=COARSE, supersample=4):
+    """Pixel means (1/sr) of a radial profile around the sun, by 4×4 sub-pixel sampling."""
+    w, h = size
+    d = equirect_pixel_directions(w * supersample, h * supersample)
+    dev = np.degrees(np.arccos(np.clip(d @ sun_dir, -1.0, 1.0)))
+    i = np.clip(np.searchsorted(edges_deg, dev, side="right") - 1, 0, p_per_sr.size - 1)
+    return bin_equirect(p_per_sr[i], supersample)
+
+
+def test_table_matches_montecarlo_random_columns():
+    pop = POPULATIONS["random"]
+    scene = _scene(30.0, [pop])
+    sun = _sun(scene)
+    b = trace_population(pop, scene.sun, N_ICE, MC_PROFILE_RAYS, seed=7)
+    edges = np.arange(0.0, 180.0 + 1e-9, 0.05)
+    e = np.radians(edges)
+    p = np.histogram(np.degrees(b.deviation_rad), edges, weights=b.weight)[0] / (2 * np.pi * (np.cos(e[:-1]) - np.cos(e[1:])))
+    mc = _paint_profile(edges, p, sun)
+    _, res = _render(scene)
+    err = relative_l1(res.maps[0].astype(float), mc, sun, metric="coarse")
+    print(f"random columns: table vs Monte Carlo ({MC_PROFILE_RAYS} rays, radial) coarse L1 {err:.4f}")
+    assert err <= TABLE_VS_MC_TOL
+
+
+# --- against the independent tracer --------------------------------------------------------
+
+#: Angle around the sun zeroed in both maps before the coarse metric: the reference keeps its
+#: forward beam (a third of S2's light, on the sun), which the 0.5° blur would otherwise leak
+#: past the metric's 2° exclusion (~0.3% of the light); our maps leave it out by design.
+FORWARD_BEAM_MASK_DEG = 1.0
+
+
+def test_table_matches_independent_tracer_s1_profile(shared_table_cache):
+    ref = np.load(f"{REFERENCE}/s1_random_columns_profile.npz")
+    scene = scene_from_dict(json.loads(str(ref["scene"])))
+    pop = scene.populations[0]
+    table, _ = shared_table_cache.get(TableSpec(pop.aspect, N_ICE, RANDOM_TABLE_DEG))
+    edges, mass, _ = random_profile(table)
+    ref_edges = np.radians(ref["deviation_edges_deg"])
+    ref_mass = ref["phase_per_sr"].astype(float) * 2 * np.pi * (np.cos(ref_edges[:-1]) - np.cos(ref_edges[1:]))
+    # coarse: 1° bins from 2° (the reference's forward beam and the metric's exclusion) to 180°
+    bins = np.radians(np.arange(2.0, 180.0 + 1e-9, 1.0))
+    ours = np.histogram(0.5 * (edges[:-1] + edges[1:]), bins, weights=mass)[0]
+    theirs = np.histogram(0.5 * (ref_edges[:-1] + ref_edges[1:]), bins, weights=ref_mass)[0]
+    err = np.sum(np.abs(ours - theirs)) / theirs.sum()
+    print(f"S1 profile: table vs independent tracer ({int(ref['n_rays'])} rays), 1° bins, L1 {err:.4f}")
+    assert err <= TABLE_VS_MC_TOL
+
+
+def test_table_matches_independent_tracer_s2_map(s2_table_maps):
+    ref = np.load(f"{REFERENCE}/s2_plates_sun20.npz")
+    scene_ref = scene_from_dict(json.loads(str(ref["scene"])))
+    scene, fine, _ = s2_table_maps
+    assert scene_ref.sun.elevation_rad == pytest.approx(scene.sun.elevation_rad)
+    assert scene_ref.sun.azimuth_rad == pytest.approx(scene.sun.azimuth_rad)
+    a, b = scene_ref.populations[0], scene.populations[0]
+    assert (a.aspect, a.orientation.kind) == (b.aspect, b.orientation.kind)
+    assert a.orientation.tilt_sigma_rad == pytest.approx(b.orientation.tilt_sigma_rad)
+    sun = _sun(scene)
+    near = np.degrees(np.arccos(np.clip(equirect_pixel_directions(*FINE) @ sun, -1.0, 1.0))) < FORWARD_BEAM_MASK_DEG
+    theirs = np.where(near, 0.0, ref["phase_per_sr"].astype(float))
+    ours = np.where(near, 0.0, fine)
+    err = relative_l1(ours, theirs, sun, metric="coarse")
+    print(f"S2 map: table vs independent tracer ({int(ref['n_rays'])} rays), coarse L1 {err:.4f}")
+    assert err <= TABLE_VS_MC_TOL
+
+
+# --- pixel means -----------------------------------------------------------------------------
+
+#: Pixel means are additive: a 0.5° map must equal its 0.25° map averaged 2×2 (DESIGN §1,
+#: "Pixel (r, c) is the mean of p over the pixel's area"), up to the lattice's placement noise
+#: (0.2% at this orientation count: the S2 maps at 2^17 and 2^19 differ by that much).
+PIXEL_MEAN_TOL = 0.005
+
+
+@pytest.mark.xfail(strict=True, reason="bilinear splatting spreads each beam over a 2×2 pixel footprint: a "
+                   "tent blur of one pixel, not a pixel mean (S2 at 720×360: coarse L1 2.7% against its "
+                   "own 1440×720 map binned 2×2 with the 0.53° disk, 1.2% with a point sun); see "
+                   "/work/team/notes_render.md")
+def test_pixel_means_are_additive_across_resolutions(s2_table_maps):
+    scene, fine, coarse = s2_table_maps
+    err = relative_l1(coarse, bin_equirect(fine, 2), _sun(scene), metric="coarse")
+    print(f"S2: 720x360 vs 1440x720 binned, coarse L1 {err:.4f}")
+    assert err <= PIXEL_MEAN_TOL
