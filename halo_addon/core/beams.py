@@ -29,7 +29,7 @@ import numpy as np
 from .crystal import HexPrism
 from .ice import check_refractive_index
 from .optics import fresnel_reflectance, reflect, refract
-from .polygon import clip_halfspace, polygon_area
+from .polygon import clip_below, polygon_area_2d
 
 #: Default: trace until the untraced internal power is below this fraction (DESIGN §1).
 DEFAULT_REMAINDER_TOL = 1e-3
@@ -96,21 +96,6 @@ class TraceResult:
         return 1.0 - (total + self.truncated + self.pruned)
 
 
-def _face_edge_halfspaces(crystal):
-    """Per face, the in-plane half-spaces ``x·m <= c`` bounding it, padded to 6 edges."""
-    normals = np.zeros((8, 6, 3))
-    offsets = np.ones((8, 6))  # zero normal with offset 1: always inside
-    for j, poly in enumerate(crystal.face_vertices):
-        a = poly
-        b = np.roll(poly, -1, axis=0)
-        m = np.cross(b - a, crystal.normals[j])
-        m /= np.linalg.norm(m, axis=1, keepdims=True)
-        k = len(poly)
-        normals[j, :k] = m
-        offsets[j, :k] = np.einsum("ek,ek->e", a, m)
-    return normals, offsets
-
-
 def check_directions(towards_light):
     """Validate incident directions: finite, non-zero; returns unit vectors (N, 3)."""
     s = np.atleast_2d(np.asarray(towards_light, dtype=float))
@@ -147,44 +132,166 @@ def _pad_to(verts, width):
     return np.concatenate([verts, np.repeat(verts[:, :1], width - m, axis=1)], axis=1)
 
 
-def _hit_face(j, verts, count, t, aperp, cos_j, n_j, d_j, edge_m, edge_c):
-    """The part of each internal beam that reaches face ``j``.
+@dataclass(frozen=True)
+class _FaceFrames:
+    """2-D coordinates on every face and the affine transfer maps between faces.
 
-    Returns ``(beam_index, polygon_on_face, count, area_on_face)`` for the beams that hit it.
-    Beams wholly inside the face keep their full cross-section without clipping; beams
-    wholly outside one edge are dropped; only the rest are clipped.
+    Face f's points are ``x = origin[f] + to_world[f] @ (p, q)`` with ``(p, q) = to_face[f] @
+    (x − origin[f])``. Prism faces: p along the face (horizontal), q = z; the face is the
+    rectangle ``|p| <= half[f, 0]``, ``|q| <= half[f, 1]``. Basal faces: oblique coordinates
+    p = x, q = x/2 + √3/2·y, so the hexagon is ``|p|, |q|, |q − p| <= apothem`` (``half[f]``;
+    ``inf`` where a face has no such pair of edges). Every edge test is then a comparison of a
+    coordinate range with a constant.
+
+    Carrying a polygon from face i along travel direction t to face j's plane is the affine map
+    ``u' = (K − w mᵀ) u + k + w s`` with ``w = to_face[j] @ t / (t·n_j)`` and the constants
+    ``K = to_face[j] @ to_world[i]``, ``m = to_world[i]ᵀ n_j``, ``k = to_face[j] @ (o_i − o_j)``,
+    ``s = n_j·(o_j − o_i)`` (indexed ``[i, j]``).
     """
-    b = np.nonzero(cos_j > GRAZING_COS)[0]
-    n_edges = int(np.count_nonzero(np.any(edge_m != 0.0, axis=1)))
-    if b.size == 0:
-        return b, verts[:0], count[:0], np.zeros(0)
-    c = cos_j[b]
-    v = verts[b]
-    p, m, _ = v.shape
-    flat = v.reshape(-1, 3)
-    dist = ((d_j - flat @ n_j).reshape(p, m) / c[:, None]).reshape(-1, 1)
-    flat = flat + dist * np.repeat(t[b], m, axis=0)
-    v = flat.reshape(p, m, 3)
-    em, ec = edge_m[:n_edges], edge_c[:n_edges]
-    f = (em @ flat.T - ec[:, None]).reshape(n_edges, p, m)  # (E, P, M)
-    fmax, fmin = _max_min_last(f)
-    hit = ~np.any(fmin > 0.0, axis=0)
-    full = np.all(fmax <= 0.0, axis=0)
-    cnt = count[b]
-    area = np.where(full, aperp[b] / c, 0.0)
-    part = np.nonzero(hit & ~full)[0]
-    if part.size:
-        pv, pc = v[part], cnt[part]
-        for e in range(n_edges):
-            pv, pc = clip_halfspace(pv, pc, np.broadcast_to(em[e], (part.size, 3)), np.full(part.size, ec[e]))
-        area[part] = np.where(pc >= 3, np.abs(polygon_area(pv, np.broadcast_to(n_j, (part.size, 3)))), 0.0)
-        width = max(pv.shape[1], v.shape[1])
-        v = _pad_to(v, width)
-        v[part] = _pad_to(pv, width)
-        cnt = cnt.copy()
-        cnt[part] = pc
-    keep = hit & (area > 0.0)
-    return b[keep], v[keep], cnt[keep], area[keep]
+
+    to_face: np.ndarray  # (8, 2, 3)
+    half: np.ndarray  # (8, 3) half-widths of p, q, q − p
+    area_scale: np.ndarray  # (8,) world area per unit (p, q) area
+    polygons: tuple  # face polygons in face coordinates, (4 or 6, 2) each
+    K: np.ndarray  # (8, 8, 2, 2)
+    m: np.ndarray  # (8, 8, 2)
+    k: np.ndarray  # (8, 8, 2)
+    s: np.ndarray  # (8, 8)
+
+
+def _face_frames(crystal):
+    normals = crystal.normals
+    origin = normals * crystal.offsets[:, None]
+    to_face = np.zeros((8, 2, 3))
+    to_world = np.zeros((8, 3, 2))
+    area_scale = np.ones(8)
+    for f in range(8):
+        n = normals[f]
+        if f < 6:
+            along = np.array([-n[1], n[0], 0.0])
+            to_face[f] = [along, [0.0, 0.0, 1.0]]
+            to_world[f] = np.stack([along, [0.0, 0.0, 1.0]], axis=1)
+        else:
+            to_face[f] = [[1.0, 0.0, 0.0], [0.5, 0.5 * math.sqrt(3.0), 0.0]]
+            to_world[f] = [[1.0, 0.0], [-1.0 / math.sqrt(3.0), 2.0 / math.sqrt(3.0)], [0.0, 0.0]]
+            area_scale[f] = 2.0 / math.sqrt(3.0)
+    polygons = tuple(np.einsum("ck,vk->vc", to_face[f], crystal.face_vertices[f] - origin[f]) for f in range(8))
+    half = np.full((8, 3), np.inf)
+    for f, poly in enumerate(polygons):
+        half[f, 0] = np.abs(poly[:, 0]).max()
+        half[f, 1] = np.abs(poly[:, 1]).max()
+        if f >= 6:
+            half[f, 2] = np.abs(poly[:, 1] - poly[:, 0]).max()
+    K = np.einsum("jck,ikd->ijcd", to_face, to_world)
+    m = np.einsum("ikd,jk->ijd", to_world, normals)
+    diff = origin[:, None, :] - origin[None, :, :]  # [i, j] = o_i − o_j
+    k = np.einsum("jck,ijk->ijc", to_face, diff)
+    s = -np.einsum("jk,ijk->ij", normals, diff)
+    return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons, K=K, m=m, k=k, s=s)
+
+
+def _transfer(frames, poly, i, j, t_face_j, cos_j):
+    """Carry polygons ``poly`` (Q, M, 2) on faces ``i`` along their travel direction to the
+    planes of faces ``j``; ``t_face_j`` (Q, 2) is ``to_face[j] @ t``, ``cos_j`` (Q,) is t·n_j.
+
+    Returns the mapped coordinates stacked as ``(3, Q, M)``: p, q and q − p on face j.
+    """
+    w = t_face_j / cos_j[:, None]
+    mm = frames.m[i, j]
+    a = frames.K[i, j] - w[:, :, None] * mm[:, None, :]
+    b = frames.k[i, j] + w * frames.s[i, j][:, None]
+    x, y = poly[..., 0], poly[..., 1]
+    out = np.empty((3,) + x.shape)
+    np.multiply(a[:, 0, 0, None], x, out=out[0])
+    out[0] += a[:, 0, 1, None] * y
+    out[0] += b[:, 0, None]
+    np.multiply(a[:, 1, 0, None], x, out=out[1])
+    out[1] += a[:, 1, 1, None] * y
+    out[1] += b[:, 1, None]
+    np.subtract(out[1], out[0], out=out[2])
+    return out
+
+
+#: The six edge tests of the face coordinates: (coordinate row of ``_transfer``'s output, sign).
+_EDGE_TESTS = ((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0))
+
+
+def _hit_faces(frames, groups, face, t, aperp, cos_t):
+    """Every (beam, face) pair where an internal beam reaches a face it travels towards.
+
+    ``groups`` lists ``(beam_index (G,), polygons (G, m, 2))`` on the beams' current faces
+    ``face`` (B,). Beams wholly inside a face keep their full cross-section without clipping;
+    beams wholly outside an edge are dropped; only the rest are clipped.
+
+    Returns ``(b, j, area, pieces)``: hit beam and face per pair, the world area of the part
+    on face j, and ``pieces``, a list of ``(pair_index, polygons (G, m, 2))`` on face j.
+    """
+    t_face = np.einsum("bk,fck->bfc", t, frames.to_face)  # (B, 8, 2)
+    bs, js, areas, pieces, part_polys, part_pairs = [], [], [], [], [], []
+    n_pairs = 0
+    for bi, poly in groups:
+        r, j = np.nonzero(cos_t[bi] > GRAZING_COS)
+        if r.size == 0:
+            continue
+        b = bi[r]
+        c = cos_t[b, j]
+        u = _transfer(frames, poly[r], face[b], j, t_face[b, j], c)
+        umax, umin = _max_min_last(u)  # (3, Q)
+        half = frames.half[j].T  # (3, Q)
+        miss = np.any(umin > half, axis=0) | np.any(umax < -half, axis=0)
+        full = np.all(umax <= half, axis=0) & np.all(umin >= -half, axis=0)
+        keep = np.nonzero(~miss)[0]
+        if keep.size == 0:
+            continue
+        fk = full[keep]
+        idx = np.arange(n_pairs, n_pairs + keep.size)
+        n_pairs += keep.size
+        bs.append(b[keep])
+        js.append(j[keep])
+        area = np.where(fk, aperp[b[keep]] / c[keep], 0.0)
+        areas.append(area)
+        full_rows = keep[fk]
+        if full_rows.size:
+            pieces.append((idx[fk], np.stack([u[0, full_rows], u[1, full_rows]], axis=-1)))
+        part_rows = keep[~fk]
+        if part_rows.size:
+            part_polys.append(np.stack([u[0, part_rows], u[1, part_rows]], axis=-1))
+            part_pairs.append(idx[~fk])
+    if not bs:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0), []
+    b = np.concatenate(bs)
+    j = np.concatenate(js)
+    area = np.concatenate(areas)
+    if part_polys:
+        width = max(p.shape[1] for p in part_polys)
+        pv = np.concatenate([_pad_to(p, width) for p in part_polys])
+        pc = np.concatenate([np.full(p.shape[0], p.shape[1], dtype=np.int64) for p in part_polys])
+        rows = np.concatenate(part_pairs)
+        pj = j[rows]
+        half = frames.half[pj]
+        for coord, sign in _EDGE_TESTS:
+            lim = half[:, coord]
+            sel = np.nonzero(np.isfinite(lim))[0]
+            if sel.size == 0:
+                continue
+            if sel.size == rows.size:
+                x = pv[..., 1] - pv[..., 0] if coord == 2 else pv[..., coord]
+                pv, pc = clip_below(pv, pc, sign * x - lim[:, None])
+            else:
+                sv = pv[sel]
+                x = sv[..., 1] - sv[..., 0] if coord == 2 else sv[..., coord]
+                sv, sc = clip_below(sv, pc[sel], sign * x - lim[sel, None])
+                pv = _pad_to(pv, max(pv.shape[1], sv.shape[1]))
+                pv[sel] = _pad_to(sv, pv.shape[1])
+                pc = pc.copy()
+                pc[sel] = sc
+        a2 = np.where(pc >= 3, np.abs(polygon_area_2d(pv)), 0.0) * frames.area_scale[pj]
+        area[rows] = a2
+        for cnt in np.unique(pc[pc >= 3]):
+            sel = np.nonzero(pc == cnt)[0]
+            pieces.append((rows[sel], pv[sel, :cnt]))
+    return b, j, area, pieces
 
 
 def _refract_jac(d, dd, normal, n_ratio):
@@ -289,8 +396,8 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         max_internal = int(max_internal)
     n_dir = s.shape[0]
     tan = angle_tangents(s) if tangents is None else np.asarray(tangents, dtype=float).reshape(n_dir, 2, 3)
-    normals, offsets = crystal.normals, crystal.offsets
-    edge_m, edge_c = _face_edge_halfspaces(crystal)
+    normals = crystal.normals
+    frames = _face_frames(crystal)
 
     cos_in = s @ normals.T  # (N, 8)
     proj = crystal.face_areas * np.maximum(cos_in, 0.0)
@@ -313,14 +420,15 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
     # Internal beams: polygon on the entry face, refracted travel direction.
     t, dt, _ = _refract_jac(incoming, d_incoming, nf, n)
     power = frac * (1.0 - r_ext)
-    verts = np.empty((src.size, 6, 3))
-    count = np.empty(src.size, dtype=np.int64)
-    for j, poly in enumerate(crystal.face_vertices):
-        sel = face == j
-        k = len(poly)
-        verts[sel, :k] = poly
-        verts[sel, k:] = poly[0]
-        count[sel] = k
+    groups = []  # (beam index, polygons (G, m, 2) in the coordinates of the beam's face)
+    sizes = np.array([len(p) for p in frames.polygons])
+    for m in np.unique(sizes):
+        by_face = np.zeros((8, m, 2))
+        for f in np.nonzero(sizes == m)[0]:
+            by_face[f] = frames.polygons[f]
+        bi = np.nonzero(sizes[face] == m)[0]
+        if bi.size:
+            groups.append((bi, by_face[face[bi]]))
     aperp = crystal.face_areas[face] * np.abs(np.einsum("bk,bk->b", t, nf))
     entry = face.astype(np.int8)
     path = face[:, None].astype(np.int8) if keep_paths else None
@@ -329,16 +437,14 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
     pruned = np.zeros(n_dir)
     level = 0  # internal reflections undergone by the current internal beams
     while src.size:
-        # Pair each internal beam with every face it travels towards, face by face.
+        # Pair each internal beam with every face it travels towards (all faces in one batch).
         cos_t = t @ normals.T
-        parts = [_hit_face(j, verts, count, t, aperp, cos_t[:, j], normals[j], offsets[j], edge_m[j], edge_c[j])
-                 for j in range(8)]
-        b = np.concatenate([q[0] for q in parts])
-        j = np.concatenate([np.full(q[0].size, jj, dtype=np.int64) for jj, q in enumerate(parts)])
-        width = max(q[1].shape[1] for q in parts)
-        v = np.concatenate([_pad_to(q[1], width) for q in parts])
-        cnt = np.concatenate([q[2] for q in parts])
-        area = np.concatenate([q[3] for q in parts])
+        b, j, area, pieces = _hit_faces(frames, groups, face, t, aperp, cos_t)
+        valid = area > 0.0
+        if not valid.all():
+            renumber = np.cumsum(valid) - 1
+            pieces = [(renumber[rows][valid[rows]], poly[valid[rows]]) for rows, poly in pieces]
+            b, j, area = b[valid], j[valid], area[valid]
         cj = cos_t[b, j]
         sub_power = power[b] * (area * cj / aperp[b])
         # Numerical leaks of the tiling (|sum of hit fractions − 1| ~ 1e-15) go to `pruned`.
@@ -381,14 +487,23 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         src = bsrc[go]
         t, dt = _reflect_jac(t[b[go]], dt[b[go]], nj[go])
         power = ref_pow[go]
-        count = cnt[go]
-        m_used = max(int(count.max()), 1) if count.size else 1
-        verts = v[go, :m_used]
+        face = j[go]
         aperp = area[go] * cj[go]
         code = new_code[go]
         entry = entry[b[go]]
         if keep_paths:
             path = new_path[go]
+        # Polygons of the continuing beams, grouped by vertex count.
+        new_index = np.full(b.size, -1, dtype=np.int64)
+        new_index[go] = np.arange(go.size)
+        by_count = {}
+        for rows, poly in pieces:
+            ni = new_index[rows]
+            sel = ni >= 0
+            if sel.any():
+                by_count.setdefault(poly.shape[1], []).append((ni[sel], poly[sel]))
+        groups = [(np.concatenate([q[0] for q in lst]), np.concatenate([q[1] for q in lst]))
+                  for _, lst in sorted(by_count.items())]
 
     cat = {k: np.concatenate(vals) for k, vals in out.items()}
     paths = None
@@ -399,6 +514,12 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         for p in out_path:
             paths[row:row + p.shape[0], :p.shape[1]] = p
             row += p.shape[0]
+    # A deterministic order that does not depend on how the work was batched: by incident
+    # direction, then by path code.
+    order = np.lexsort((cat["code"], cat["source"]))
+    cat = {k: v[order] for k, v in cat.items()}
+    if keep_paths:
+        paths = paths[order]
     beams = Beams(source=cat["source"], direction=cat["direction"], power=cat["power"], path=paths,
                   jacobian=cat["jacobian"], code=cat["code"], length=cat["length"],
                   entry_face=cat["entry"], exit_face=cat["exit"])

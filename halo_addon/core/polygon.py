@@ -74,7 +74,7 @@ def clip_halfspace(verts, count, normal, offset):
 
 
 def _sutherland_hodgman(verts, count, f):
-    p, m, _ = verts.shape
+    p, m, dim = verts.shape
     idx = np.arange(m)[None, :]
     valid = idx < count[:, None]
     nxt = (idx + 1) % count[:, None]
@@ -88,8 +88,8 @@ def _sutherland_hodgman(verts, count, f):
     m_out = max(int(new_count.max()), 1)
     start = np.cumsum(n_emit, axis=1) - n_emit
     row_base = (np.arange(p) * m_out)[:, None]
-    out = np.empty((p * m_out, 3))
-    flat_src = verts.reshape(-1, 3)
+    out = np.empty((p * m_out, dim))
+    flat_src = verts.reshape(-1, dim)
     sel = emit_self.ravel()
     out[(start + row_base).ravel()[sel]] = flat_src[sel]
     sel = emit_cross.ravel()
@@ -102,7 +102,7 @@ def _sutherland_hodgman(verts, count, f):
         t = fa / (fa - fb)
         dest = (start + emit_self + row_base).ravel()[sel]
         out[dest] = a + t[:, None] * (b - a)
-    out = out.reshape(p, m_out, 3)
+    out = out.reshape(p, m_out, dim)
     pad_with_first(out, np.maximum(new_count, 1))
     return out, new_count
 
@@ -117,3 +117,68 @@ def polygon_area(verts, plane_normal):
     cy = (z * xn - x * zn).sum(axis=1)
     cz = (x * yn - y * xn).sum(axis=1)
     return 0.5 * (cx * plane_normal[:, 0] + cy * plane_normal[:, 1] + cz * plane_normal[:, 2])
+
+
+# --- 2-D polygons in face coordinates ---------------------------------------------------------
+
+def clip_below(verts, count, f):
+    """Clip padded 2-D (or 3-D) convex polygons to ``f <= 0``, given ``f`` at every slot.
+
+    Parameters
+    ----------
+    verts : ndarray, shape (P, M, D)
+        Padded polygons (slots past ``count`` repeat vertex 0); may be modified in place.
+    count : ndarray of int, shape (P,)
+        Valid vertices per polygon (0 = empty).
+    f : ndarray, shape (P, M)
+        A function affine in the vertex position, evaluated at every slot; the kept part is
+        ``f <= 0``.
+
+    Returns
+    -------
+    verts : ndarray, shape (P, M', D)
+        Clipped padded polygons (a new array when any polygon changed).
+    count : ndarray of int, shape (P,)
+
+    Notes
+    -----
+    Padding slots repeat vertex 0, so the extremes of ``f`` over all slots are those over the
+    valid vertices: polygons wholly inside or outside are settled without clipping, and only
+    those that straddle ``f = 0`` go through Sutherland–Hodgman.
+    """
+    p, m = f.shape
+    if p == 0:
+        return verts, count
+    fmax = f[:, 0].copy()
+    fmin = fmax.copy()
+    for k in range(1, m):
+        col = f[:, k]
+        np.maximum(fmax, col, out=fmax)
+        np.minimum(fmin, col, out=fmin)
+    out_all = fmin > 0.0
+    straddle = np.nonzero((fmax > 0.0) & ~out_all & (count > 0))[0]
+    if out_all.any():
+        count = np.where(out_all, 0, count)
+    if straddle.size == 0:
+        return verts, count
+    sv, sc = _sutherland_hodgman(verts[straddle], count[straddle], f[straddle])
+    m_new = sv.shape[1]
+    if m_new > m:
+        grown = np.empty((p, m_new, verts.shape[2]))
+        grown[:, :m] = verts
+        grown[:, m:] = verts[:, :1]
+        verts = grown
+    elif m_new < m:
+        sv = np.concatenate([sv, np.repeat(sv[:, :1], m - m_new, axis=1)], axis=1)
+    verts[straddle] = sv
+    count = count.copy()
+    count[straddle] = sc
+    return verts, count
+
+
+def polygon_area_2d(verts):
+    """Signed areas of padded 2-D polygons (P, M, 2), shape (P,), positive counter-clockwise."""
+    x, y = verts[..., 0], verts[..., 1]
+    xn = np.roll(x, -1, axis=1)
+    yn = np.roll(y, -1, axis=1)
+    return 0.5 * (x * yn - y * xn).sum(axis=1)
