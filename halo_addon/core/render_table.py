@@ -47,6 +47,8 @@ PROFILE_STEP_RAD = math.radians(0.005)
 MAX_CELL_SPREAD_RAD = math.radians(20.0)
 #: Golden-ratio generalisation for the R3 lattice (Roberts 2018): the real root of x⁴ = x + 1.
 _R3_PHI = 1.2207440846057594753616853491088319144324890862486
+#: Fewest lattice orientations one refractive index of a spectral scene gets.
+MIN_ORIENTATIONS_PER_INDEX = 1 << 15
 #: Orientations per chunk when splatting (bounds memory: about 100 beams each).
 ORIENTATION_CHUNK = 1 << 14
 
@@ -185,8 +187,14 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             "tables": [], "timings": {}}
     t_tables = t_render = 0.0
     is_equirect = type(projection).__name__ == "EquirectProjection"
+    # Spectral scenes share one lattice: wavelength l takes its own consecutive segment of
+    # N / L orientations (at least MIN_ORIENTATIONS_PER_INDEX), so colour costs about what one
+    # monochrome map does while every wavelength stays an unbiased quadrature.
+    per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
+    info["orientations_per_index"] = per_index
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
+        oriented = np.zeros_like(acc)
         for pop, w in zip(scene.populations, weights):
             t0 = time.perf_counter()
             spec = TableSpec(pop.aspect, float(n), q.table_resolution_deg, scene.max_internal)
@@ -196,17 +204,21 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
             if pop.orientation.kind == "random":
                 m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter)
+                acc += w * m
             else:
                 m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, projection,
-                                          scene.path_filter, q.orientations, disk_in_samples=not is_equirect)
-                if is_equirect and sun.disk_diameter_rad > 0.0:
-                    from .maps import convolve_solar_disk
-
-                    m = convolve_solar_disk(m, sun.disk_diameter_rad)
-            acc += w * m
+                                          scene.path_filter, per_index, disk_in_samples=not is_equirect,
+                                          lattice_start=li * per_index)
+                oriented += w * m
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
-        maps[li] = acc
+        if is_equirect and sun.disk_diameter_rad > 0.0 and oriented.any():
+            from .maps import convolve_solar_disk
+
+            t1 = time.perf_counter()
+            oriented = convolve_solar_disk(oriented, sun.disk_diameter_rad)  # linear: once per index
+            t_render += time.perf_counter() - t1
+        maps[li] = acc + oriented
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info)
 
@@ -394,7 +406,7 @@ def _tiers(table, keep):
 
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
-                     n_orientations, disk_in_samples):
+                     n_orientations, disk_in_samples, lattice_start=0):
     from .orientation import rotations_from_unit_cube
 
     crystal = HexPrism(population.aspect)
@@ -417,8 +429,8 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     total_area = 0.0
     forward = 0.0
     out = np.zeros((projection.height, projection.width))
-    for start in range(0, n_orientations, ORIENTATION_CHUNK):
-        m = min(ORIENTATION_CHUNK, n_orientations - start)
+    for start in range(lattice_start, lattice_start + n_orientations, ORIENTATION_CHUNK):
+        m = min(ORIENTATION_CHUNK, lattice_start + n_orientations - start)
         u = r3_lattice(m, dims, start=start)
         rot = rotations_from_unit_cube(population.orientation, u[:, :3])
         if dims == 5:

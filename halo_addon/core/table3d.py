@@ -538,3 +538,4 @@ class TableCache:
             save_table(path, table)
         self._memory[key] = table
         return table, hit
+
