@@ -16,7 +16,6 @@ import argparse
 import math
 import os
 import sys
-import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -87,7 +86,9 @@ def build_scene(bpy):
 
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="halo_example_"))
+    # A Blender user folder of its own (git-ignored): keeps the user's Blender untouched and the
+    # halo tables cached between runs (the first run bakes them: ~40 s on two cores).
+    os.environ.setdefault("BLENDER_USER_RESOURCES", os.path.join(ROOT, ".cache", "blender_user"))
     sys.path.insert(0, ROOT)
     import bpy
 
