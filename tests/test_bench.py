@@ -56,6 +56,8 @@ def test_quick_json_has_every_field_issue5_asks_for(quick_run):
         assert p["setting"]["method"] == p["method"]
     ref = s["reference"]
     assert ref["error_estimate"] > 0 and ref["mc_crosscheck_coarse"] > 0 and ref["setting"]["method"] == "table"
+    res = ref["resolution_check"]
+    assert res["error"] > 0 and res["setting"]["table_resolution_deg"] == 2 * ref["setting"]["table_resolution_deg"]
     assert s["mc_extrapolated"] and all(p["extrapolated"] for p in s["mc_extrapolated"])
     assert {r["label"] for r in s["ratios"]} == {p["label"] for p in s["points"] if p["method"] == "table"}
     assert all(r["ratio"] > 0 and r["ratio_cpu"] > 0 for r in s["ratios"])

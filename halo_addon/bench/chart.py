@@ -13,7 +13,8 @@ def write_chart(doc, path, time_key="time_s"):
     Table points joined in setting order, measured Monte Carlo solid, extrapolated Monte Carlo
     hollow on a dashed line, the paper method a diamond; ``time_key`` ``"time_s"`` (wall time, the
     protocol's figure) or ``"cpu_s"`` (the process's CPU time, robust on a shared machine); the speed–accuracy target as a shaded
-    box (error and time both within it), the reference's own error estimate as a dotted line.
+    box (error and time both within it), the reference's own error estimates as grey lines (dotted:
+    orientation quadrature or coarser table; dash-dot: the table-resolution term when measured).
     """
     import matplotlib
 
@@ -55,6 +56,9 @@ def write_chart(doc, path, time_key="time_s"):
         ref = s.get("reference", {})
         if ref.get("error_estimate"):
             ax.axhline(100 * ref["error_estimate"], color="grey", ls=":", lw=1.0, label="reference's own error")
+        if ref.get("resolution_check"):
+            ax.axhline(100 * ref["resolution_check"]["error"], color="grey", ls="-.", lw=1.0,
+                       label="reference's resolution term")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title(f"{name}: {s['description']}", fontsize=7)
@@ -67,6 +71,8 @@ def write_chart(doc, path, time_key="time_s"):
         all_e = [100 * p["error"] for p in shown]
         if ref.get("error_estimate"):
             all_e.append(100 * ref["error_estimate"])
+        if ref.get("resolution_check"):
+            all_e.append(100 * ref["resolution_check"]["error"])
         if t:
             all_t.append(t[1])
             all_e.append(100 * t[0])

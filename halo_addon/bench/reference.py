@@ -107,12 +107,12 @@ def _restore(a):
 def load_reference(spec, scenes=None, root=None):
     """``(rgb (H, W, 3) float32, meta dict)`` from the cache, or ``None`` if not built."""
     scene = (scenes or build_scenes())[spec.scene][0]
-    npz, meta_path = _paths(spec, scene, root or bench_dir())
-    if not (os.path.exists(npz) and os.path.exists(meta_path)):
+    npz, side = _paths(spec, scene, root or bench_dir())
+    if not (os.path.exists(npz) and os.path.exists(side)):
         return None
     with np.load(npz) as f:
         rgb = _restore(f["rgb"])
-    with open(meta_path) as f:
+    with open(side) as f:
         meta = json.load(f)
     return rgb, meta
 
@@ -133,8 +133,9 @@ def build_reference(spec, scenes=None, root=None, cache=None, log=print):
     -------
     rgb : ndarray (H, W, 3) float32
     meta : dict
-        ``setting``, ``check_setting``, ``error_estimate_standard`` (difference to the next-finer
-        setting, standard metric when the size allows, else coarse), ``mc_crosscheck_coarse``,
+        ``setting``, ``check_setting``, ``error_estimate`` (difference to the next-finer
+        setting, standard metric when the size allows, else coarse), ``resolution_check``
+        (oriented laws, :func:`resolution_check`), ``mc_crosscheck_coarse``,
         ``mc_rays``, ``independent`` (S1/S2 figures or None), timings.
     """
     scenes = scenes or build_scenes()
@@ -169,12 +170,48 @@ def build_reference(spec, scenes=None, root=None, cache=None, log=print):
         "render_seconds": t_ref, "check_seconds": t_check, "mc_seconds": t_mc,
         "tables": info.get("tables", []), "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    npz, meta_path = _paths(spec, scene, root)
+    npz, side = _paths(spec, scene, root)
     np.savez(npz + ".tmp.npz", rgb=_store(rgb))
     os.replace(npz + ".tmp.npz", npz)
-    with open(meta_path, "w") as f:
+    with open(side, "w") as f:
         json.dump(meta, f, indent=1, default=float)
-    return rgb, meta
+    return rgb, resolution_check(spec, scenes, root, cache, log)
+
+
+def meta_path(scene_name, key, root=None):
+    """Path of a reference's JSON sidecar."""
+    return os.path.join(root or bench_dir(), f"reference_{scene_name}_{key}.json")
+
+
+def resolution_check(spec, scenes=None, root=None, cache=None, log=print):
+    """Add the table-resolution term to a built reference's own error estimate.
+
+    The orientation check (half the orientations, same table) misses the error of the table's
+    cell size. For oriented laws this renders the same orientations on a table twice as coarse;
+    the method is first order in the cell size (see notes R3), so that difference estimates the
+    reference's own resolution error (Richardson: e(2h) − e(h) ≈ e(h)). Random laws need nothing
+    more: their check already is the coarser table. Stored as ``resolution_check`` in the sidecar.
+    """
+    scenes = scenes or build_scenes()
+    scene = scenes[spec.scene][0]
+    root = root or bench_dir()
+    got = load_reference(spec, scenes, root)
+    if got is None:
+        raise FileNotFoundError(f"no reference built for {spec.scene}")
+    rgb, meta = got
+    if is_random_only(scene) or "resolution_check" in meta:
+        return meta
+    coarse = Setting("table", 2.0 * spec.setting.table_resolution_deg, spec.setting.orientations)
+    metric = meta["error_estimate_metric"]
+    t0 = time.perf_counter()
+    other, _ = render_rgb(scene, coarse, spec.width, spec.height, cache=cache or table_cache(os.path.join(root, "tables")))
+    e = error(other, rgb, scene, metric)
+    meta["resolution_check"] = {"setting": coarse.as_dict(), "error": e, "metric": metric,
+                                "seconds": time.perf_counter() - t0}
+    log(f"[reference {spec.scene}] resolution term ({coarse.label()} vs it, {metric}): {100 * e:.3f}%")
+    with open(meta_path(spec.scene, meta["key"], root), "w") as f:
+        json.dump(meta, f, indent=1, default=float)
+    return meta
 
 
 def independent_check(name, scene, rgb):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from .measure import bench_dir
-from .reference import full_reference_specs, get_reference, quick_reference_spec
+from .reference import full_reference_specs, get_reference, quick_reference_spec, resolution_check
 from .scenes import build_scenes
 
 
@@ -14,6 +14,8 @@ def add_parser(subparsers):
     p.add_argument("--scenes", default=None, help="comma-separated scene names (default: all)")
     p.add_argument("--rebuild", action="store_true", help="rebuild even if cached")
     p.add_argument("--quick", action="store_true", help="the CI reference (S2, 720x360) only")
+    p.add_argument("--resolution-check", action="store_true",
+                   help="also estimate each oriented reference's table-resolution error (a table twice as coarse)")
     p.set_defaults(func=run)
 
 
@@ -36,9 +38,13 @@ def run(args):
     t0 = time.perf_counter()
     for name in names:
         _, meta = get_reference(specs[name], scenes, rebuild=args.rebuild)
+        if args.resolution_check:
+            meta = resolution_check(specs[name], scenes)
         print(f"{name}: {meta['setting_label']}; own error estimate {100 * meta['error_estimate']:.3f}% "
               f"({meta['error_estimate_metric']}); MC cross-check {100 * meta['mc_crosscheck_coarse']:.2f}% (coarse, "
-              f"{meta['mc_rays_per_index']} rays/index)" + (f"; {meta['independent']['summary']}" if meta.get("independent") else ""),
+              f"{meta['mc_rays_per_index']} rays/index)"
+              + (f"; resolution term {100 * meta['resolution_check']['error']:.3f}%" if meta.get("resolution_check") else "")
+              + (f"; {meta['independent']['summary']}" if meta.get("independent") else ""),
               flush=True)
     print(f"done in {time.perf_counter() - t0:.0f} s")
     return 0

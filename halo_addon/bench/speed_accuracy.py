@@ -169,9 +169,20 @@ def ratios(points):
     return out
 
 
-def refresh(doc):
-    """Recompute the derived entries (extrapolated MC points, ratios) of every scene from its points."""
+def refresh(doc, root=None):
+    """Recompute the derived entries (extrapolated MC points, ratios) of every scene from its points.
+
+    A reference sidecar updated since the run (e.g. by ``reference --resolution-check``) replaces
+    the copy in the document.
+    """
+    from .reference import meta_path
+
     for s in doc["scenes"].values():
+        ref = s.get("reference", {})
+        path = meta_path(ref.get("scene", ""), ref.get("key", ""), root) if ref.get("key") else None
+        if path and os.path.exists(path):
+            with open(path) as f:
+                s["reference"] = json.load(f)
         best = min(p["error"] for p in s["points"] if p["method"] == "table")
         s["mc_extrapolated"] = extrapolate_mc(s["points"], best / 2)
         s["ratios"] = ratios(s["points"])
@@ -229,7 +240,7 @@ def run_benchmark(names, quick=False, repeats=DEFAULT_REPEATS, log=print, out_di
                 f"{p['peak_mib']:6.0f} MiB  error {100 * p['error']:8.3f}%")
         doc["scenes"][name] = {"description": description, "targets": targets(name), "metric": metric,
                                "size": [spec.width, spec.height], "reference": ref_meta, "points": points}
-        refresh(doc)
+        refresh(doc, bench_dir())
         doc["elapsed_s"] = time.perf_counter() - t_start
         write_outputs(doc, out_dir, chart=True)
     doc["elapsed_s"] = time.perf_counter() - t_start
@@ -276,14 +287,22 @@ def markdown(doc):
             lines.append(f"| {name} | {p['method']} | {setting} | {p['time_s']:.3g} | {cpu} | {mem} | {_pct(p['error'])} | {rtxt} |")
     lines += ["", f"Error: relative L1 at the {'standard' if not doc.get('quick') else 'coarse'} metric (DESIGN §4) "
               "against each scene's reference; * = Monte Carlo extrapolated as N^−½ from the largest measured point.", "",
-              "| scene | reference | its own error estimate | MC cross-check (coarse) | independent tracer | targets |",
-              "|---|---|---|---|---|---|"]
+              "| scene | reference | own error: orientations | own error: table resolution | MC cross-check (coarse) | independent tracer | targets |",
+              "|---|---|---|---|---|---|---|"]
     for name, s in doc["scenes"].items():
         ref = s["reference"]
         ind = ref.get("independent")
         t = s["targets"].get("speed_accuracy")
         ttxt = f"≤ {_pct(t[0])} in ≤ {t[1]:g} s, ≥ {t[2]:g}× MC" if t else "paper's error floor"
-        lines.append(f"| {name} | {ref['setting_label']} | {_pct(ref['error_estimate'])} ({ref['error_estimate_metric']}) | "
+        own = f"{_pct(ref['error_estimate'])} ({ref['error_estimate_metric']})"
+        res = ref.get("resolution_check")
+        if ref["check_setting"].get("orientations") == ref["setting"].get("orientations"):
+            otxt, rtxt = "—", f"{own}, {ref['check_setting']['table_resolution_deg']:g}° vs it"
+        elif res:
+            otxt, rtxt = own, f"{_pct(res['error'])} ({res['metric']}), {res['setting']['table_resolution_deg']:g}° vs it"
+        else:
+            otxt, rtxt = own, "not measured"
+        lines.append(f"| {name} | {ref['setting_label']} | {otxt} | {rtxt} | "
                      f"{_pct(ref['mc_crosscheck_coarse'])} ({ref['mc_rays_per_index']} rays) | "
                      f"{ind['summary'] if ind else '—'} | {ttxt} |")
     return "\n".join(lines) + "\n"
@@ -314,7 +333,7 @@ def print_ratios(doc):
 def run(args):
     if args.from_json:
         with open(args.from_json) as f:
-            doc = refresh(json.load(f))
+            doc = refresh(json.load(f), bench_dir())
         os.makedirs(args.out, exist_ok=True)
         write_outputs(doc, args.out, chart=True)
         print_ratios(doc)
