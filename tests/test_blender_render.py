@@ -275,3 +275,22 @@ def test_animated_sun_bake_covers_the_frame_range_without_going_stale(tmp_path):
     bh.set_sun_angles(lamp, 25.0, 0.0)
     lamp.animation_data_clear()
     assert halo.is_stale
+
+
+def test_sky_texture_sun_rotation_turns_the_halo_without_a_rebake(tmp_path):
+    scene = bh.fresh_file()
+    world = nodes.ensure_world(scene)
+    tree = world.node_tree
+    sky = tree.nodes.new("ShaderNodeTexSky")
+    sky.name = "Sky Texture"
+    sky.sky_type, sky.sun_elevation, sky.sun_rotation, sky.sun_disc = "NISHITA", math.radians(20.0), 0.0, False
+    world.halo.sun_source = "SKY"
+    world.halo.strength = 0.02  # the Nishita sun is ~100× a default lamp
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    sky.sun_rotation = math.radians(75.0)
+    assert not world.halo.is_stale
+    sun_dir = bh.sun_direction(20.0, 75.0)
+    cam = bh.add_camera(scene, sun_dir, 60.0)
+    bh.setup_cycles(scene, 64, samples=8)
+    rgb = bh.render_to_array(scene, str(tmp_path / "sky_turned.exr"))
+    assert abs(_ring_radius_deg(rgb, bh.camera_pixel_directions(cam, 64, 64), sun_dir) - HALO_22_DEG) <= RING_TOLERANCE_DEG
