@@ -138,9 +138,11 @@ def test_halo_inner_edges_per_wavelength_with_red_inside(dispersion_profiles, ap
 
 # --- path filter: the 60° path alone -------------------------------------------------------
 
-#: Light the first-order cell model may put inside D_min (cells straddling the caustic): a
-#: fraction of the path's own light.
-INSIDE_CAUSTIC_MASS_TOL = 1e-6
+#: Light the first-order cell model may put inside D_min, as a fraction of the path's own
+#: light: cells at a TIR edge have their power-weighted centre shifted by up to half of
+#: MAX_CELL_SPREAD_RAD (measured 2e-5: one beam, θ 54°, φ 24°, faces 0 → 4); a wrong sign
+#: or a missing branch would put percents there.
+INSIDE_CAUSTIC_MASS_TOL = 1e-4
 #: Light beyond the 60° path's largest 3-D deviation: cells at grazing exit spread up to
 #: MAX_CELL_SPREAD_RAD in the linear model; measured 4e-5 of the path's light.
 GRAZING_SPREAD_MASS_TOL = 2e-4

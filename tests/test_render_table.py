@@ -128,32 +128,50 @@ def test_energy_map_plus_forward_equals_bookkeeping(kind, shared_table_cache):
 
 # --- mirror symmetry -----------------------------------------------------------------------
 
-#: The R3 lattice is not mirror-symmetric, so a map's mirror asymmetry is lattice error: with
-#: e_N the error at N orientations and convergence at least as N^-1/2, e_N ≤ 2·L1(m_N, m_4N),
-#: and |m − mirror(m)| ≤ 2·e_N; hence ≤ 4·L1(m_N, m_4N).
-MIRROR_LATTICE_FACTOR = 4.0
-#: Random crystals use an exact radial profile: only round-off breaks the symmetry.
-MIRROR_EXACT_TOL = 1e-6
+#: Every kind with a uniform azimuth (all but `axes`) is mirror-symmetric about the sun's
+#: vertical (known_values.md). The renderer uses the symmetry (mirrored splats, or an exact
+#: column mirror on equirect maps), so what is left is float32 round-off of the map.
+MIRROR_TOL = 1e-6
+#: An `axes` law with a skewed rotation about the vertical has no such symmetry: its map must
+#: not be symmetrised (its measured mirror L1 is ~0.5; a tenth of that is "clearly asymmetric").
+AXES_ASYMMETRY_MIN = 0.05
+
+
+def _pinhole_at_sun(scene, fov_deg=100.0, size=(200, 200)):
+    from halo_addon.core.projection import PinholeProjection
+
+    return PinholeProjection(_sun(scene), (0.0, 0.0, 1.0), math.radians(fov_deg), *size)
+
+
+def _plain_l1(proj, m, ref):
+    om = proj.solid_angles()
+    return float(np.sum(np.abs(m - ref) * om) / np.sum(ref * om))
 
 
 @pytest.mark.parametrize("kind", ["random", "plate", "column", "parry", "lowitz"])
 def test_mirror_symmetric_about_the_suns_vertical(kind):
-    # every kind with a uniform azimuth (all but `axes`): I(x) = I(−x) (known_values.md)
     scene = _scene(25.0, [POPULATIONS[kind]], disk_deg=0.53)
     sun = _sun(scene)
-    proj, res = _render(scene)
+    _, res = _render(scene)
     m = res.maps[0].astype(float)
-    mirror = relative_l1(m, m[:, ::-1], sun, metric="coarse")
-    shifted = relative_l1(m, np.roll(m, 2, axis=1)[:, ::-1], sun, metric="coarse")  # 1° off the vertical
-    if kind == "random":
-        assert mirror <= MIRROR_EXACT_TOL
-        assert shifted > 100 * MIRROR_EXACT_TOL
-        return
-    _, res4 = _render(scene, orientations=4 * LIGHT_ORIENTATIONS)
-    lattice = relative_l1(m, res4.maps[0].astype(float), sun, metric="coarse")
-    print(f"{kind}: mirror L1 {mirror:.2e}, lattice L1(N, 4N) {lattice:.4f}, shifted mirror {shifted:.4f}")
-    assert mirror <= MIRROR_LATTICE_FACTOR * lattice
-    assert shifted > mirror  # a symmetry broken by 1° would be seen
+    mirror = relative_l1(m, m[:, ::-1], sun, metric="coarse")  # sun on the centre column
+    shifted = relative_l1(m, np.roll(m, 2, axis=1)[:, ::-1], sun, metric="coarse")  # 1° off
+    assert mirror <= MIRROR_TOL
+    assert shifted > 100 * MIRROR_TOL  # a symmetry broken by 1° would be seen
+    # a pinhole view of the sun with the vertical up: the mirror is a flip of the image columns
+    proj = _pinhole_at_sun(scene)
+    p = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", _table_deg(POPULATIONS[kind]), LIGHT_ORIENTATIONS)).maps[0].astype(float)
+    assert _plain_l1(proj, p[:, ::-1], p) <= MIRROR_TOL
+
+
+def test_axes_law_is_not_symmetrised():
+    # the paper's world-anchored law with ξz ~ N(0.3 rad, 0.1 rad): crystals turned one way
+    axes = (AxisLaw("uniform"), AxisLaw("normal", 0.0, 0.0), AxisLaw("normal", 0.3, 0.1))
+    pop = Population(1.0, Orientation("axes", 0.0, axes))
+    scene = _scene(0.0, [pop], disk_deg=0.53)
+    proj = _pinhole_at_sun(scene)
+    p = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", RANDOM_TABLE_DEG, LIGHT_ORIENTATIONS)).maps[0].astype(float)
+    assert _plain_l1(proj, p[:, ::-1], p) > AXES_ASYMMETRY_MIN
 
 
 # --- delta laws, finite output, mixtures ---------------------------------------------------
