@@ -325,3 +325,17 @@ def test_every_driver_is_a_simple_expression_that_runs_without_trusted_scripts(a
         driver = fcurve.driver
         assert driver.is_valid and driver.is_simple_expression, (fcurve.data_path, driver.expression)
         assert all(v.type == "SINGLE_PROP" for v in driver.variables)
+
+
+def test_a_flat_colour_world_keeps_its_colour_under_the_halo():
+    scene = bh.fresh_file()
+    bh.add_sun_lamp(scene, 20.0)
+    world = bpy.data.worlds.new("Flat")
+    world.use_nodes = False
+    world.color = (0.2, 0.3, 0.4)
+    scene.world = world
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    group_node = world.node_tree.nodes[nodes.GROUP_NODE]
+    background = group_node.inputs["Shader"].links[0].from_node
+    assert background.bl_idname == "ShaderNodeBackground"
+    assert tuple(background.inputs["Color"].default_value)[:3] == pytest.approx((0.2, 0.3, 0.4))
