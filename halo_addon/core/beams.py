@@ -146,17 +146,15 @@ class _FaceFrames:
     Carrying a polygon from face i along travel direction t to face j's plane is the affine map
     ``u' = (K − w mᵀ) u + k + w s`` with ``w = to_face[j] @ t / (t·n_j)`` and the constants
     ``K = to_face[j] @ to_world[i]``, ``m = to_world[i]ᵀ n_j``, ``k = to_face[j] @ (o_i − o_j)``,
-    ``s = n_j·(o_j − o_i)`` (indexed ``[i, j]``).
+    ``s = n_j·(o_j − o_i)`` (stored per pair ``8 i + j``).
     """
 
     to_face: np.ndarray  # (8, 2, 3)
     half: np.ndarray  # (8, 3) half-widths of p, q, q − p
     area_scale: np.ndarray  # (8,) world area per unit (p, q) area
     polygons: tuple  # face polygons in face coordinates, (4 or 6, 2) each
-    K: np.ndarray  # (8, 8, 2, 2)
-    m: np.ndarray  # (8, 8, 2)
-    k: np.ndarray  # (8, 8, 2)
-    s: np.ndarray  # (8, 8)
+    to_face_flat: np.ndarray  # (3, 16): columns p of faces 0..7, then q of faces 0..7
+    coef_t: np.ndarray  # (9, 64): K (2×2), m, k, s for the pair ``8 i + j``
 
 
 def _face_frames(crystal):
@@ -187,32 +185,70 @@ def _face_frames(crystal):
     diff = origin[:, None, :] - origin[None, :, :]  # [i, j] = o_i − o_j
     k = np.einsum("jck,ijk->ijc", to_face, diff)
     s = -np.einsum("jk,ijk->ij", normals, diff)
-    return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons, K=K, m=m, k=k, s=s)
+    coef = np.concatenate([K.reshape(64, 4), m.reshape(64, 2), k.reshape(64, 2), s.reshape(64, 1)], axis=1)
+    to_face_flat = np.concatenate([to_face[:, 0, :].T, to_face[:, 1, :].T], axis=1)
+    return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
+                       to_face_flat=to_face_flat, coef_t=np.ascontiguousarray(coef.T))
 
 
-def _transfer(frames, poly, i, j, t_face_j, cos_j):
-    """Carry polygons ``poly`` (Q, M, 2) on faces ``i`` along their travel direction to the
-    planes of faces ``j``; ``t_face_j`` (Q, 2) is ``to_face[j] @ t``, ``cos_j`` (Q,) is t·n_j.
+def _transfer_maps(frames, face, t, cos_t):
+    """Affine maps ``u' = A u + b`` carrying each beam's face coordinates along its travel
+    direction to every face's plane, dense over (beam, face).
 
-    Returns the mapped coordinates stacked as ``(3, Q, M)``: p, q and q − p on face j.
+    Parameters
+    ----------
+    frames : _FaceFrames
+    face : ndarray of int, shape (G,)
+        Current face of each beam.
+    t : ndarray, shape (G, 3)
+        Travel directions.
+    cos_t : ndarray, shape (G, 8)
+        ``t·n_j``; only pairs with ``cos_t > GRAZING_COS`` are meaningful.
+
+    Returns
+    -------
+    maps : ndarray, shape (6, G, 8)
+        ``A00, A01, A10, A11, b0, b1`` per pair (components contiguous).
     """
-    w = t_face_j / cos_j[:, None]
-    mm = frames.m[i, j]
-    a = frames.K[i, j] - w[:, :, None] * mm[:, None, :]
-    b = frames.k[i, j] + w * frames.s[i, j][:, None]
+    towards = cos_t > GRAZING_COS
+    inv = 1.0 / np.where(towards, cos_t, 1.0)
+    tf = t @ frames.to_face_flat  # (G, 16): p components of faces 0..7, then q components
+    w0 = tf[:, :8] * inv
+    w1 = tf[:, 8:] * inv
+    c = frames.coef_t[:, face[:, None] * 8 + np.arange(8)]  # (9, G, 8)
+    maps = np.empty((6,) + cos_t.shape)
+    np.multiply(w0, c[4], out=maps[0])
+    np.subtract(c[0], maps[0], out=maps[0])
+    np.multiply(w0, c[5], out=maps[1])
+    np.subtract(c[1], maps[1], out=maps[1])
+    np.multiply(w1, c[4], out=maps[2])
+    np.subtract(c[2], maps[2], out=maps[2])
+    np.multiply(w1, c[5], out=maps[3])
+    np.subtract(c[3], maps[3], out=maps[3])
+    np.multiply(w0, c[8], out=maps[4])
+    maps[4] += c[6]
+    np.multiply(w1, c[8], out=maps[5])
+    maps[5] += c[7]
+    return maps
+
+
+def _apply_maps(maps, poly):
+    """``A u + b`` at every vertex of ``poly`` (Q, M, 2) with ``maps`` (6, Q) as returned per
+    pair by :func:`_transfer_maps`; returns (Q, M, 2) and q − p (Q, M)."""
     x, y = poly[..., 0], poly[..., 1]
-    out = np.empty((3,) + x.shape)
-    np.multiply(a[:, 0, 0, None], x, out=out[0])
-    out[0] += a[:, 0, 1, None] * y
-    out[0] += b[:, 0, None]
-    np.multiply(a[:, 1, 0, None], x, out=out[1])
-    out[1] += a[:, 1, 1, None] * y
-    out[1] += b[:, 1, None]
-    np.subtract(out[1], out[0], out=out[2])
-    return out
+    out = np.empty(poly.shape)
+    p, q = out[..., 0], out[..., 1]
+    m = maps[:, :, None]
+    np.multiply(m[0], x, out=p)
+    p += m[1] * y
+    p += m[4]
+    np.multiply(m[2], x, out=q)
+    q += m[3] * y
+    q += m[5]
+    return out, q - p
 
 
-#: The six edge tests of the face coordinates: (coordinate row of ``_transfer``'s output, sign).
+#: The six edge tests of the face coordinates: (coordinate p, q or q − p, sign).
 _EDGE_TESTS = ((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0))
 
 
@@ -220,26 +256,47 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     """Every (beam, face) pair where an internal beam reaches a face it travels towards.
 
     ``groups`` lists ``(beam_index (G,), polygons (G, m, 2))`` on the beams' current faces
-    ``face`` (B,). Beams wholly inside a face keep their full cross-section without clipping;
-    beams wholly outside an edge are dropped; only the rest are clipped.
+    ``face`` (B,). The image of each polygon's bounding box settles most misses without
+    mapping any vertex; beams wholly inside a face keep their full cross-section without
+    clipping; beams wholly outside an edge are dropped; only the rest are clipped.
 
     Returns ``(b, j, area, pieces)``: hit beam and face per pair, the world area of the part
     on face j, and ``pieces``, a list of ``(pair_index, polygons (G, m, 2))`` on face j.
     """
-    t_face = np.einsum("bk,fck->bfc", t, frames.to_face)  # (B, 8, 2)
+    faces = np.arange(8)
     bs, js, areas, pieces, part_polys, part_pairs = [], [], [], [], [], []
     n_pairs = 0
     for bi, poly in groups:
-        r, j = np.nonzero(cos_t[bi] > GRAZING_COS)
+        # Dense over (beam, face) first: cheap elementwise work settles most pairs.
+        cg = cos_t[bi]  # (G, 8)
+        maps = _transfer_maps(frames, face[bi], t[bi], cg)
+        a00, a01, a10, a11, b0, b1 = maps
+        # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
+        lo = poly.min(axis=1)
+        hi = poly.max(axis=1)
+        cx, cy = (0.5 * (lo + hi)).T[:, :, None]
+        ex, ey = (0.5 * (hi - lo)).T[:, :, None]
+        hp, hq, hr = frames.half.T
+        mc0 = a00 * cx + a01 * cy + b0
+        mc1 = a10 * cx + a11 * cy + b1
+        near = cg > GRAZING_COS
+        near &= np.abs(mc0) - (np.abs(a00) * ex + np.abs(a01) * ey) <= hp
+        near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
+        near &= np.abs(mc1 - mc0) - (np.abs(a10 - a00) * ex + np.abs(a11 - a01) * ey) <= hr
+        r, j = np.nonzero(near)
         if r.size == 0:
             continue
         b = bi[r]
-        c = cos_t[b, j]
-        u = _transfer(frames, poly[r], face[b], j, t_face[b, j], c)
-        umax, umin = _max_min_last(u)  # (3, Q)
-        half = frames.half[j].T  # (3, Q)
-        miss = np.any(umin > half, axis=0) | np.any(umax < -half, axis=0)
-        full = np.all(umax <= half, axis=0) & np.all(umin >= -half, axis=0)
+        c = cg[r, j]
+        maps = maps.reshape(6, -1)[:, r * 8 + j]
+        half = frames.half[j]
+        u, uq = _apply_maps(maps, poly[r])
+        pmax, pmin = _max_min_last(u[..., 0])
+        qmax, qmin = _max_min_last(u[..., 1])
+        rmax, rmin = _max_min_last(uq)
+        hp, hq, hr = half[:, 0], half[:, 1], half[:, 2]
+        miss = (pmin > hp) | (pmax < -hp) | (qmin > hq) | (qmax < -hq) | (rmin > hr) | (rmax < -hr)
+        full = (pmax <= hp) & (pmin >= -hp) & (qmax <= hq) & (qmin >= -hq) & (rmax <= hr) & (rmin >= -hr)
         keep = np.nonzero(~miss)[0]
         if keep.size == 0:
             continue
@@ -252,10 +309,10 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         areas.append(area)
         full_rows = keep[fk]
         if full_rows.size:
-            pieces.append((idx[fk], np.stack([u[0, full_rows], u[1, full_rows]], axis=-1)))
+            pieces.append((idx[fk], u[full_rows]))
         part_rows = keep[~fk]
         if part_rows.size:
-            part_polys.append(np.stack([u[0, part_rows], u[1, part_rows]], axis=-1))
+            part_polys.append(u[part_rows])
             part_pairs.append(idx[~fk])
     if not bs:
         empty = np.zeros(0, dtype=np.int64)
