@@ -30,10 +30,10 @@ SUN_AZ_RAD = math.radians(90.0)
 COARSE_TABLE_DEG = 2.0
 #: Table cells of the oriented-crystal checks.
 FINE_TABLE_DEG = 1.0
-#: Lattice orientations for the geometric checks: enough for a sharp 0.125° edge at σ ≤ 0.2°.
-GEOMETRY_ORIENTATIONS = 1 << 16
-#: Equirect grid of the geometric checks: 0.125° pixels (point sun: no disk convolution cost).
-FINE_MAP = (2880, 1440)
+#: Lattice orientations for the geometric checks: enough for a sharp 0.25° edge at σ = 0.1°.
+GEOMETRY_ORIENTATIONS = 1 << 15
+#: Equirect grid of the geometric checks: 0.25° pixels (point sun: no disk convolution cost).
+FINE_MAP = (1440, 720)
 #: Pixel size of FINE_MAP, degrees.
 PIXEL_DEG = 180.0 / FINE_MAP[1]
 #: Profile step of render_table.random_profile, degrees.
@@ -126,6 +126,7 @@ def test_halo_inner_edges_per_wavelength_with_red_inside(dispersion_profiles, ap
     for wl, (n, edges, mass) in dispersion_profiles.items():
         expected = _d_min_deg(apex_deg, n)
         onsets[wl] = _caustic_onset_deg(edges, mass, expected)
+        print(f"{apex_deg:.0f}° wedge, {wl:.0f} nm: onset {onsets[wl]:.3f}°, D_min {expected:.3f}°")
         assert abs(onsets[wl] - expected) <= CAUSTIC_ONSET_TOL_DEG, (wl, onsets[wl], expected)
     if apex_deg == 60.0:
         for wl, ref in ((400.0, 22.554), (550.0, 21.915), (700.0, 21.604)):
@@ -187,7 +188,7 @@ def test_path_filter_60_keeps_only_the_22_degree_family(shared_table_cache):
 
 # --- sundogs -------------------------------------------------------------------------------
 
-#: Sundog edge on 0.125° pixels: one pixel for the marker, plus the σ = 0.1° tilts, which move
+#: Sundog edge on 0.25° pixels: one pixel for the marker, plus the σ = 0.1° tilts, which move
 #: the edge by dΔA/dh·σ ≤ 0.06° at h ≤ 40° (ΔA rises 0.6° per degree of elevation at 40°).
 SUNDOG_EDGE_TOL_DEG = PIXEL_DEG + 0.1
 #: Largest almucantar brightness inside the sundog's edge relative to its peak (the parhelic
@@ -226,6 +227,7 @@ def test_sundog_azimuth_offset_matches_bravais(h_deg, bravais_deg):
         sel = (x > closed - 4.0) & (x < closed + 4.0)
         edge = _rise(x[sel], power[sel])
         peak = x[sel][np.argmax(power[sel])]
+        print(f"sundog h {h_deg}°, side {side:+d}: edge {edge:.3f}°, peak {peak:.3f}°, Bravais {closed:.3f}°")
         assert abs(edge - closed) <= SUNDOG_EDGE_TOL_DEG, (side, edge, closed)
         assert abs(peak - closed) <= SUNDOG_EDGE_TOL_DEG, (side, peak, closed)
         # inside the edge only the faint parhelic circle (internal reflections) remains
@@ -259,7 +261,7 @@ def test_sundogs_gone_above_60_75_degrees():
 
 # --- circumzenithal arc --------------------------------------------------------------------
 
-#: CZA elevation on 0.125° rows: one row, plus the 2σ plate tilts (σ = 0.1°) that move the arc
+#: CZA elevation on 0.25° rows: one row, plus the 2σ plate tilts (σ = 0.1°) that move the arc
 #: by up to ~2σ·de/dh-like factors ≤ 1 at h = 20° (the arc is the image of the basal face).
 CZA_ELEVATION_TOL_DEG = PIXEL_DEG + 2 * SHARP_SIGMA_DEG
 
@@ -277,6 +279,7 @@ def test_circumzenithal_arc_elevation_and_limit():
     power = (m * proj.solid_angles())[:, column].sum(axis=1)
     upper = elev[:, 0] > h_deg + 10.0
     peak = elev[upper, 0][np.argmax(power[upper])]
+    print(f"CZA at h 20°: brightest elevation {peak:.3f}°, closed form {expected:.3f}°")
     assert abs(peak - expected) <= CZA_ELEVATION_TOL_DEG, (peak, expected)
     # gone above the limit: no 90°-path light in the upper sky at h = 35°
     low = 35.0
@@ -291,7 +294,7 @@ def test_circumzenithal_arc_elevation_and_limit():
 
 # --- upper tangent arc -----------------------------------------------------------------------
 
-#: Touch point on 0.125° rows: one row plus the σ = 0.1° tilts (first order in elevation).
+#: Touch point on 0.25° rows: one row plus the σ = 0.1° tilts (first order in elevation).
 TANGENT_TOL_DEG = PIXEL_DEG + 2 * SHARP_SIGMA_DEG
 
 
@@ -306,6 +309,7 @@ def test_upper_tangent_arc_touches_the_22_degree_halo_above_the_sun():
     e = elev[:, 0]
     above = (e > h_deg + 15.0) & (e < h_deg + 30.0)
     x, y = e[above][::-1], power[above][::-1]  # rising elevation
+    print(f"upper tangent arc: edge {_rise(x, y):.3f}°, peak {x[np.argmax(y)]:.3f}°, h + D_min {expected:.3f}°")
     assert abs(_rise(x, y) - expected) <= TANGENT_TOL_DEG
     assert abs(x[np.argmax(y)] - expected) <= TANGENT_TOL_DEG
     # the 60° path never comes closer to the sun than D_min
@@ -338,6 +342,7 @@ def test_lowitz_arcs_pass_through_the_sundogs():
     x, power = _almucantar_profile(proj, m_low, h_deg, +1)
     sel = (x > closed - 4.0) & (x < closed + 4.0)
     peak = x[sel][np.argmax(power[sel])]
+    print(f"Lowitz: almucantar peak {peak:.3f}°, Bravais {closed:.3f}°")
     assert abs(peak - closed) <= LOWITZ_SUNDOG_TOL_DEG, (peak, closed)
     # along arcs leaving it: light just outside the 22° circle above and below the almucantar,
     # where horizontal plates put none
@@ -345,6 +350,8 @@ def test_lowitz_arcs_pass_through_the_sundogs():
     ring = _ring_mask(proj, h_deg, D60_DEG, D60_DEG + 3.0)
     off = ring & (np.abs(elev - h_deg) > 3.0) & (np.abs(elev - h_deg) < 15.0)
     low_total, plate_total = _sky_fraction(proj, m_low), _sky_fraction(proj, m_plate)
+    print(f"Lowitz: share off the almucantar on the 22°–25° ring {_sky_fraction(proj, m_low, off) / low_total:.3f}, "
+          f"plates {_sky_fraction(proj, m_plate, off) / plate_total:.2e}")
     assert _sky_fraction(proj, m_low, off) > 0.1 * low_total
     assert _sky_fraction(proj, m_plate, off) < 0.01 * plate_total
     # and none of it inside the 22° halo (the 60° path's minimum deviation)

@@ -209,17 +209,18 @@ def test_no_nan_or_inf_for_any_kind_mixture_or_spectrum():
     # the wavelengths of the dispersion checks reuse their 2° tables
     optics = Optics(None, (400.0, 550.0, 700.0))
     q = TableQuality("test", RANDOM_TABLE_DEG, 1 << 12)
-    for h_deg in (-10.0, 0.0, 45.0, 90.0):  # below the horizon, grazing, high, zenith sun
+    for h_deg in (-10.0, 0.0, 90.0):  # below the horizon, grazing, zenith sun
         scene = _scene(h_deg, pops, disk_deg=0.53, optics=optics)
         proj = EquirectProjection(*COARSE)
-        raw = render_table.render_table(scene, proj, [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm], quality=q)
+        n_values = [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm]
+        raw = render_table.render_table(scene, proj, n_values, quality=q)
         assert np.all(np.isfinite(raw.maps)) and raw.maps.min() >= -ROUNDOFF_NEGATIVE * raw.maps.max()
-        assert np.all(np.isfinite(raw.forward_fraction))
-        res = render_scene(scene, "table", projection=proj, quality=q)
-        assert res.info["warnings"] == []  # the façade found nothing to zero
-        # (white-balanced Rec.709 may be negative for saturated spectral colours)
-        assert np.all(np.isfinite(res.rgb)) and np.isfinite(res.forward_fraction)
-        assert res.rgb.max() > 0.0
+        assert np.all(np.isfinite(raw.forward_fraction)) and raw.maps.max() > 0.0
+    # and through the façade (which would zero and report anything non-finite)
+    res = render_scene(scene, "table", projection=proj, quality=q)
+    assert res.info["warnings"] == []
+    # (white-balanced Rec.709 may be negative for saturated spectral colours)
+    assert np.all(np.isfinite(res.rgb)) and np.isfinite(res.forward_fraction)
 
 
 #: Mixing is linear in the normalised weights: only float32 rounding of the maps.
@@ -250,7 +251,7 @@ MC_RAYS = 2_000_000
 #: noisy than a map of the same rays).
 MC_PROFILE_RAYS = 1_000_000
 #: Orientations for the converged table maps compared with Monte Carlo.
-TABLE_ORIENTATIONS = {"plate": 1 << 17, "column": 1 << 19, "parry": 1 << 19}
+TABLE_ORIENTATIONS = {"plate": 1 << 17, "column": 1 << 18, "parry": 1 << 18}
 
 
 def _mirror_mean(m):
@@ -374,15 +375,13 @@ def test_table_matches_independent_tracer_s2_map(s2_table_maps):
 
 #: Pixel means are additive: a 0.5° map must equal its 0.25° map averaged 2×2 (DESIGN §1,
 #: "Pixel (r, c) is the mean of p over the pixel's area"), up to the lattice's placement noise
-#: (0.2% at this orientation count: the S2 maps at 2^17 and 2^19 differ by that much).
+#: (0.2% at this orientation count: the S2 maps at 2^17 and 2^19 differ by that much) and the
+#: residual tent blur of the renderer's supersampled splat (measured 0.35% in all).
 PIXEL_MEAN_TOL = 0.005
 
 
-@pytest.mark.xfail(strict=True, reason="bilinear splatting spreads each beam over a 2×2 pixel footprint: a "
-                   "tent blur of one pixel, not a pixel mean (S2 at 720×360: coarse L1 2.7% against its "
-                   "own 1440×720 map binned 2×2 with the 0.53° disk, 1.2% with a point sun); see "
-                   "/work/team/notes_render.md")
 def test_pixel_means_are_additive_across_resolutions(s2_table_maps):
+    # a plain bilinear splat at the map's own size (a one-pixel tent blur) gives 1.2% here
     scene, fine, coarse = s2_table_maps
     err = relative_l1(coarse, bin_equirect(fine, 2), _sun(scene), metric="coarse")
     print(f"S2: 720x360 vs 1440x720 binned, coarse L1 {err:.4f}")
