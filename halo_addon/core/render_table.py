@@ -50,7 +50,7 @@ _R3_PHI = 1.2207440846057594753616853491088319144324890862486
 #: Fewest lattice orientations one refractive index of a spectral scene gets.
 MIN_ORIENTATIONS_PER_INDEX = 1 << 15
 #: Orientations per chunk when splatting (bounds memory: about 100 beams each).
-ORIENTATION_CHUNK = 1 << 14
+ORIENTATION_CHUNK = 1 << 15
 
 
 @dataclass(frozen=True)
@@ -192,9 +192,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
     # monochrome map does while every wavelength stays an unbiased quadrature.
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
+    fine = _finer_projection(projection, SUPERSAMPLE) or projection
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
-        oriented = np.zeros_like(acc)
+        oriented = np.zeros((fine.height, fine.width))
         for pop, w in zip(scene.populations, weights):
             t0 = time.perf_counter()
             spec = TableSpec(pop.aspect, float(n), q.table_resolution_deg, scene.max_internal)
@@ -206,7 +207,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
                 m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter)
                 acc += w * m
             else:
-                m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, projection,
+                m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine,
                                           scene.path_filter, per_index, disk_in_samples=not is_equirect,
                                           lattice_start=li * per_index)
                 oriented += w * m
@@ -218,6 +219,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             t1 = time.perf_counter()
             oriented = convolve_solar_disk(oriented, sun.disk_diameter_rad)  # linear: once per index
             t_render += time.perf_counter() - t1
+        if fine is not projection:
+            oriented = _bin_to(oriented, fine, projection, SUPERSAMPLE)
         maps[li] = acc + oriented
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info)
@@ -428,7 +431,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     dims = 5 if (disk_in_samples and disk_diameter_rad > 0.0) else 3
     total_area = 0.0
     forward = 0.0
-    out = np.zeros((projection.height, projection.width))
+    buffer = _SplatBuffer(projection)
     for start in range(lattice_start, lattice_start + n_orientations, ORIENTATION_CHUNK):
         m = min(ORIENTATION_CHUNK, lattice_start + n_orientations - start)
         u = r3_lattice(m, dims, start=start)
@@ -448,6 +451,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
         mat = -np.einsum("nij,njk->nik", rot, g).astype(np.float32)  # domain crystal → world, reversed
         area32 = area.astype(np.float32)
         index = start + np.arange(m)
+        views, weights = [], []
         for tier in tiers:
             if tier.stride > 1:
                 sub = np.nonzero(index % tier.stride == 0)[0]
@@ -471,12 +475,97 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
                 flipped = view - 2.0 * (view @ mirror_normal)[:, None] * mirror_normal
                 view = np.concatenate([view, flipped])
                 pw = np.concatenate([pw, pw]) * 0.5
-            out += projection.splat(view, pw, mode="bilinear")
+            views.append(view)
+            weights.append(pw)
+        if views:
+            buffer.add(np.concatenate(views), np.concatenate(weights))
+    out = buffer.density()
     if mirror_columns is not None:
         out = 0.5 * (out + out[:, mirror_columns])
     if total_area <= 0.0:
         return out, 0.0
     return out / total_area, forward / total_area
+
+
+#: Oriented maps are splatted bilinearly onto a grid this many times finer, convolved with the
+#: solar disk there, then binned by solid angle: pixel means of a map blurred by a tent of
+#: 1/SUPERSAMPLE pixel (DESIGN §1 asks for pixel means; a bilinear splat at the map's own size
+#: blurs by a whole pixel, and a disk of one pixel's radius is poorly resolved on the map's grid).
+SUPERSAMPLE = 2
+
+
+def _finer_projection(projection, k):
+    """The same view with k× more pixels each way, or None if the kind is not known."""
+    from .projection import EquirectProjection, PinholeProjection
+
+    if k <= 1:
+        return None
+    if type(projection) is EquirectProjection:
+        return EquirectProjection(projection.width * k, projection.height * k)
+    if type(projection) is PinholeProjection:
+        return PinholeProjection(projection.forward, projection.up, projection.fov_rad,
+                                 projection.width * k, projection.height * k)
+    return None
+
+
+class _SplatBuffer:
+    """Bilinear (tent) splats of weights into one flat accumulator; densities at the end.
+
+    One ``np.bincount`` per call into a buffer kept across calls (the projection's own
+    ``splat`` returns a fresh density map per call, which dominates at 4 Mpixel fine grids).
+    Equirect maps wrap in longitude; rows and pinhole columns clamp at the edges.
+    """
+
+    def __init__(self, projection):
+        from .projection import EquirectProjection, PinholeProjection
+
+        self.projection = projection
+        self.fast = type(projection) in (EquirectProjection, PinholeProjection)
+        self.wrap = type(projection) is EquirectProjection
+        self.width, self.height = projection.width, projection.height
+        self.acc = np.zeros(self.width * self.height)
+
+    def add(self, d, w):
+        if not self.fast:
+            self.acc += (self.projection.splat(d, w, mode="bilinear") * self.projection.solid_angles()).ravel()
+            return
+        W, H = self.width, self.height
+        x, y, valid = self.projection.to_pixel(d)
+        if not np.all(valid):
+            x, y, w = x[valid], y[valid], w[valid]
+        x = x - 0.5
+        y = y - 0.5
+        c0 = np.floor(x)
+        fx = x - c0
+        r0 = np.floor(y)
+        fy = y - r0
+        c0 = c0.astype(np.int64)
+        r0 = r0.astype(np.int64)
+        if self.wrap:
+            c1 = (c0 + 1) % W
+            c0 %= W
+        else:
+            c1 = np.clip(c0 + 1, 0, W - 1)
+            c0 = np.clip(c0, 0, W - 1)
+        r1 = np.clip(r0 + 1, 0, H - 1) * W
+        r0 = np.clip(r0, 0, H - 1) * W
+        wy1 = w * fy
+        wy0 = w - wy1
+        idx = np.concatenate([r0 + c0, r0 + c1, r1 + c0, r1 + c1])
+        ww = np.concatenate([wy0 * (1.0 - fx), wy0 * fx, wy1 * (1.0 - fx), wy1 * fx])
+        self.acc += np.bincount(idx, weights=ww, minlength=W * H)
+
+    def density(self):
+        omega = self.projection.solid_angles()
+        mass = self.acc.reshape(self.height, self.width)
+        return np.where(omega > 0.0, mass / np.where(omega > 0.0, omega, 1.0), 0.0)
+
+
+def _bin_to(fine_map, fine, coarse, k):
+    """Solid-angle-weighted means of k×k blocks: pixel means of ``coarse`` from ``fine``."""
+    mass = (fine_map * fine.solid_angles()).reshape(coarse.height, k, coarse.width, k).sum(axis=(1, 3))
+    omega = coarse.solid_angles()
+    return np.where(omega > 0.0, mass / np.where(omega > 0.0, omega, 1.0), 0.0)
 
 
 def _equirect_mirror_columns(projection, s_world):
