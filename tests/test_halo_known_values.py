@@ -261,8 +261,9 @@ def test_sundogs_gone_above_60_75_degrees():
 
 # --- circumzenithal arc --------------------------------------------------------------------
 
-#: CZA elevation on 0.25° rows: one row, plus the 2σ plate tilts (σ = 0.1°) that move the arc
-#: by up to ~2σ·de/dh-like factors ≤ 1 at h = 20° (the arc is the image of the basal face).
+#: CZA elevation on 0.25° rows: one row, plus 2σ for the plate tilts (σ = 0.1°): a tilt τ moves
+#: the arc by at most (1 + de/dh)·τ ≈ 1.9τ at h = 20°, and the brightest row is made by the
+#: most probable tilts (below σ).
 CZA_ELEVATION_TOL_DEG = PIXEL_DEG + 2 * SHARP_SIGMA_DEG
 
 
@@ -286,9 +287,7 @@ def test_circumzenithal_arc_elevation_and_limit():
     proj2, m2 = _render(_scene(low, pop, path_filter=("90",)), size=(720, 360))
     elev2, _ = _elevation_azimuth_deg(proj2)
     up2 = elev2 > low + 5.0
-    proj1, m1 = _render(_scene(h_deg, pop, path_filter=("90",)), size=(720, 360))
-    elev1, _ = _elevation_azimuth_deg(proj1)
-    assert _sky_fraction(proj1, m1, elev1 > h_deg + 5.0) > 1e-3
+    assert _sky_fraction(proj, m, elev > h_deg + 5.0) > 1e-3  # while at h = 20° it is there
     assert _sky_fraction(proj2, m2, up2) <= VANISHED_FRACTION
 
 

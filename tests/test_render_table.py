@@ -122,6 +122,7 @@ def test_energy_map_plus_forward_equals_bookkeeping(kind, shared_table_cache):
     total = _integral(proj, res.maps[0]) + float(res.forward_fraction[0])
     table, _ = shared_table_cache.get(TableSpec(pop.aspect, N_ICE, _table_deg(pop)))
     expected = _bookkeeping(table, pop, _sun(scene))
+    print(f"{kind}: ∫p dΩ + forward {total:.5f}, book-keeping {expected:.5f}")
     assert 0.99 < expected <= 1.0  # the loss is a small, stated remainder
     assert abs(total - expected) <= ENERGY_TOL, (kind, total, expected)
 
@@ -171,7 +172,9 @@ def test_axes_law_is_not_symmetrised():
     scene = _scene(0.0, [pop], disk_deg=0.53)
     proj = _pinhole_at_sun(scene)
     p = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", RANDOM_TABLE_DEG, LIGHT_ORIENTATIONS)).maps[0].astype(float)
-    assert _plain_l1(proj, p[:, ::-1], p) > AXES_ASYMMETRY_MIN
+    asym = _plain_l1(proj, p[:, ::-1], p)
+    print(f"axes law: mirror L1 {asym:.3f}")
+    assert asym > AXES_ASYMMETRY_MIN
 
 
 # --- delta laws, finite output, mixtures ---------------------------------------------------
@@ -198,7 +201,9 @@ def test_sigma_zero_and_tiny_give_finite_maps_with_energy_preserved(kind, aspect
         table, _ = shared_table_cache.get(TableSpec(aspect, N_ICE, TABLE_DEG))
         assert abs(total - _bookkeeping(table, pop, _sun(scene), n_samples=20_000)) <= ENERGY_TOL
         maps.append(m)
-    assert relative_l1(maps[1], maps[0], _sun(scene), metric="coarse") <= DELTA_CONTINUITY_TOL
+    step = relative_l1(maps[1], maps[0], _sun(scene), metric="coarse")
+    print(f"{kind}: σ 0 vs 1e-4° coarse L1 {step:.2e}")
+    assert step <= DELTA_CONTINUITY_TOL
 
 
 def test_no_nan_or_inf_for_any_kind_mixture_or_spectrum():
@@ -228,11 +233,11 @@ MIXTURE_TOL = 1e-5
 
 
 def test_mixture_weights_are_shares_of_scattered_light():
-    a, b = POPULATIONS["random"], POPULATIONS["plate"]
-    proj, ra = _render(_scene(25.0, [a]), table_deg=TABLE_DEG)
-    _, rb = _render(_scene(25.0, [b]), table_deg=TABLE_DEG)
+    a, b = POPULATIONS["column"], POPULATIONS["plate"]  # (their 1° tables are baked already)
+    proj, ra = _render(_scene(25.0, [a], disk_deg=0.53))
+    _, rb = _render(_scene(25.0, [b], disk_deg=0.53))
     mix = [Population(a.aspect, a.orientation, 3.0), Population(b.aspect, b.orientation, 7.0)]
-    _, rm = _render(_scene(25.0, mix), table_deg=TABLE_DEG)
+    _, rm = _render(_scene(25.0, mix, disk_deg=0.53))
     expected = 0.3 * ra.maps[0].astype(float) + 0.7 * rb.maps[0].astype(float)
     scale = expected.max()
     assert np.max(np.abs(rm.maps[0] - expected)) <= MIXTURE_TOL * scale
