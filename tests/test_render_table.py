@@ -391,3 +391,17 @@ def test_pixel_means_are_additive_across_resolutions(s2_table_maps):
     err = relative_l1(coarse, bin_equirect(fine, 2), _sun(scene), metric="coarse")
     print(f"S2: 720x360 vs 1440x720 binned, coarse L1 {err:.4f}")
     assert err <= PIXEL_MEAN_TOL
+
+
+#: Random crystals: the profile is exact and there is no lattice, so only the pixel-footprint
+#: approximation of profile_to_projection remains (measured 0.01% at c3655ea).
+RANDOM_PIXEL_MEAN_TOL = 0.002
+
+
+def test_random_pixel_means_are_additive_across_resolutions():
+    scene = _scene(30.0, [POPULATIONS["random"]])
+    _, coarse = _render(scene)
+    _, fine = _render(scene, size=(2880, 1440))
+    err = relative_l1(coarse.maps[0].astype(float), bin_equirect(fine.maps[0].astype(float), 4), _sun(scene), metric="coarse")
+    print(f"random columns: 720x360 vs 2880x1440 binned 4x4, coarse L1 {err:.4f}")
+    assert err <= RANDOM_PIXEL_MEAN_TOL
