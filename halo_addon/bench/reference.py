@@ -63,16 +63,16 @@ def full_reference_specs():
 
     S1 (random): a 0.25° table, checked against 0.5°. S2–S4: (0.5°, 2^22), checked against
     half the orientations. S5 (a one-parameter law, ξx only): (0.5°, 2^21) against 2^20. S6
-    needs 48 tables (3 aspects × 16 wavelengths) and 32 oriented renders per map, so on this
-    machine its reference is (2°, 2^18) against 2^17: it does not capture the table's
-    resolution error below 2° (stated in every report).
+    needs 48 tables (3 aspects × 16 wavelengths), so on this machine its reference is a 2° table,
+    (2°, 2^22) against 2^21; ``table`` splits a spectral scene's orientations over its
+    wavelengths (at least ``MIN_ORIENTATIONS_PER_INDEX`` each), so that is 2^18 per wavelength.
     """
     specs = {}
     for name, (scene, _) in build_scenes().items():
         if is_random_only(scene):
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS)
         elif scene.optics.spectral:
-            specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 18), Setting("table", 2.0, 1 << 17),
+            specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 22), Setting("table", 2.0, 1 << 21),
                                         CROSSCHECK_RAYS_SPECTRAL)
         elif name in PAPER_SCENES:
             specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 21), Setting("table", 0.5, 1 << 20),

@@ -47,7 +47,8 @@ def full_plan(name, scene):
     if is_random_only(scene):
         table = [Setting("table", r, 1) for r in (4.0, 2.0, 1.0, 0.5)]
     elif scene.optics.spectral:
-        table = [Setting("table", 4.0, 1 << 14), Setting("table", 4.0, 1 << 16), Setting("table", 2.0, 1 << 16)]
+        # Orientations are split over the 16 wavelengths, at least 2^15 each (render_table).
+        table = [Setting("table", 4.0, 1 << 19), Setting("table", 2.0, 1 << 19), Setting("table", 2.0, 1 << 20)]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:
@@ -211,7 +212,27 @@ def machine_info():
     except OSError:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "python": sys.version.split()[0], "numpy": np.__version__,
-            "platform": platform.platform(), "load_average_at_start": load}
+            "platform": platform.platform(), "load_average_at_start": load, "code": code_version()}
+
+
+def code_version():
+    """Git HEAD of the package's checkout and the core files that differ from it (the renderer in use).
+
+    ``$HALO_BENCH_CODE_VERSION`` overrides it (a run from an exported snapshot of a commit).
+    """
+    import subprocess
+
+    if os.environ.get("HALO_BENCH_CODE_VERSION"):
+        return {"head": os.environ["HALO_BENCH_CODE_VERSION"], "modified_core_files": []}
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "halo_addon/core"], cwd=root, capture_output=True,
+                               text=True, timeout=10).stdout.split("\n")
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"head": head, "modified_core_files": [line[3:] for line in dirty if line.strip()]}
 
 
 def run_benchmark(names, quick=False, repeats=DEFAULT_REPEATS, log=print, out_dir=DEFAULT_OUT):
@@ -239,6 +260,7 @@ def run_benchmark(names, quick=False, repeats=DEFAULT_REPEATS, log=print, out_di
             log(f"[{name}]   {p['label']:<24} {p['time_s']:9.3f} s (cpu {p['cpu_s']:8.3f} s, load {p['load_average_1min']:.1f}) "
                 f"{p['peak_mib']:6.0f} MiB  error {100 * p['error']:8.3f}%")
         doc["scenes"][name] = {"description": description, "targets": targets(name), "metric": metric,
+                               "code": doc["machine"]["code"],
                                "size": [spec.width, spec.height], "reference": ref_meta, "points": points}
         refresh(doc, bench_dir())
         doc["elapsed_s"] = time.perf_counter() - t_start
