@@ -175,3 +175,19 @@ def test_fewer_than_three_repeats_is_refused():
 def test_unknown_scene_is_named():
     with pytest.raises(SystemExit, match="S9"):
         select_scenes("S1,S9", ["S1", "S2"])
+
+
+def test_merged_runs_keep_every_scene_and_its_code_version(tmp_path):
+    def doc(started, head, names):
+        return {"started_utc": started, "command": "c", "elapsed_s": 1.0, "machine": {"code": {"head": head}},
+                "scenes": {n: {"points": []} for n in names}}
+
+    paths = []
+    for i, d in enumerate((doc("t1", "aaa", ["S2", "S1"]), doc("t2", "bbb", ["S6"]))):
+        paths.append(str(tmp_path / f"{i}.json"))
+        with open(paths[-1], "w") as f:
+            json.dump(d, f)
+    merged = speed_accuracy.merge_documents(paths)
+    assert list(merged["scenes"]) == ["S2", "S1", "S6"]
+    assert merged["scenes"]["S6"]["code"]["head"] == "bbb" and merged["scenes"]["S1"]["code"]["head"] == "aaa"
+    assert [p["started_utc"] for p in merged["parts"]] == ["t1", "t2"] and merged["elapsed_s"] == 2.0

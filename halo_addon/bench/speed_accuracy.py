@@ -293,6 +293,13 @@ def markdown(doc):
     lines = [f"Speed against accuracy ({'quick CI run' if doc.get('quick') else 'full run'}, "
              f"{doc['started_utc']}, {m['cores']} cores {m['cpu']}, load {m.get('load_average_at_start')}; "
              f"time = median of {doc['repeats']} runs; took {doc.get('elapsed_s', 0):.0f} s)", ""]
+    for part in doc.get("parts", []):
+        code = part.get("code") or {}
+        lines.append(f"- part started {part['started_utc']} ({', '.join(part['scenes'])}): code {code.get('head', '?')}"
+                     + (f", modified: {', '.join(code['modified_core_files'])}" if code.get("modified_core_files") else "")
+                     + f", {part.get('elapsed_s') or 0:.0f} s")
+    if doc.get("parts"):
+        lines.append("")
     lines += ["| scene | method | setting | time s | CPU s | peak MiB | error | vs MC at equal error |",
               "|---|---|---|---|---|---|---|---|"]
     for name, s in doc["scenes"].items():
@@ -337,8 +344,31 @@ def add_parser(subparsers):
     p.add_argument("--repeats", type=int, default=DEFAULT_REPEATS, help="runs per point (median; ≥ 3)")
     p.add_argument("--out", default=DEFAULT_OUT, help="output folder for JSON, PNG and markdown")
     p.add_argument("--from-json", default=None, metavar="PATH",
-                   help="run nothing: recompute ratios and extrapolations of a finished run's JSON, rewrite JSON/PNG/markdown into --out")
+                   help="run nothing: recompute ratios and extrapolations of finished runs' JSON (comma-separated "
+                        "files are merged, scenes in order) and rewrite JSON/PNG/markdown into --out")
     p.set_defaults(func=run)
+
+
+def merge_documents(paths):
+    """One document from the JSON of several runs (scenes in order; each scene keeps its run's code version).
+
+    The machine block is the first run's; ``parts`` lists every run's start, command and code.
+    """
+    docs = []
+    for path in paths:
+        with open(path) as f:
+            docs.append(json.load(f))
+    doc = dict(docs[0])
+    doc["scenes"] = {}
+    doc["parts"] = [{"started_utc": d["started_utc"], "command": d["command"], "elapsed_s": d.get("elapsed_s"),
+                     "code": d["machine"].get("code"), "scenes": list(d["scenes"])} for d in docs]
+    doc["elapsed_s"] = sum(d.get("elapsed_s", 0.0) for d in docs)
+    for d in docs:
+        for name, scene in d["scenes"].items():
+            scene.setdefault("code", d["machine"].get("code"))
+            scene.setdefault("started_utc", d["started_utc"])
+            doc["scenes"][name] = scene
+    return doc
 
 
 def print_ratios(doc):
@@ -354,8 +384,7 @@ def print_ratios(doc):
 
 def run(args):
     if args.from_json:
-        with open(args.from_json) as f:
-            doc = refresh(json.load(f), bench_dir())
+        doc = refresh(merge_documents(args.from_json.split(",")), bench_dir())
         os.makedirs(args.out, exist_ok=True)
         write_outputs(doc, args.out, chart=True)
         print_ratios(doc)
