@@ -191,9 +191,17 @@ def _face_frames(crystal):
                        to_face_flat=to_face_flat, coef_t=np.ascontiguousarray(coef.T))
 
 
-def _transfer_maps(frames, face, t, cos_t):
+def _candidate_faces(cos_t):
+    """The faces a travel direction can reach, shape (G, 4): the prism face most nearly facing
+    it and its two neighbours (the other three face away: at least 90° from it), and the basal
+    face on its side. ``cos_t`` (G, 8) is t·n per face."""
+    k = np.argmax(cos_t[:, :6], axis=1)
+    return np.stack([(k + 5) % 6, k, (k + 1) % 6, np.where(cos_t[:, 6] > 0.0, 6, 7)], axis=1)
+
+
+def _transfer_maps(frames, face, t, cand, cos_c):
     """Affine maps ``u' = A u + b`` carrying each beam's face coordinates along its travel
-    direction to every face's plane, dense over (beam, face).
+    direction to the planes of its candidate faces.
 
     Parameters
     ----------
@@ -202,21 +210,24 @@ def _transfer_maps(frames, face, t, cos_t):
         Current face of each beam.
     t : ndarray, shape (G, 3)
         Travel directions.
-    cos_t : ndarray, shape (G, 8)
-        ``t·n_j``; only pairs with ``cos_t > GRAZING_COS`` are meaningful.
+    cand : ndarray of int, shape (G, C)
+        Candidate target faces.
+    cos_c : ndarray, shape (G, C)
+        ``t·n_j`` of the candidates; only pairs with ``cos_c > GRAZING_COS`` are meaningful.
 
     Returns
     -------
-    maps : ndarray, shape (6, G, 8)
+    maps : ndarray, shape (6, G, C)
         ``A00, A01, A10, A11, b0, b1`` per pair (components contiguous).
     """
-    towards = cos_t > GRAZING_COS
-    inv = 1.0 / np.where(towards, cos_t, 1.0)
+    inv = 1.0 / np.where(cos_c > GRAZING_COS, cos_c, 1.0)
     tf = t @ frames.to_face_flat  # (G, 16): p components of faces 0..7, then q components
-    w0 = tf[:, :8] * inv
-    w1 = tf[:, 8:] * inv
-    c = frames.coef_t[:, face[:, None] * 8 + np.arange(8)]  # (9, G, 8)
-    maps = np.empty((6,) + cos_t.shape)
+    w0 = np.take_along_axis(tf, cand, axis=1)
+    w0 *= inv
+    w1 = np.take_along_axis(tf, cand + 8, axis=1)
+    w1 *= inv
+    c = frames.coef_t[:, face[:, None] * 8 + cand]  # (9, G, C)
+    maps = np.empty((6,) + cos_c.shape)
     np.multiply(w0, c[4], out=maps[0])
     np.subtract(c[0], maps[0], out=maps[0])
     np.multiply(w0, c[5], out=maps[1])
@@ -268,27 +279,29 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     n_pairs = 0
     for bi, poly in groups:
         # Dense over (beam, face) first: cheap elementwise work settles most pairs.
-        cg = cos_t[bi]  # (G, 8)
-        maps = _transfer_maps(frames, face[bi], t[bi], cg)
+        cand = _candidate_faces(cos_t[bi])  # (G, 4)
+        cg = np.take_along_axis(cos_t[bi], cand, axis=1)
+        maps = _transfer_maps(frames, face[bi], t[bi], cand, cg)
         a00, a01, a10, a11, b0, b1 = maps
         # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
         lo = poly.min(axis=1)
         hi = poly.max(axis=1)
         cx, cy = (0.5 * (lo + hi)).T[:, :, None]
         ex, ey = (0.5 * (hi - lo)).T[:, :, None]
-        hp, hq, hr = frames.half.T
+        hp, hq, hr = np.moveaxis(frames.half[cand], 2, 0)
         mc0 = a00 * cx + a01 * cy + b0
         mc1 = a10 * cx + a11 * cy + b1
         near = cg > GRAZING_COS
         near &= np.abs(mc0) - (np.abs(a00) * ex + np.abs(a01) * ey) <= hp
         near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
         near &= np.abs(mc1 - mc0) - (np.abs(a10 - a00) * ex + np.abs(a11 - a01) * ey) <= hr
-        r, j = np.nonzero(near)
+        r, col = np.nonzero(near)
         if r.size == 0:
             continue
         b = bi[r]
-        c = cg[r, j]
-        maps = maps.reshape(6, -1)[:, r * 8 + j]
+        j = cand[r, col]
+        c = cg[r, col]
+        maps = maps.reshape(6, -1)[:, r * cand.shape[1] + col]
         half = frames.half[j]
         u, uq = _apply_maps(maps, poly[r])
         pmax, pmin = _max_min_last(u[..., 0])

@@ -161,7 +161,7 @@ def clip_below(verts, count, f):
         count = np.where(out_all, 0, count)
     if straddle.size == 0:
         return verts, count
-    sv, sc = _sutherland_hodgman(verts[straddle], count[straddle], f[straddle])
+    sv, sc = _clip_straddling(verts[straddle], count[straddle], f[straddle])
     m_new = sv.shape[1]
     if m_new > m:
         grown = np.empty((p, m_new, verts.shape[2]))
@@ -174,6 +174,70 @@ def clip_below(verts, count, f):
     count = count.copy()
     count[straddle] = sc
     return verts, count
+
+
+def _pad_first(verts, width):
+    m = verts.shape[1]
+    if m == width:
+        return verts
+    return np.concatenate([verts, np.repeat(verts[:, :1], width - m, axis=1)], axis=1)
+
+
+def _clip_straddling(verts, count, f):
+    """Sutherland–Hodgman for convex polygons that straddle ``f = 0`` (some ``f <= 0``, some
+    ``f > 0``): the kept part is the run of inside vertices between the edge where the boundary
+    enters (out → in) and the one where it leaves (in → out), plus the two crossing points.
+    The crossing points are computed exactly as :func:`_sutherland_hodgman` does; the result
+    starts at the entering crossing point (a cyclic rotation of its output).
+    """
+    p, m = f.shape
+    idx = np.arange(m)[None, :]
+    valid = idx < count[:, None]
+    nxt = (idx + 1) % count[:, None]
+    f_next = np.take_along_axis(f, nxt, axis=1)
+    inside = f <= 0.0
+    inside_next = f_next <= 0.0
+    leaving = inside & ~inside_next & valid
+    odd = np.count_nonzero(leaving, axis=1) != 1
+    if odd.any():
+        # Rounding can make near-duplicate vertices on the line flip sides more than once:
+        # those polygons take the general algorithm.
+        good = np.nonzero(~odd)[0]
+        bad = np.nonzero(odd)[0]
+        gv, gc = _clip_straddling(verts[good], count[good], f[good]) if good.size else (verts[:0, :1], count[:0])
+        bv, bc = _sutherland_hodgman(verts[bad], count[bad], f[bad])
+        width = max(gv.shape[1], bv.shape[1])
+        out = np.empty((p, width, verts.shape[2]))
+        out[good] = _pad_first(gv, width)
+        out[bad] = _pad_first(bv, width)
+        new_count = np.empty(p, dtype=count.dtype)
+        new_count[good] = gc
+        new_count[bad] = bc
+        return out, new_count
+    leave = np.argmax(leaving, axis=1)
+    enter = np.argmax(~inside & inside_next & valid, axis=1)
+    n_in = (leave - enter) % count
+    rows = np.arange(p)
+
+    def crossing(k):
+        a = verts[rows, k]
+        b = verts[rows, nxt[rows, k]]
+        fa = f[rows, k]
+        t = fa / (fa - f_next[rows, k])
+        return a + t[:, None] * (b - a)
+
+    first = crossing(enter)
+    last = crossing(leave)
+    width = int(n_in.max()) + 2
+    k = np.arange(width)[None, :]
+    src = (enter[:, None] + k) % count[:, None]
+    out = np.take_along_axis(verts, src[:, :, None], axis=1)
+    out[:, 0] = first
+    out[rows, n_in + 1] = last
+    pad = k > (n_in + 1)[:, None]
+    if pad.any():
+        out = np.where(pad[:, :, None], first[:, None, :], out)
+    return out, n_in + 2
 
 
 def polygon_area_2d(verts):
