@@ -203,6 +203,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             t1 = time.perf_counter()
             t_tables += t1 - t0
             info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
+            _warn_narrow_tilt(pop, q, info)
             if pop.orientation.kind == "random":
                 m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter)
                 acc += w * m
@@ -224,6 +225,26 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
         maps[li] = acc + oriented
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info)
+
+
+#: Measured (stability suite): plates with σ = 0.01° and σ = 0 differ by 4.9% (coarse L1) when
+#: the sun's incidence falls mid-cell of a 2° table; first order, so about 2.5% per degree of cell.
+NARROW_TILT_ERROR_PER_DEG = 0.025
+
+
+def _warn_narrow_tilt(population, quality, info):
+    """Warn when a tilt σ is far below the table cell (the cell model is first order across it)."""
+    o = population.orientation
+    sigma_deg = math.degrees(o.tilt_sigma_rad)
+    cell = quality.table_resolution_deg
+    if o.kind in ("plate", "column", "parry", "lowitz") and 0.0 < sigma_deg < 0.5 * cell:
+        message = (f"tilt sigma {sigma_deg:.3g} deg is below half the table cell ({cell:g} deg): "
+                   f"resolution too coarse for this sigma; the map can be off by up to about "
+                   f"{100 * NARROW_TILT_ERROR_PER_DEG * cell:.1f}% (relative L1) where the sun's incidence "
+                   f"falls mid-cell; use a finer quality")
+        warnings = info.setdefault("warnings", [])
+        if message not in warnings:
+            warnings.append(message)
 
 
 def _cell_weights(table):
@@ -283,7 +304,9 @@ def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
     # no cell can spread its light wider than MAX_CELL_SPREAD_RAD.
     w1 = np.minimum(np.abs(grad_d[:, 0]) * h[0], MAX_CELL_SPREAD_RAD)
     w2 = np.minimum(np.abs(grad_d[:, 1]) * h[1], MAX_CELL_SPREAD_RAD)
-    shift = np.clip(shift, -0.5 * MAX_CELL_SPREAD_RAD, 0.5 * MAX_CELL_SPREAD_RAD)
+    # The power-weighted centre cannot leave the cell's own deviation range.
+    half_spread = 0.5 * (w1 + w2)
+    shift = np.clip(shift, -half_spread, half_spread)
     centre = dev + shift
     k = int(math.ceil(math.pi / step_rad))
     edges = np.linspace(0.0, math.pi, k + 1)
@@ -341,9 +364,8 @@ def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection):
 
     The profile (1/sr) is convolved with the solar disk across the radial direction (accurate
     where the deviation is large against the disk radius), then each pixel takes its average
-    over a deviation interval of the pixel's angular size.
+    over the deviations it spans (:func:`_pixel_deviation_steps`).
     """
-    centres = 0.5 * (edges[:-1] + edges[1:])
     band = 2.0 * math.pi * (np.cos(edges[:-1]) - np.cos(edges[1:]))
     p = mass / band
     step = edges[1] - edges[0]
@@ -352,19 +374,52 @@ def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection):
         kern = _disk_chord_kernel(0.5 * disk_diameter_rad, step)
         ring = np.convolve(mass, kern, mode="same")
         p = ring / band
-    cum = np.concatenate([[0.0], np.cumsum(p * step)])  # ∫ p dD at the edges
-    d = projection.pixel_directions().reshape(-1, 3)
-    dev = np.arccos(np.clip(d @ s_world, -1.0, 1.0))
-    half = 0.5 * np.sqrt(np.maximum(projection.solid_angles().reshape(-1), 0.0))
-    half = np.maximum(half, 0.5 * step)
-    lo = np.clip(dev - half, 0.0, math.pi)
-    hi = np.clip(dev + half, 0.0, math.pi)
-    c_lo = np.interp(lo, edges, cum)
-    c_hi = np.interp(hi, edges, cum)
+    # Over a pixel the deviation is close to linear in the pixel coordinates, so its
+    # distribution there is the trapezoid U(a) ⊗ U(b) of the deviation changes a, b across
+    # the pixel's columns and rows, weighted by the ring's sin D: the pixel mean is
+    # T[p sin D] / T[sin D], each trapezoid average taken exactly from second antiderivatives
+    # (second differences at the trapezoid's four corners).
+    sin_c = np.sin(0.5 * (edges[:-1] + edges[1:]))
+    c1 = np.concatenate([[0.0], np.cumsum(p * sin_c * step)])  # ∫ p sin D dD at the edges
+    c2 = np.concatenate([[0.0], np.cumsum(0.5 * (c1[:-1] + c1[1:]) * step)])
+    centre, across_cols, across_rows = _pixel_deviation_steps(projection, s_world)
+    a = np.maximum(across_cols, step)
+    b = np.maximum(across_rows, step)
+
+    def second(x):
+        # Beyond [0, π] the weighted density is 0: continue linearly with the end slope.
+        x_c = np.clip(x, 0.0, math.pi)
+        return np.interp(x_c, edges, c2) + (x - x_c) * np.interp(x_c, edges, c1)
+
+    def second_sin(x):
+        x_c = np.clip(x, 0.0, math.pi)
+        return (x_c - np.sin(x_c)) + (x - x_c) * (1.0 - np.cos(x_c))
+
+    def trapezoid(f):
+        return (f(centre + 0.5 * (a + b)) - f(centre + 0.5 * (a - b))
+                - f(centre - 0.5 * (a - b)) + f(centre - 0.5 * (a + b)))
+
+    weight = trapezoid(second_sin)
     with np.errstate(invalid="ignore", divide="ignore"):
-        val = np.where(hi > lo, (c_hi - c_lo) / (hi - lo), np.interp(dev, centres, p))
-    val = np.where(projection.solid_angles().reshape(-1) > 0.0, val, 0.0)
-    return val.reshape(projection.height, projection.width)
+        val = np.where(weight > 0.0, trapezoid(second) / weight, 0.0)
+    val = np.where(projection.solid_angles() > 0.0, np.maximum(val, 0.0), 0.0)
+    return val
+
+
+def _pixel_deviation_steps(projection, s_world):
+    """Angle from the sun at each pixel centre and its change across the pixel's columns and rows.
+
+    From the pixel's corners: ``|mean(right) − mean(left)|`` and ``|mean(bottom) − mean(top)|``.
+    """
+    H, W = projection.height, projection.width
+    xc = np.arange(W + 1, dtype=float)
+    yc = np.arange(H + 1, dtype=float)
+    corners, _ = projection.pixel_to_direction(xc[None, :], yc[:, None])
+    dc = np.arccos(np.clip(corners @ s_world, -1.0, 1.0))
+    across_cols = np.abs(0.5 * (dc[:-1, 1:] + dc[1:, 1:]) - 0.5 * (dc[:-1, :-1] + dc[1:, :-1]))
+    across_rows = np.abs(0.5 * (dc[1:, :-1] + dc[1:, 1:]) - 0.5 * (dc[:-1, :-1] + dc[:-1, 1:]))
+    centre = np.arccos(np.clip(projection.pixel_directions() @ s_world, -1.0, 1.0))
+    return centre, across_cols, across_rows
 
 
 def _render_random(table, s_world, disk_diameter_rad, projection, path_filter):
@@ -428,6 +483,8 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
         h = np.array([s_world[0], s_world[1], 0.0])
         mirror_normal = np.array([h[1], -h[0], 0.0]) / np.linalg.norm(h)
 
+    # Lattice dimensions: three for the orientation, two more for the sun's position on its
+    # disk when the disk is sampled (non-equirect views).
     dims = 5 if (disk_in_samples and disk_diameter_rad > 0.0) else 3
     total_area = 0.0
     forward = 0.0
