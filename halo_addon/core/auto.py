@@ -5,9 +5,10 @@ tolerance on the relative L1 error, choose the equirect map size, the incidence-
 number of lattice orientations, the wavelengths and the ray-path classes of a bake:
 
 map resolution
-    The halo is blurred by the solar disk (0.53°), so map pixels finer than a quarter of the
-    disk change nothing; coarser than the camera's pixel would blur what it shows. The map
-    pixel is the camera pixel, clamped to [disk/4, 1°].
+    The halo is blurred by the solar disk (0.53°), so map pixels finer than half the disk add
+    little (the shader interpolates between them); coarser than the camera's pixel would blur
+    what it shows. The map pixel is the camera pixel, clamped to [disk/2, 1°], and the width a
+    multiple of 4 (the baked sun, at azimuth 0, then sits on a pixel edge).
 orientations
     The lattice noise of the ``table`` method falls as N^−½ and, per map pixel, as the pixel's
     linear size: ``N = N_REF · (E_REF / tol)² · (P_REF / pixel)²``, with the reference point
@@ -96,10 +97,9 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True):
     """
     if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and 0.0 < tolerance < 1.0):
         raise ValueError(f"tolerance must be in (0, 1), got {tolerance!r}")
-    floor_deg = max(disk_diameter_deg / 4.0, 0.05)
+    floor_deg = max(disk_diameter_deg / 2.0, 0.1)
     pixel = float(np.clip(camera.pixel_deg, floor_deg, MAX_MAP_PIXEL_DEG))
-    width = int(2 * math.ceil(180.0 / pixel))
-    width += width % 2
+    width = int(4 * math.ceil(90.0 / pixel))
     height = width // 2
     pixel = 360.0 / width
     n = N_REF * (E_REF / tolerance) ** 2 * (P_REF_DEG / pixel) ** 2
