@@ -3,6 +3,8 @@ item 3, energy bookkeeping, the one-beam known value of known_values.md in the C
 readable table, bad input (exit 2, one line naming the option), and a coarse table bake that
 prints its size, time and energy check."""
 
+import sys
+import pathlib
 import json
 import math
 import os
@@ -10,8 +12,8 @@ import subprocess
 
 import pytest
 
-PYTHON = "/work/main/.venv/bin/python"
-ROOT = "/work/main"
+PYTHON = sys.executable
+ROOT = str(pathlib.Path(__file__).resolve().parents[1])
 #: The issue's bookkeeping bar: beams + truncated + pruned = 1.
 ENERGY_TOL = 1e-9
 #: known_values.md quotes the one-beam power to 6 decimals and the exit elevation to 3.

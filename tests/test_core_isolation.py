@@ -2,13 +2,14 @@
 process where ``bpy``, ``mathutils``, ``gpu`` and ``bl_*`` cannot be imported, and no file under
 it names them in an import statement or a dynamic import, not even lazily inside a function."""
 
+import sys
 import ast
 import os
 import pathlib
 import subprocess
 
-PYTHON = "/work/main/.venv/bin/python"
-ROOT = pathlib.Path("/work/main")
+PYTHON = sys.executable
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 CORE = ROOT / "halo_addon" / "core"
 BLENDER_MODULES = ("bpy", "mathutils", "gpu", "gpu_extras", "bgl", "blf", "bmesh", "aud", "idprop", "freestyle")
 

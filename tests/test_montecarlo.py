@@ -2,6 +2,7 @@
 independent tracer (shared/reference/independent_mc). Ray counts are stated per test; each
 statistical tolerance is derived from the expected noise of that count."""
 
+import pathlib
 import json
 import math
 
@@ -14,7 +15,7 @@ from halo_addon.core.projection import EquirectProjection
 from halo_addon.core.scene import Orientation, Population, Scene, Sun, Optics
 from halo_addon.core.scene_json import scene_from_dict
 
-REFERENCE = "/work/shared/reference/independent_mc"
+REFERENCE = str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "reference" / "independent_mc")
 N_ICE = 1.31
 D60_DEG = math.degrees(minimum_deviation_rad(math.radians(60), N_ICE))  # 21.839
 D90_DEG = math.degrees(minimum_deviation_rad(math.radians(90), N_ICE))  # 45.733

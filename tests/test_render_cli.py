@@ -2,6 +2,8 @@
 disk", colour conversion, NaN hygiene, and bad input (exit 2, one message naming the field,
 no file written)."""
 
+import sys
+import pathlib
 import json
 import math
 import os
@@ -17,8 +19,8 @@ from halo_addon.core.render import MethodResult, MethodUnavailableError, exr_hea
 from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
 from halo_addon.core.scene_json import scene_from_dict, scene_from_json_text
 
-PYTHON = "/work/main/.venv/bin/python"
-ROOT = "/work/main"
+PYTHON = sys.executable
+ROOT = str(pathlib.Path(__file__).resolve().parents[1])
 #: A CLI render small enough for a test: 64×32 map, 20 000 rays.
 SMALL = ["--method", "montecarlo", "--rays", "20000", "--width", "64", "--height", "32"]
 #: float32 storage of the maps.

@@ -8,6 +8,7 @@ the symmetry itself is tested below for the table). Tables are baked once per se
 shared temporary cache.
 """
 
+import pathlib
 import json
 import math
 import os
@@ -30,7 +31,7 @@ from halo_addon.core.scene import AxisLaw, Optics, Orientation, Population, Scen
 from halo_addon.core.scene_json import scene_from_dict
 from halo_addon.core.table3d import TableCache, TableSpec, reduce_to_domain
 
-REFERENCE = "/work/shared/reference/independent_mc"
+REFERENCE = str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "reference" / "independent_mc")
 N_ICE = 1.31
 #: Sun azimuth: +X, the equirect's centre column, so the mirror about the sun's vertical is a
 #: flip of the columns.
