@@ -4,6 +4,10 @@ Blender knows Blender, core knows halos: nothing below :mod:`halo_addon.core` ev
 PropertyGroup. The scene is gathered for sun azimuth 0 (sun at +Y); the shader turns it.
 """
 
+import math
+
+from ..core.auto import CameraView, plan
+from ..core.render_table import TableQuality
 from ..core.scene import TILTED_KINDS, AxisLaw, Optics, Orientation, Population, Scene, Sun
 from ..core.spectrum import spread_wavelengths_nm
 
@@ -40,14 +44,18 @@ def gather_population(pop):
     return Population(aspect=float(pop.aspect), orientation=orientation, weight=float(pop.weight))
 
 
-def gather_optics(settings):
-    """Monochrome n = :data:`MONOCHROME_INDEX`, or ``wavelength_count`` spread wavelengths."""
+def gather_optics(settings, wavelength_count=None):
+    """Monochrome n = :data:`MONOCHROME_INDEX`, or ``wavelength_count`` spread wavelengths.
+
+    ``wavelength_count`` (the Auto plan's) overrides the setting of that name when given.
+    """
     if settings.spectral:
-        return Optics(refractive_index=None, wavelengths_nm=tuple(float(w) for w in spread_wavelengths_nm(int(settings.wavelength_count))))
+        count = int(settings.wavelength_count if wavelength_count is None else wavelength_count)
+        return Optics(refractive_index=None, wavelengths_nm=tuple(float(w) for w in spread_wavelengths_nm(count)))
     return Optics(refractive_index=MONOCHROME_INDEX)
 
 
-def gather_scene(settings, sun, populations=None):
+def gather_scene(settings, sun, populations=None, wavelength_count=None):
     """The core scene to bake: enabled populations, weights normalised, sun at azimuth 0.
 
     Parameters
@@ -56,6 +64,8 @@ def gather_scene(settings, sun, populations=None):
     sun : halo_addon.blender.sun.SunState
     populations : sequence, optional
         Population settings to use instead of ``settings.populations``.
+    wavelength_count : int, optional
+        Wavelengths of a spectral bake instead of ``settings.wavelength_count`` (Auto quality).
 
     Raises
     ------
@@ -73,5 +83,77 @@ def gather_scene(settings, sun, populations=None):
     return Scene(
         sun=Sun(elevation_rad=float(sun.elevation_rad), azimuth_rad=0.0, disk_diameter_rad=float(sun.disk_diameter_rad)),
         populations=populations,
-        optics=gather_optics(settings),
+        optics=gather_optics(settings, wavelength_count),
+    )
+
+
+def camera_view(scene):
+    """What the scene camera sees, for the Auto quality: a core ``CameraView``.
+
+    The horizontal field of view follows Blender's sensor fit (``AUTO`` fits the sensor width
+    to the larger image side); a panoramic camera sees 360° (a fisheye its ``fisheye_fov``).
+    The image size is the render resolution × ``resolution_percentage`` / 100, pixels.
+
+    Raises
+    ------
+    GatherError
+        No scene camera, or an orthographic one (it sees a single sky direction).
+    """
+    cam = scene.camera
+    if cam is None or cam.type != "CAMERA":
+        raise GatherError("Auto quality needs a scene camera: set Scene ▸ Camera, or choose Preview or Final quality")
+    render = scene.render
+    scale = render.resolution_percentage / 100.0
+    width_px = max(1, round(render.resolution_x * scale))
+    height_px = max(1, round(render.resolution_y * scale))
+    data = cam.data
+    if data.type == "ORTHO":
+        raise GatherError("Auto quality needs a perspective or panoramic camera: an orthographic one sees a single sky direction")
+    if data.type == "PANO":
+        fisheye = getattr(data, "panorama_type", "EQUIRECTANGULAR") in {"FISHEYE_EQUIDISTANT", "FISHEYE_EQUISOLID"}
+        fov_rad = float(data.fisheye_fov) if fisheye else 2.0 * math.pi
+    else:
+        fit = data.sensor_fit
+        if fit == "AUTO":
+            fit = "HORIZONTAL" if width_px * render.pixel_aspect_x >= height_px * render.pixel_aspect_y else "VERTICAL"
+        if fit == "HORIZONTAL":
+            fov_rad = float(data.angle_x)
+        else:
+            # The sensor spans the image height; widen by the image aspect (tan, not angle).
+            sensor_mm = data.sensor_width if data.sensor_fit == "AUTO" else data.sensor_height
+            half_tan = 0.5 * sensor_mm / data.lens * (width_px * render.pixel_aspect_x) / (height_px * render.pixel_aspect_y)
+            fov_rad = 2.0 * math.atan(half_tan)
+    return CameraView(fov_rad=fov_rad, width_px=width_px, height_px=height_px)
+
+
+def auto_plan(settings, scene, sun):
+    """The core Auto plan for the scene camera, the tolerance and the sun's disk (``AutoPlan``)."""
+    return plan(camera_view(scene), tolerance=float(settings.tolerance), disk_diameter_deg=math.degrees(sun.disk_diameter_rad), spectral=bool(settings.spectral))
+
+
+def quality_settings(quality, auto=None):
+    """Bake settings (``width``, ``height``, ``rays``, ``table_quality``) of a quality key.
+
+    ``auto`` (an ``AutoPlan``) gives the settings of the ``AUTO`` quality; the Monte Carlo
+    fallback then uses Final's ray count.
+    """
+    if quality != "AUTO":
+        return QUALITY_SETTINGS[quality]
+    if auto is None:
+        raise ValueError("the AUTO quality needs its plan")
+    return {
+        "width": auto.map_width,
+        "height": auto.map_height,
+        "rays": QUALITY_SETTINGS["FINAL"]["rays"],
+        "table_quality": TableQuality("auto", auto.table_resolution_deg, auto.orientations),
+    }
+
+
+def describe_plan(auto, spectral):
+    """One line for the user: ``auto: 1360×680 map, 1° table, 2^18 orientations, …``."""
+    colours = f"{auto.wavelength_count} wavelengths" if spectral else "monochrome"
+    error = max(auto.predicted_lattice_error, auto.predicted_colour_error if spectral else 0.0)
+    return (
+        f"auto: {auto.map_width}×{auto.map_height} map, {auto.table_resolution_deg:g}° table, "
+        f"2^{int(round(math.log2(auto.orientations)))} orientations, {colours}, predicted error {100.0 * error:.1f}%"
     )

@@ -14,7 +14,7 @@ import bpy
 from bpy.props import EnumProperty
 
 from . import nodes
-from .gather import QUALITY_SETTINGS, GatherError, gather_scene
+from .gather import GatherError, auto_plan, describe_plan, gather_scene, quality_settings
 from .sun import SunError, find_sun, scene_sun_lamp
 
 #: The untouched defaults: random columns, aspect 1 (22° and 46° halos; DESIGN §4 scene S1).
@@ -80,11 +80,12 @@ def ensure_initialised(settings):
 def compute_halo(core_scene, quality):
     """Bake with the ``table`` method, falling back to ``montecarlo`` if it is not available.
 
+    ``quality`` is a key of ``QUALITY_SETTINGS`` or a settings dict (:func:`.gather.quality_settings`).
     Returns ``(RenderResult, note)``; ``note`` says which method ran and why.
     """
     from ..core.render import render_scene
 
-    q = QUALITY_SETTINGS[quality]
+    q = quality if isinstance(quality, dict) else quality_settings(quality)
     try:
         return render_scene(core_scene, method="table", width=q["width"], height=q["height"], quality=q["table_quality"]), ""
     except (NotImplementedError, ImportError) as exc:
@@ -101,7 +102,10 @@ def bake_problem(scene):
                 raise SunError("No Sun lamp: add one to the scene (the halo's default sun is the scene's Sun lamp)")
         else:
             settings = world.halo
-            gather_scene(settings, find_sun(world, scene), None if settings.initialised else _default_populations())
+            sun = find_sun(world, scene)
+            gather_scene(settings, sun, None if settings.initialised else _default_populations())
+            if settings.quality == "AUTO":
+                auto_plan(settings, scene, sun)
     except (SunError, GatherError) as exc:
         return str(exc)
     return None
@@ -130,9 +134,11 @@ def animation_elevations(scene, world, step_rad):
 
 
 def prepare_bake(scene):
-    """Validate, then create what a bake needs: ``(world, sun, core_scenes)``.
+    """Validate, then create what a bake needs: ``(world, sun, core_scenes, quality, auto)``.
 
-    ``core_scenes`` holds one scene per baked elevation (one, unless ``bake_animation``).
+    ``core_scenes`` holds one scene per baked elevation (one, unless ``bake_animation``);
+    ``quality`` the bake settings dict (:func:`.gather.quality_settings`); ``auto`` the
+    ``AutoPlan`` of the Auto quality (its map size, table, orientations, wavelengths), else None.
 
     Raises :class:`BakeError` before anything in the file changes (not even a missing World
     is created); afterwards the World exists and has its default population if untouched.
@@ -145,13 +151,15 @@ def prepare_bake(scene):
     settings = world.halo
     try:
         sun = find_sun(world, scene)
-        core_scene = gather_scene(settings, sun)
+        auto = auto_plan(settings, scene, sun) if settings.quality == "AUTO" else None
+        core_scene = gather_scene(settings, sun, wavelength_count=None if auto is None else auto.wavelength_count)
+        quality = quality_settings(settings.quality, auto)
         elevations = [sun.elevation_rad]
         if settings.bake_animation and sun.source != "MANUAL":
             elevations = animation_elevations(scene, world, settings.elevation_step)
     except (SunError, GatherError) as exc:
         raise BakeError(str(exc)) from None
-    return world, sun, [dataclasses.replace(core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=h)) for h in elevations]
+    return world, sun, [dataclasses.replace(core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=h)) for h in elevations], quality, auto
 
 
 def compute_halos(core_scenes, quality):
@@ -165,8 +173,10 @@ def compute_halos(core_scenes, quality):
     return results, "; ".join(notes)
 
 
-def finish_bake(world, sun, results, note, seconds):
+def finish_bake(world, sun, results, note, seconds, auto=None):
     """Store computed halos in the file (image, nodes, bookkeeping); returns the report text.
+
+    ``auto`` (the Auto quality's ``AutoPlan``) is summarised at the front of ``bake_info``.
 
     Several results (ascending, evenly spaced elevations) are stacked into one image: map k
     fills rows ``[k·H, (k+1)·H)`` counted from the bottom, as Blender stores pixels.
@@ -190,6 +200,8 @@ def finish_bake(world, sun, results, note, seconds):
     height, width = result.rgb.shape[:2]
     span = f", {len(results)} elevations {math.degrees(elevations[0]):.1f}°–{math.degrees(elevations[-1]):.1f}°" if len(results) > 1 else ""
     settings.bake_info = f"{result.method}, {width}×{height}{span}, {seconds:.1f} s, forward beam {result.forward_fraction:.3f}"
+    if auto is not None:
+        settings.bake_info = f"{describe_plan(auto, settings.spectral)}; {settings.bake_info}"
     message = f"Halo baked ({settings.bake_info})" + (f"; {note}" if note else "")
     for warning in result.info.get("warnings", []):
         message += f"; warning: {warning}"
@@ -218,18 +230,18 @@ def bake_world(scene, wm=None):
 
 def _bake_world(scene, wm):
     try:
-        world, sun, core_scenes = prepare_bake(scene)
+        world, sun, core_scenes, quality, auto = prepare_bake(scene)
     except BakeError as exc:
         return False, str(exc)
     started = time.perf_counter()
     if wm is not None:
         wm.progress_begin(0, 1)
     try:
-        result, note = compute_halos(core_scenes, world.halo.quality)
+        result, note = compute_halos(core_scenes, quality)
     finally:
         if wm is not None:
             wm.progress_end()
-    return True, finish_bake(world, sun, result, note, time.perf_counter() - started)
+    return True, finish_bake(world, sun, result, note, time.perf_counter() - started, auto)
 
 
 class BakeJob:
@@ -241,8 +253,7 @@ class BakeJob:
     """
 
     def __init__(self, scene):
-        self.world, self.sun, self.core_scenes = prepare_bake(scene)
-        self.quality = self.world.halo.quality
+        self.world, self.sun, self.core_scenes, self.quality, self.auto = prepare_bake(scene)
         self.result = self.note = self.error = None
         self.started = time.perf_counter()
         self._thread = threading.Thread(target=self._run, name="halo-bake", daemon=True)
@@ -266,7 +277,7 @@ class BakeJob:
         self._thread.join()
         if self.error is not None:
             raise self.error
-        return finish_bake(self.world, self.sun, self.result, self.note, time.perf_counter() - self.started)
+        return finish_bake(self.world, self.sun, self.result, self.note, time.perf_counter() - self.started, self.auto)
 
 
 class HALO_OT_bake(bpy.types.Operator):

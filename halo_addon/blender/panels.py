@@ -144,9 +144,12 @@ class HALO_PT_world_halo_quality(_HaloSubPanel, bpy.types.Panel):
         layout.use_property_decorate = False
         settings = context.world.halo
         layout.prop(settings, "quality")
+        auto = settings.quality == "AUTO"
+        if auto:
+            layout.prop(settings, "tolerance")
         layout.prop(settings, "spectral")
         row = layout.row()
-        row.enabled = settings.spectral
+        row.enabled = settings.spectral and not auto  # Auto picks the wavelength count
         row.prop(settings, "wavelength_count")
         layout.prop(settings, "auto_rebake")
 

@@ -33,6 +33,7 @@ SUN_SOURCE_ITEMS = (
 QUALITY_ITEMS = (
     ("PREVIEW", "Preview", "0.5° map pixels, quick"),
     ("FINAL", "Final", "0.25° map pixels, the benchmark resolution"),
+    ("AUTO", "Auto from Camera", "Derives map size, orientations and wavelength count from the active camera's lens and render resolution and a tolerance"),
 )
 
 
@@ -111,6 +112,9 @@ class HALO_PG_world_halo(bpy.types.PropertyGroup):
     spectral: BoolProperty(name="Spectral", description="Trace several wavelengths for the coloured edges of the halos", default=False)
     wavelength_count: IntProperty(name="Wavelengths", min=2, max=64, default=8)
     quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="PREVIEW")
+    tolerance: FloatProperty(
+        name="Tolerance", description="Auto quality: target relative L1 error of the baked map (0.01 = 1%)", min=0.001, max=0.2, default=0.01, precision=3, step=0.1
+    )
     camera_only: BoolProperty(name="Visible to Camera Only", description="The halo is seen but does not light the scene", default=True, update=_redraw_halo_nodes)
     bake_animation: BoolProperty(
         name="Animated Sun",

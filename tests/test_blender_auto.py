@@ -1,0 +1,132 @@
+"""The 'Auto from Camera' quality in Blender: camera → plan → bake of the plan's size.
+
+The expected map sizes are worked out by hand from the planner's rule (DESIGN §3,
+:mod:`halo_addon.core.auto`): a map pixel as large as the camera's pixel (horizontal FOV over
+the image width), clamped to [half the solar disk, 1°], and a width of 4·⌈90° / pixel⌉.
+"""
+
+import math
+
+import pytest
+
+import blender_helpers as bh
+from blender_helpers import blender_clean_exit, bpy  # noqa: F401 (the fixture is autouse)
+from test_blender_addon import _draw, _file_state, _StubLayout
+
+from halo_addon.blender import gather, nodes, ops, panels
+from halo_addon.blender.sun import find_sun
+from halo_addon.core.auto import plan
+
+#: The camera's FOV is a float32 RNA property: agreement with the set angle to this, radians.
+FOV_TOLERANCE_RAD = 1e-6
+#: The solar disk given to the Sun lamp, degrees (its pixel floor is half of it).
+SOLAR_DISK_DEG = 0.53
+#: Loose tolerance so the bake stays at the planner's fewest orientations (fast test).
+LOOSE_TOLERANCE = 0.2
+
+
+def _auto_scene(size_x, size_y, fov_deg, percentage=100):
+    scene = bh.fresh_file()
+    lamp = bh.add_sun_lamp(scene, 20.0)
+    lamp.data.angle = math.radians(SOLAR_DISK_DEG)
+    bh.add_camera(scene, bh.sun_direction(20.0, 0.0), fov_deg)
+    scene.render.resolution_x, scene.render.resolution_y = size_x, size_y
+    scene.render.resolution_percentage = percentage
+    world = nodes.ensure_world(scene)
+    world.halo.quality = "AUTO"
+    world.halo.tolerance = LOOSE_TOLERANCE
+    return scene, world
+
+
+def test_auto_with_a_64px_100deg_camera_bakes_the_plans_small_map():
+    scene, world = _auto_scene(64, 64, 100.0)
+    view = gather.camera_view(scene)
+    assert (view.width_px, view.height_px) == (64, 64)
+    assert view.fov_rad == pytest.approx(math.radians(100.0), abs=FOV_TOLERANCE_RAD)
+    auto = gather.auto_plan(world.halo, scene, find_sun(world, scene))
+    # 100° / 64 px = 1.56° per pixel, clamped to the 1° ceiling → 360 × 180.
+    assert (auto.map_width, auto.map_height) == (360, 180)
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    image = bpy.data.images[nodes.image_name(world)]
+    assert tuple(image.size) == (auto.map_width, auto.map_height)
+    info = world.halo.bake_info
+    assert info.startswith("auto: 360×180 map, ") and f"2^{int(math.log2(auto.orientations))} orientations" in info and "monochrome" in info
+
+
+def test_auto_spectral_bake_uses_the_plans_wavelength_count_not_the_property():
+    scene, world = _auto_scene(64, 64, 100.0)
+    world.halo.spectral, world.halo.wavelength_count = True, 64
+    sun = find_sun(world, scene)
+    auto = gather.auto_plan(world.halo, scene, sun)
+    # At 1° map pixels the 0.95° dispersion band is barely resolved; tolerance 20 % → 4 bands.
+    assert auto.wavelength_count == 4
+    _, _, core_scenes, quality, planned = ops.prepare_bake(scene)
+    assert len(core_scenes[0].optics.wavelengths_nm) == auto.wavelength_count
+    assert quality["table_quality"].orientations == auto.orientations and planned == auto
+
+
+def test_a_1920x1080_render_gives_a_larger_map_than_64x64():
+    small_scene, small_world = _auto_scene(64, 64, 100.0)
+    small = gather.auto_plan(small_world.halo, small_scene, find_sun(small_world, small_scene))
+    scene, world = _auto_scene(1920, 1080, 100.0)
+    view = gather.camera_view(scene)
+    assert (view.width_px, view.height_px) == (1920, 1080)
+    big = gather.auto_plan(world.halo, scene, find_sun(world, scene))
+    # 100° / 1920 px = 0.052°, below half the 0.53° disk → 0.265° pixels → 4·⌈339.6⌉ = 1360.
+    assert (big.map_width, big.map_height) == (1360, 680)
+    assert big.map_width > small.map_width and big.map_height > small.map_height
+    # Render percentage counts: 50 % of 1920 px is 960 px.
+    half_scene, _ = _auto_scene(1920, 1080, 100.0, percentage=50)
+    assert gather.camera_view(half_scene).width_px == 960
+
+
+def test_vertical_sensor_fit_and_panoramic_camera_fields_of_view():
+    scene, _ = _auto_scene(1000, 500, 90.0)
+    cam = scene.camera.data
+    cam.sensor_fit = "VERTICAL"
+    cam.sensor_height = cam.sensor_width  # 90° across the image height
+    # Horizontal half-angle: atan(tan 45° × 1000/500) = atan 2.
+    assert gather.camera_view(scene).fov_rad == pytest.approx(2.0 * math.atan(2.0), abs=FOV_TOLERANCE_RAD)
+    cam.type = "PANO"
+    cam.panorama_type = "EQUIRECTANGULAR"
+    assert gather.camera_view(scene).fov_rad == pytest.approx(2.0 * math.pi)
+
+
+def test_auto_without_a_camera_reports_a_clear_error_and_changes_nothing():
+    scene = bh.fresh_file()
+    bh.add_sun_lamp(scene, 20.0)
+    world = nodes.ensure_world(scene)
+    ops.ensure_initialised(world.halo)
+    world.halo.quality = "AUTO"
+    assert scene.camera is None
+    before = _file_state()
+    problem = ops.bake_problem(scene)
+    assert problem is not None and "camera" in problem
+    with pytest.raises(RuntimeError, match="scene camera"):  # bpy turns an ERROR report into RuntimeError
+        bpy.ops.halo.bake()
+    with pytest.raises(ops.BakeError, match="scene camera"):
+        ops.BakeJob(scene)
+    assert _file_state() == before and not world.halo.bake_method
+
+
+def test_quality_panel_draws_tolerance_only_for_auto():
+    scene, world = _auto_scene(64, 64, 100.0)
+    for quality, shown in (("AUTO", True), ("PREVIEW", False)):
+        world.halo.quality = quality
+        log = []
+        with bpy.context.temp_override(world=world):
+            _draw(panels.HALO_PT_world_halo_quality, bpy.context, _StubLayout(log))
+        names = {name for kind, name in log if kind == "prop"}
+        assert {"quality", "spectral", "wavelength_count"} <= names
+        assert ("tolerance" in names) == shown
+
+
+def test_auto_plan_in_blender_matches_the_core_planner_for_the_lamps_disk():
+    """The gathered disk diameter (the Sun lamp's angle) reaches the planner."""
+    scene, world = _auto_scene(1920, 1080, 100.0)
+    lamp = next(o for o in scene.objects if o.type == "LIGHT")
+    lamp.data.angle = math.radians(1.6)  # a 1.6° disk: the pixel floor becomes 0.8° → 4·⌈112.5⌉ = 452
+    sun = find_sun(world, scene)
+    auto = gather.auto_plan(world.halo, scene, sun)
+    assert (auto.map_width, auto.map_height) == (452, 226)
+    assert auto == plan(gather.camera_view(scene), world.halo.tolerance, math.degrees(sun.disk_diameter_rad), False)
