@@ -275,7 +275,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     on face j, and ``pieces``, a list of ``(pair_index, polygons (G, m, 2))`` on face j.
     """
     faces = np.arange(8)
-    bs, js, areas, pieces, part_polys, part_pairs = [], [], [], [], [], []
+    bs, js, areas, pieces, part_polys, part_pairs, part_cross = [], [], [], [], [], [], []
     n_pairs = 0
     for bi, poly in groups:
         # Dense over (beam, face) first: cheap elementwise work settles most pairs.
@@ -327,6 +327,9 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         if part_rows.size:
             part_polys.append(u[part_rows])
             part_pairs.append(idx[~fk])
+            # Which edges each polygon crosses: clipping by one edge never makes it cross another.
+            part_cross.append(np.stack([pmax > hp, pmin < -hp, qmax > hq, qmin < -hq, rmax > hr, rmin < -hr],
+                                       axis=1)[part_rows])
     if not bs:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, np.zeros(0), []
@@ -340,22 +343,18 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         rows = np.concatenate(part_pairs)
         pj = j[rows]
         half = frames.half[pj]
-        for coord, sign in _EDGE_TESTS:
-            lim = half[:, coord]
-            sel = np.nonzero(np.isfinite(lim))[0]
+        crosses = np.concatenate(part_cross)
+        for e, (coord, sign) in enumerate(_EDGE_TESTS):
+            sel = np.nonzero(crosses[:, e] & (pc > 0))[0]
             if sel.size == 0:
                 continue
-            if sel.size == rows.size:
-                x = pv[..., 1] - pv[..., 0] if coord == 2 else pv[..., coord]
-                pv, pc = clip_below(pv, pc, sign * x - lim[:, None])
-            else:
-                sv = pv[sel]
-                x = sv[..., 1] - sv[..., 0] if coord == 2 else sv[..., coord]
-                sv, sc = clip_below(sv, pc[sel], sign * x - lim[sel, None])
-                pv = _pad_to(pv, max(pv.shape[1], sv.shape[1]))
-                pv[sel] = _pad_to(sv, pv.shape[1])
-                pc = pc.copy()
-                pc[sel] = sc
+            sv = pv[sel]
+            x = sv[..., 1] - sv[..., 0] if coord == 2 else sv[..., coord]
+            sv, sc = clip_below(sv, pc[sel], sign * x - half[sel, coord, None])
+            if sv.shape[1] > pv.shape[1]:
+                pv = _pad_to(pv, sv.shape[1])
+            pv[sel] = _pad_to(sv, pv.shape[1])
+            pc[sel] = sc
         a2 = np.where(pc >= 3, np.abs(polygon_area_2d(pv)), 0.0) * frames.area_scale[pj]
         area[rows] = a2
         for cnt in np.unique(pc[pc >= 3]):
