@@ -77,13 +77,14 @@ def add_parser(subparsers):
 
 def format_rows(rows):
     out = [f"{'scene':<5} {'preset':<8} {'warm s':>8} {'(cpu s)':>8} {'cached s':>9} {'cold s':>8} {'error':>8}  {'target':<18} "
-           f"{'met':<4} reference (own error)"]
+           f"{'met wall/cpu':<12} reference (own error)"]
     for r in rows:
         t = r["target"]
-        met = "yes" if t and r["error"] <= t[0] and r["warm_s"] <= t[1] else "no"
+        ok = bool(t) and r["error"] <= t[0]
+        met = ("yes" if ok and r["warm_s"] <= t[1] else "no") + "/" + ("yes" if ok and r["warm_cpu_s"] <= t[1] else "no")
         cold = f"{r['cold_s']:8.1f}" if "cold_s" in r else f"{'—':>8}"
         out.append(f"{r['scene']:<5} {r['preset']:<8} {r['warm_s']:8.2f} {r['warm_cpu_s']:8.2f} {r['cached_s']:9.2f} {cold} "
-                   f"{100 * r['error']:7.3f}%  {f'≤{100 * t[0]:g}% in ≤{t[1]:g} s':<18} {met:<4} "
+                   f"{100 * r['error']:7.3f}%  {f'≤{100 * t[0]:g}% in ≤{t[1]:g} s':<18} {met:<12} "
                    f"{r['reference']} ({100 * r['reference_error_estimate']:.3f}%)")
     return "\n".join(out)
 
