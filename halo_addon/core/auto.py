@@ -99,7 +99,7 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True):
         raise ValueError(f"tolerance must be in (0, 1), got {tolerance!r}")
     floor_deg = max(disk_diameter_deg / 2.0, 0.1)
     pixel = float(np.clip(camera.pixel_deg, floor_deg, MAX_MAP_PIXEL_DEG))
-    width = int(4 * math.ceil(90.0 / pixel))
+    width = int(4 * math.ceil(90.0 / pixel - 1e-6))  # 1e-6: Blender's float32 angles
     height = width // 2
     pixel = 360.0 / width
     n = N_REF * (E_REF / tolerance) ** 2 * (P_REF_DEG / pixel) ** 2
