@@ -397,8 +397,6 @@ def test_sigma_zero_and_tiny_match_each_other_and_montecarlo():
     assert err <= TABLE_MC_COARSE_TOL + MC_NOISE_FACTOR * noise, (err, noise)
 
 
-@pytest.mark.xfail(strict=True, reason="notes_render.md R2: at sun 31° (θ mid-cell) plates σ 0.01° and σ 0 differ "
-                   "by 3.5 % (coarse) on the 2° table and render_table gives no 'too coarse for this σ' warning")
 def test_tiny_sigma_resolved_or_warned():
     # Sun 31°: plates see θ = 59°, the middle of a 2° cell. σ = 0 reads one node; σ = 0.01° sends
     # half the lattice to each neighbour. Either the two agree (resolved) or the renderer says
@@ -410,7 +408,10 @@ def test_tiny_sigma_resolved_or_warned():
         maps[sigma] = res.rgb
         warnings += [w for w in res.info.get("warnings", []) if "resolution" in w or "coarse" in w]
     diff = relative_l1(maps[0.01], maps[0.0], _sun_dir(_scene(31.0, _pop("plate", 0.2))), "coarse")
-    assert diff <= TINY_SIGMA_TOL or warnings, f"σ 0.01° vs σ 0 differ by {diff:.3%} and no warning"
+    print(f"plates sun 31°, 2° table: σ 0.01° vs σ 0 coarse L1 {diff:.4f}; warnings {warnings}")
+    if diff > TINY_SIGMA_TOL:
+        assert warnings, f"σ 0.01° vs σ 0 differ by {diff:.3%} and no warning"
+        assert any("0.01" in w for w in warnings), warnings  # the warning names the σ it is about
 
 
 #: Orientations of the σ = 60° table map: broad laws converge like a quasi-Monte-Carlo point
@@ -460,9 +461,7 @@ SUN_POPULATIONS = {
 
 _R4 = pytest.mark.xfail(strict=True, reason="notes_render.md R4: tilted plates with the sun on the horizon lose "
                         "2.2 % of the light at 2° cells (1.0 % at 1°): basal-entry paths are absent at the θ = 90° node")
-_R5 = pytest.mark.xfail(strict=True, reason="notes_render.md R5: random crystals with the sun at the zenith/nadir: "
-                        "∫p dΩ short by 1.1 % at 360×180 (0.4 % at 720×360): profile pixel averaging over ±√Ω/2")
-SUN_CASES = [pytest.param(k, h, marks=_R4 if (k == "plate" and h == 0.0) else (_R5 if (k == "random" and abs(h) == 90.0) else ()))
+SUN_CASES = [pytest.param(k, h, marks=_R4 if (k == "plate" and h == 0.0) else ())
              for k in sorted(SUN_POPULATIONS) for h in (90.0, 0.0, -10.0, -90.0)]
 
 
