@@ -180,7 +180,7 @@ def refresh(doc, root=None):
 
     for s in doc["scenes"].values():
         ref = s.get("reference", {})
-        path = meta_path(ref.get("scene", ""), ref.get("key", ""), root) if ref.get("key") else None
+        path = meta_path(ref.get("scene", ""), ref.get("key", ""), s.get("bench_dir", root)) if ref.get("key") else None
         if path and os.path.exists(path):
             with open(path) as f:
                 s["reference"] = json.load(f)
@@ -260,7 +260,7 @@ def run_benchmark(names, quick=False, repeats=DEFAULT_REPEATS, log=print, out_di
             log(f"[{name}]   {p['label']:<24} {p['time_s']:9.3f} s (cpu {p['cpu_s']:8.3f} s, load {p['load_average_1min']:.1f}) "
                 f"{p['peak_mib']:6.0f} MiB  error {100 * p['error']:8.3f}%")
         doc["scenes"][name] = {"description": description, "targets": targets(name), "metric": metric,
-                               "code": doc["machine"]["code"],
+                               "code": doc["machine"]["code"], "bench_dir": bench_dir(),
                                "size": [spec.width, spec.height], "reference": ref_meta, "points": points}
         refresh(doc, bench_dir())
         doc["elapsed_s"] = time.perf_counter() - t_start
