@@ -9,6 +9,14 @@ shadow). At face j the Fresnel split sends ``1 − R`` out (refracted; nothing a
 internal reflection) and ``R`` back inside as a new polygon beam. Power fractions are exact
 ratios of cross-sections (area·|cos|), never counts of random entry points.
 
+Polygons live in 2-D coordinates of their face (:class:`_FaceFrames`): prism faces are
+axis-aligned rectangles there and basal faces hexagons bounded by ``|p|, |q|, |q − p|``, so
+every edge test compares a coordinate range with a constant, and carrying a polygon to another
+face's plane is one affine 2-D map per (beam, face) pair. Per reflection level all beams and
+all candidate faces go in one batch (the three prism faces around the one the beam most nearly
+faces, plus one basal face); the mapped bounding box settles most misses before any vertex is
+mapped. Outgoing beams are returned sorted by (incident direction, path code).
+
 Bookkeeping per incident direction (fractions of the intercepted power)::
 
     sum(outgoing beam powers) + truncated + pruned = 1     (to rounding, ~1e-12)
@@ -43,7 +51,8 @@ GRAZING_COS = 1e-12
 
 @dataclass(frozen=True)
 class Beams:
-    """Outgoing beams of many incident directions (flat arrays, one row per beam).
+    """Outgoing beams of many incident directions (flat arrays, one row per beam), sorted by
+    ``(source, code)``.
 
     Attributes
     ----------
