@@ -10,6 +10,17 @@ import argparse
 import importlib
 import sys
 
+EXIT_OK = 0
+#: Runtime failure that is not the input's fault (e.g. a method's module not installed).
+EXIT_FAILURE = 1
+#: Bad input: an option's value or the scene file.
+EXIT_BAD_INPUT = 2
+
+
+class InputError(Exception):
+    """Bad input named by its message; sub-commands turn it into one line and EXIT_BAD_INPUT."""
+
+
 #: Modules that contribute sub-commands, imported in this order.
 COMMAND_MODULES = ("cli_trace", "cli_render")
 

@@ -17,15 +17,7 @@ import sys
 import tempfile
 import time
 
-EXIT_OK = 0
-#: Runtime failure that is not the input's fault (e.g. a method not installed).
-EXIT_FAILURE = 1
-#: Bad input: scene file or options.
-EXIT_BAD_INPUT = 2
-
-
-class _InputError(Exception):
-    pass
+from .cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, InputError as _InputError
 
 
 def add_parser(subparsers):

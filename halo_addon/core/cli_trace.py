@@ -34,15 +34,7 @@ import time
 
 from .beams import ADAPTIVE_MAX_INTERNAL
 
-EXIT_OK = 0
-#: Runtime failure that is not the input's fault (e.g. the table module not installed).
-EXIT_FAILURE = 1
-#: Bad input: an option's value.
-EXIT_BAD_INPUT = 2
-
-
-class _InputError(Exception):
-    pass
+from .cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, InputError as _InputError
 
 
 def add_parser(subparsers):
