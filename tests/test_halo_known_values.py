@@ -21,6 +21,7 @@ from halo_addon.core.projection import EquirectProjection
 from halo_addon.core.render_table import TableQuality, random_profile, render_table as render_table_maps
 from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
 from halo_addon.core.table3d import TableCache, TableSpec
+from render_cache import shared_table_cache  # noqa: F401  (autouse fixture)
 
 N_ICE = 1.31
 D60_DEG = math.degrees(minimum_deviation_rad(math.radians(60.0), N_ICE))  # 21.839
@@ -44,17 +45,6 @@ EDGE_LEVEL = 0.5
 SHARP_SIGMA_DEG = 0.1
 
 
-@pytest.fixture(scope="module", autouse=True)
-def shared_table_cache(tmp_path_factory):
-    """One on-disk table cache for the whole session (both renderer test files use it).
-
-    ``HALO_TEST_TABLE_DIR`` keeps the tables between sessions (for working on the tests).
-    """
-    root = os.environ.get("HALO_TEST_TABLE_DIR") or str(tmp_path_factory.getbasetemp() / "halo_tables")
-    cache = TableCache(root)
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(render_table, "_DEFAULT_CACHE", cache)
-        yield cache
 
 
 def _scene(h_deg, population, path_filter=None, disk_deg=0.0):

@@ -30,6 +30,7 @@ from halo_addon.core.render_table import TableQuality, random_profile
 from halo_addon.core.scene import AxisLaw, Optics, Orientation, Population, Scene, Sun
 from halo_addon.core.scene_json import scene_from_dict
 from halo_addon.core.table3d import TableCache, TableSpec, reduce_to_domain
+from render_cache import shared_table_cache  # noqa: F401  (autouse fixture)
 
 REFERENCE = str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "reference" / "independent_mc")
 N_ICE = 1.31
@@ -58,17 +59,6 @@ POPULATIONS = {
 }
 
 
-@pytest.fixture(scope="module", autouse=True)
-def shared_table_cache(tmp_path_factory):
-    """One on-disk table cache for the whole session (both renderer test files use it).
-
-    ``HALO_TEST_TABLE_DIR`` keeps the tables between sessions (for working on the tests).
-    """
-    root = os.environ.get("HALO_TEST_TABLE_DIR") or str(tmp_path_factory.getbasetemp() / "halo_tables")
-    cache = TableCache(root)
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(render_table, "_DEFAULT_CACHE", cache)
-        yield cache
 
 
 def _table_deg(pop):
