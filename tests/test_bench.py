@@ -61,6 +61,7 @@ def test_quick_json_has_every_field_issue5_asks_for(quick_run):
     assert s["mc_extrapolated"] and all(p["extrapolated"] for p in s["mc_extrapolated"])
     assert {r["label"] for r in s["ratios"]} == {p["label"] for p in s["points"] if p["method"] == "table"}
     assert all(r["ratio"] > 0 and r["ratio_cpu"] > 0 for r in s["ratios"])
+    assert s["mc_slope"] < 0 and isinstance(s["mc_extrapolation_valid"], bool)
 
 
 def test_quick_writes_png_and_markdown(quick_run):

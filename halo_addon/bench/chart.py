@@ -61,7 +61,10 @@ def write_chart(doc, path, time_key="time_s"):
                        label="reference's resolution term")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_title(f"{name}: {s['description']}", fontsize=7)
+        title = f"{name}: {s['description']}"
+        if not s.get("mc_extrapolation_valid", True):
+            title += f"\nMC error ∝ N^{s['mc_slope']:.2f}: biased vs reference, extrapolation invalid"
+        ax.set_title(title, fontsize=7)
         ax.set_xlabel("wall time, s (median)" if time_key == "time_s" else "process CPU time, s (median)", fontsize=7)
         ax.set_ylabel(f"relative L1, % ({s['metric']} metric)", fontsize=7)
         ax.tick_params(labelsize=6)

@@ -36,6 +36,9 @@ from .scenes import PAPER_SCENES, build_scenes, is_random_only, targets
 #: Extrapolated Monte Carlo points: every factor 4 in rays up to this many (per index).
 MC_EXTRAPOLATE_MAX_RAYS = 1 << 36
 DEFAULT_OUT = os.path.join("out", "bench")
+#: Log–log slope of the last two measured MC points above which N^−½ extrapolation is refused
+#: (the MC error has reached a systematic difference to the reference; −½ is pure noise).
+MC_SLOPE_VALID = -0.3
 
 
 def full_plan(name, scene):
@@ -186,6 +189,9 @@ def refresh(doc, root=None):
                 s["reference"] = json.load(f)
         best = min(p["error"] for p in s["points"] if p["method"] == "table")
         s["mc_extrapolated"] = extrapolate_mc(s["points"], best / 2)
+        rays, _, e = mc_curve(s["points"])
+        s["mc_slope"] = float(np.log(e[-1] / e[-2]) / np.log(rays[-1] / rays[-2])) if rays.size >= 2 else None
+        s["mc_extrapolation_valid"] = s["mc_slope"] is None or s["mc_slope"] < MC_SLOPE_VALID
         s["ratios"] = ratios(s["points"])
     return doc
 
@@ -310,10 +316,16 @@ def markdown(doc):
             if r:
                 rtxt = f"{r['ratio']:.0f}× wall" + (f", {r['ratio_cpu']:.0f}× CPU" if "ratio_cpu" in r else "")
                 rtxt += " (MC extrap.)" if r["mc_extrapolated"] else ""
+                rtxt += " — not meaningful, see note" if not s.get("mc_extrapolation_valid", True) else ""
             mem = f"{p['peak_mib']:.0f}" if "peak_mib" in p else "—"
             cpu = f"{p['cpu_s']:.3g}" if "cpu_s" in p else "—"
             setting = p["label"] + (" *" if p["extrapolated"] else "")
             lines.append(f"| {name} | {p['method']} | {setting} | {p['time_s']:.3g} | {cpu} | {mem} | {_pct(p['error'])} | {rtxt} |")
+    for name, s in doc["scenes"].items():
+        if not s.get("mc_extrapolation_valid", True):
+            lines.append(f"- **{name}**: Monte Carlo error falls as N^{s['mc_slope']:.2f}, not N^−½, over its last two ray counts: "
+                         "it has met a systematic difference to the reference, so its extrapolated points and the "
+                         "ratios at equal error are not meaningful for this scene.")
     lines += ["", f"Error: relative L1 at the {'standard' if not doc.get('quick') else 'coarse'} metric (DESIGN §4) "
               "against each scene's reference; * = Monte Carlo extrapolated as N^−½ from the largest measured point.", "",
               "| scene | reference | own error: orientations | own error: table resolution | MC cross-check (coarse) | independent tracer | targets |",
@@ -363,16 +375,22 @@ def merge_documents(paths):
     doc["parts"] = [{"started_utc": d["started_utc"], "command": d["command"], "elapsed_s": d.get("elapsed_s"),
                      "code": d["machine"].get("code"), "scenes": list(d["scenes"])} for d in docs]
     doc["elapsed_s"] = sum(d.get("elapsed_s", 0.0) for d in docs)
-    for d in docs:
+    for i, d in enumerate(docs):
         for name, scene in d["scenes"].items():
             scene.setdefault("code", d["machine"].get("code"))
             scene.setdefault("started_utc", d["started_utc"])
+            scene["part"] = i
             doc["scenes"][name] = scene
+    for i, part in enumerate(doc["parts"]):
+        part["scenes"] = [n for n, sc in doc["scenes"].items() if sc["part"] == i]
     return doc
 
 
 def print_ratios(doc):
     for name, s in doc["scenes"].items():
+        if not s.get("mc_extrapolation_valid", True):
+            print(f"[{name}] WARNING: MC error falls as N^{s['mc_slope']:.2f} (not N^-1/2): systematic difference to the "
+                  "reference; extrapolation and ratios below are not meaningful")
         for r in s["ratios"]:
             cpu = f"; CPU {r['cpu_s']:.3g} s vs MC {r['mc_cpu_s']:.3g} s → {r['ratio_cpu']:.0f}×" if "ratio_cpu" in r else ""
             print(f"[{name}] {r['label']}: error {_pct(r['error'])} in {r['time_s']:.3g} s; MC needs {r['mc_time_s']:.3g} s "
