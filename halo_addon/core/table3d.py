@@ -47,7 +47,7 @@ from .ice import check_refractive_index
 #: Beams below this power fraction are not stored (their power is reported as ``pruned``).
 TABLE_PRUNE_TOL = 1e-5
 #: Bump when the stored layout or the physics changes: cached tables are keyed by it.
-TABLE_FORMAT_VERSION = 2
+TABLE_FORMAT_VERSION = 3
 #: A beam whose direction is within this angle of the incident travel direction is the forward
 #: beam (through parallel faces): left out of maps, reported as ``forward_fraction``. Far above
 #: the float32 storage error of directions (~1e-7) and far below any real deviation.
@@ -298,7 +298,8 @@ def bake_table(spec, workers=None):
         res["node"] = nodes[res["source"]]
         pieces.append(res)
     node = np.concatenate([r["node"] for r in pieces])
-    order = np.argsort(node, kind="stable")
+    # Sorted by (node, path code): _power_gradient looks neighbours up by binary search.
+    order = np.lexsort((np.concatenate([r["code"] for r in pieces]), node))
     node = node[order]
 
     def cat(key):
