@@ -45,7 +45,7 @@ def write_chart(doc, path, time_key="time_s"):
             ax.plot([p[time_key] for p in mc], [100 * p["error"] for p in mc], marker=mk, color=c,
                     label="montecarlo", lw=1.2)
             ext = [mc[-1]] + [p for p in s.get("mc_extrapolated", []) if time_key in p]
-            if len(ext) > 1:
+            if len(ext) > 1 and s.get("mc_extrapolation_valid", True):
                 ax.plot([p[time_key] for p in ext], [100 * p["error"] for p in ext], ls="--", color=c, lw=1.0)
                 ax.plot([p[time_key] for p in ext[1:]], [100 * p["error"] for p in ext[1:]], ls="none", marker=mk,
                         mfc="none", color=c, label="MC extrapolated N^-½")
