@@ -7,8 +7,9 @@ Every expected value is a closed form, an exact tracer quadrature or an independ
 (``montecarlo``) under the same law — never an earlier output of the method under test.
 
 Tables are baked once per module into a shared cache (``HALO_TEST_TABLE_DIR`` keeps them
-between sessions). Maps are small (720×360 and below) and tables coarse (2°, 5° for the
-extreme aspects) so the file stays within its time budget.
+between sessions). Maps are small (720×360 and below; one 1440×720 table map binned to 720×360)
+and tables coarse (2°, 5° for the extreme aspects) so the file stays within its time budget
+(about 45–70 s on the shared 2-core machine).
 """
 
 import json
