@@ -1,8 +1,8 @@
-"""Batched convex-polygon clipping in 3-D (Sutherland–Hodgman), vectorised with numpy.
+"""Batched convex-polygon clipping (Sutherland–Hodgman), vectorised with numpy.
 
-A batch of planar convex polygons is stored padded: ``verts`` (P, M, 3) with ``count`` (P,)
-valid vertices each; slots past ``count`` repeat vertex 0 so that cyclic sums such as the
-area need no mask.
+A batch of planar convex polygons is stored padded: ``verts`` (P, M, D) in face coordinates
+with ``count`` (P,) valid vertices each; slots past ``count`` repeat vertex 0 so that cyclic
+sums such as the area need no mask.
 """
 
 from __future__ import annotations
@@ -18,62 +18,8 @@ def pad_with_first(verts, count):
     return verts
 
 
-def clip_halfspace(verts, count, normal, offset):
-    """Clip convex polygons to the half-spaces ``x·normal <= offset``.
-
-    Parameters
-    ----------
-    verts : ndarray, shape (P, M, 3)
-        Padded polygons (see module docstring); may be modified in place.
-    count : ndarray of int, shape (P,)
-        Valid vertices per polygon (0 = empty).
-    normal : ndarray, shape (P, 3)
-        Half-space normal per polygon (a zero normal with positive offset keeps everything).
-    offset : ndarray, shape (P,)
-        Half-space offset per polygon.
-
-    Returns
-    -------
-    verts : ndarray, shape (P, M', 3)
-        Clipped padded polygons, ``M' <= M + 1``.
-    count : ndarray of int, shape (P,)
-
-    Notes
-    -----
-    Padding slots repeat vertex 0, so the extreme values of ``x·normal`` over all slots are
-    those over the valid vertices: polygons wholly inside or outside are settled without
-    clipping, and only those that straddle the plane go through Sutherland–Hodgman.
-    """
-    p, m, _ = verts.shape
-    if p == 0:
-        return verts, count
-    f = np.einsum("pmk,pk->pm", verts, normal)
-    f -= offset[:, None]
-    fmax = f[:, 0].copy()
-    fmin = fmax.copy()
-    for k in range(1, m):
-        np.maximum(fmax, f[:, k], out=fmax)
-        np.minimum(fmin, f[:, k], out=fmin)
-    count = np.where(fmin > 0.0, 0, count)
-    straddle = np.nonzero((fmax > 0.0) & (fmin <= 0.0) & (count > 0))[0]
-    if straddle.size == 0:
-        return verts, count
-    sv, sc = _sutherland_hodgman(verts[straddle], count[straddle], f[straddle])
-    m_new = sv.shape[1]
-    if m_new > m:
-        grown = np.empty((p, m_new, 3))
-        grown[:, :m] = verts
-        grown[:, m:] = verts[:, :1]
-        verts = grown
-    elif m_new < m:
-        sv = np.concatenate([sv, np.repeat(sv[:, :1], m - m_new, axis=1)], axis=1)
-    verts[straddle] = sv
-    count = count.copy()
-    count[straddle] = sc
-    return verts, count
-
-
 def _sutherland_hodgman(verts, count, f):
+    """General clip of padded polygons to ``f <= 0`` (f given per vertex): the fallback."""
     p, m, dim = verts.shape
     idx = np.arange(m)[None, :]
     valid = idx < count[:, None]
@@ -106,20 +52,6 @@ def _sutherland_hodgman(verts, count, f):
     pad_with_first(out, np.maximum(new_count, 1))
     return out, new_count
 
-
-def polygon_area(verts, plane_normal):
-    """Signed areas of padded planar polygons, shape (P,), positive when counter-clockwise
-    seen from the side ``plane_normal`` (P, 3) points to."""
-    nxt = np.roll(verts, -1, axis=1)
-    x, y, z = verts[..., 0], verts[..., 1], verts[..., 2]
-    xn, yn, zn = nxt[..., 0], nxt[..., 1], nxt[..., 2]
-    cx = (y * zn - z * yn).sum(axis=1)
-    cy = (z * xn - x * zn).sum(axis=1)
-    cz = (x * yn - y * xn).sum(axis=1)
-    return 0.5 * (cx * plane_normal[:, 0] + cy * plane_normal[:, 1] + cz * plane_normal[:, 2])
-
-
-# --- 2-D polygons in face coordinates ---------------------------------------------------------
 
 def clip_below(verts, count, f):
     """Clip padded 2-D (or 3-D) convex polygons to ``f <= 0``, given ``f`` at every slot.
