@@ -2,7 +2,7 @@
 
 From what the camera sees — its angular pixel size and the part of the sky in its view — and a
 tolerance on the relative L1 error, choose the equirect map size, the incidence-table cell, the
-number of lattice orientations, the wavelengths and the ray-path classes of a bake:
+number of lattice orientations and the wavelengths of a bake:
 
 map resolution
     The halo is blurred by the solar disk (0.53°), so map pixels finer than half the disk add
@@ -19,9 +19,6 @@ wavelengths
     dispersive 22° ring edge against 64 wavelengths (spectrum.ring_edge_colour_error); the
     smallest count within the tolerance is taken, scaled by how much of the edge one pixel
     resolves.
-paths
-    Path classes carrying less than ``tol / 4`` of the population's scattered light are
-    dropped (measured from the table at bake time).
 sky region
     The bake is full-sphere (the shader rotates it with the sun's azimuth, so every direction
     may come into view); what the camera's view decides is the resolution above.
@@ -119,14 +116,3 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True):
         count, colour_error = 1, 0.0
     return AutoPlan(width, height, pixel, table_res, n, count, float(tolerance), float(predicted), float(colour_error))
 
-
-def significant_path_classes(table, tolerance, path_classes_of, names):
-    """Path classes whose share of a table's scattered light reaches ``tolerance / 4``.
-
-    ``path_classes_of(table)`` gives a class id per beam; ``names`` maps names to ids.
-    """
-    cls = path_classes_of(table)
-    power = table.power.astype(np.float64)
-    share = {name: float(power[cls == cid].sum()) for name, cid in names.items()}
-    total = sum(share.values()) or 1.0
-    return tuple(name for name, v in share.items() if v / total >= tolerance / 4.0)
