@@ -37,7 +37,7 @@ import numpy as np
 from .crystal import HexPrism
 from .ice import check_refractive_index
 from .optics import fresnel_reflectance, reflect, refract
-from .polygon import clip_below, polygon_area_2d
+from .polygon import clip_below, max_min_last, pad_to_width, polygon_area_2d
 
 #: Default: trace until the untraced internal power is below this fraction (DESIGN §1).
 DEFAULT_REMAINDER_TOL = 1e-3
@@ -121,24 +121,6 @@ def direction_from_angles(theta_rad, phi_rad):
     t = np.asarray(theta_rad, dtype=float)
     p = np.asarray(phi_rad, dtype=float)
     return np.stack(np.broadcast_arrays(np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)), axis=-1)
-
-
-def _max_min_last(f):
-    """Max and min over a short last axis (a loop over it beats numpy's reduction there)."""
-    fmax = f[..., 0].copy()
-    fmin = fmax.copy()
-    for m in range(1, f.shape[-1]):
-        col = f[..., m]
-        np.maximum(fmax, col, out=fmax)
-        np.minimum(fmin, col, out=fmin)
-    return fmax, fmin
-
-
-def _pad_to(verts, width):
-    m = verts.shape[1]
-    if m == width:
-        return verts
-    return np.concatenate([verts, np.repeat(verts[:, :1], width - m, axis=1)], axis=1)
 
 
 @dataclass(frozen=True)
@@ -313,9 +295,9 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         maps = maps.reshape(6, -1)[:, r * cand.shape[1] + col]
         half = frames.half[j]
         u, uq = _apply_maps(maps, poly[r])
-        pmax, pmin = _max_min_last(u[..., 0])
-        qmax, qmin = _max_min_last(u[..., 1])
-        rmax, rmin = _max_min_last(uq)
+        pmax, pmin = max_min_last(u[..., 0])
+        qmax, qmin = max_min_last(u[..., 1])
+        rmax, rmin = max_min_last(uq)
         hp, hq, hr = half[:, 0], half[:, 1], half[:, 2]
         miss = (pmin > hp) | (pmax < -hp) | (qmin > hq) | (qmax < -hq) | (rmin > hr) | (rmax < -hr)
         full = (pmax <= hp) & (pmin >= -hp) & (qmax <= hq) & (qmin >= -hq) & (rmax <= hr) & (rmin >= -hr)
@@ -347,7 +329,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     area = np.concatenate(areas)
     if part_polys:
         width = max(p.shape[1] for p in part_polys)
-        pv = np.concatenate([_pad_to(p, width) for p in part_polys])
+        pv = np.concatenate([pad_to_width(p, width) for p in part_polys])
         pc = np.concatenate([np.full(p.shape[0], p.shape[1], dtype=np.int64) for p in part_polys])
         rows = np.concatenate(part_pairs)
         pj = j[rows]
@@ -361,8 +343,8 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
             x = sv[..., 1] - sv[..., 0] if coord == 2 else sv[..., coord]
             sv, sc = clip_below(sv, pc[sel], sign * x - half[sel, coord, None])
             if sv.shape[1] > pv.shape[1]:
-                pv = _pad_to(pv, sv.shape[1])
-            pv[sel] = _pad_to(sv, pv.shape[1])
+                pv = pad_to_width(pv, sv.shape[1])
+            pv[sel] = pad_to_width(sv, pv.shape[1])
             pc[sel] = sc
         a2 = np.where(pc >= 3, np.abs(polygon_area_2d(pv)), 0.0) * frames.area_scale[pj]
         area[rows] = a2

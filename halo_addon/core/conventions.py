@@ -37,6 +37,15 @@ PRISM_FACE_AZIMUTH_RAD = np.deg2rad(60.0 * np.arange(6))
 SUN_DISK_DIAMETER_DEG = 0.53
 
 
+def unit_vector(v, name):
+    """``v`` (3 components) normalised; a ValueError naming ``name`` if it is not finite or zero."""
+    v = np.asarray(v, dtype=float).reshape(3)
+    norm = np.linalg.norm(v)
+    if not np.isfinite(norm) or norm == 0.0:
+        raise ValueError(f"{name} must be a finite non-zero 3-vector, got {v!r}")
+    return v / norm
+
+
 def sun_direction(elevation_rad, azimuth_rad):
     """Unit vector towards the sun in the world frame.
 

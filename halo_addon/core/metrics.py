@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .conventions import equirect_pixel_directions, equirect_row_solid_angle
+from .conventions import equirect_pixel_directions, equirect_row_solid_angle, unit_vector
 from .maps import bin_equirect, convolve_solar_disk, gaussian_blur_sphere
 
 METRICS = ("standard", "coarse")
@@ -26,14 +26,6 @@ COARSE_SIGMA_RAD = np.radians(0.5)
 COARSE_BIN_RAD = np.radians(1.0)
 DEFAULT_DISK_DIAMETER_RAD = np.radians(0.53)
 DEFAULT_EXCLUDE_RAD = np.radians(2.0)
-
-
-def _unit(v, name):
-    v = np.asarray(v, dtype=float).reshape(3)
-    n = np.linalg.norm(v)
-    if not np.isfinite(n) or n == 0.0:
-        raise ValueError(f"{name} must be a finite non-zero 3-vector, got {v!r}")
-    return v / n
 
 
 def _check_pair(m, ref):
@@ -133,7 +125,7 @@ def relative_l1(
 
 def sun_distance_rad(width, height, sun_dir):
     """Angle between each equirect pixel centre and the sun, radians, shape (H, W)."""
-    s = _unit(sun_dir, "sun_dir")
+    s = unit_vector(sun_dir, "sun_dir")
     return np.arccos(np.clip(equirect_pixel_directions(width, height) @ s, -1.0, 1.0))
 
 
@@ -168,7 +160,7 @@ def radial_profile(equirect, sun_dir, bin_edges_rad, supersample=4):
     k = int(supersample)
     if k < 1 or k != supersample:
         raise ValueError(f"supersample must be a positive integer, got {supersample!r}")
-    s = _unit(sun_dir, "sun_dir")
+    s = unit_vector(sun_dir, "sun_dir")
     H, W = p.shape[:2]
     channels = p.reshape(H, W, -1)
     C = channels.shape[2]

@@ -18,6 +18,17 @@ def pad_with_first(verts, count):
     return verts
 
 
+def max_min_last(f):
+    """Max and min over a short last axis (a loop over it beats numpy's reduction there)."""
+    fmax = f[..., 0].copy()
+    fmin = fmax.copy()
+    for m in range(1, f.shape[-1]):
+        col = f[..., m]
+        np.maximum(fmax, col, out=fmax)
+        np.minimum(fmin, col, out=fmin)
+    return fmax, fmin
+
+
 def _sutherland_hodgman(verts, count, f):
     """General clip of padded polygons to ``f <= 0`` (f given per vertex): the fallback."""
     p, m, dim = verts.shape
@@ -81,12 +92,7 @@ def clip_below(verts, count, f):
     p, m = f.shape
     if p == 0:
         return verts, count
-    fmax = f[:, 0].copy()
-    fmin = fmax.copy()
-    for k in range(1, m):
-        col = f[:, k]
-        np.maximum(fmax, col, out=fmax)
-        np.minimum(fmin, col, out=fmin)
+    fmax, fmin = max_min_last(f)
     out_all = fmin > 0.0
     straddle = np.nonzero((fmax > 0.0) & ~out_all & (count > 0))[0]
     if out_all.any():
@@ -101,14 +107,15 @@ def clip_below(verts, count, f):
         grown[:, m:] = verts[:, :1]
         verts = grown
     elif m_new < m:
-        sv = np.concatenate([sv, np.repeat(sv[:, :1], m - m_new, axis=1)], axis=1)
+        sv = pad_to_width(sv, m)
     verts[straddle] = sv
     count = count.copy()
     count[straddle] = sc
     return verts, count
 
 
-def _pad_first(verts, width):
+def pad_to_width(verts, width):
+    """Padded polygons widened to ``width`` slots, the new slots repeating vertex 0."""
     m = verts.shape[1]
     if m == width:
         return verts
@@ -140,8 +147,8 @@ def _clip_straddling(verts, count, f):
         bv, bc = _sutherland_hodgman(verts[bad], count[bad], f[bad])
         width = max(gv.shape[1], bv.shape[1])
         out = np.empty((p, width, verts.shape[2]))
-        out[good] = _pad_first(gv, width)
-        out[bad] = _pad_first(bv, width)
+        out[good] = pad_to_width(gv, width)
+        out[bad] = pad_to_width(bv, width)
         new_count = np.empty(p, dtype=count.dtype)
         new_count[good] = gc
         new_count[bad] = bc

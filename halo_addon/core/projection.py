@@ -18,19 +18,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .conventions import equirect_row_solid_angle, equirect_uv
+from .conventions import equirect_row_solid_angle, equirect_uv, unit_vector
 
 SPLAT_MODES = ("bilinear", "nearest")
 #: Points per splatting chunk (bounds temporary memory at ~100 MB).
 SPLAT_CHUNK = 1 << 20
-
-
-def _normalised(v, name):
-    v = np.asarray(v, dtype=float).reshape(3)
-    norm = np.linalg.norm(v)
-    if not np.isfinite(norm) or norm == 0.0:
-        raise ValueError(f"{name} must be a finite non-zero 3-vector, got {v!r}")
-    return v / norm
 
 
 def _check_size(width, height):
@@ -387,8 +379,8 @@ class PinholeProjection(_Projection):
         if not (0.0 < fov < np.pi):
             raise ValueError(f"fov_rad must be in (0, pi), got {fov_rad!r}")
         self.fov_rad = fov
-        self.forward = _normalised(look_dir, "look_dir")
-        up = _normalised(up, "up")
+        self.forward = unit_vector(look_dir, "look_dir")
+        up = unit_vector(up, "up")
         right = np.cross(self.forward, up)
         if np.linalg.norm(right) < 1e-9:
             raise ValueError("up must not be parallel to look_dir")
