@@ -129,9 +129,9 @@ def beam_classes(table):
     return cls
 
 
-def _beam_mask(table, path_filter):
+def _beam_mask(table, path_filter, forward_mask=None):
     """Beams that go into maps: not forward, and in the path filter (if any)."""
-    keep = ~table.forward_mask()
+    keep = ~(table.forward_mask() if forward_mask is None else forward_mask)
     if path_filter:
         cls = beam_classes(table)
         allowed = np.zeros(5, dtype=bool)
@@ -193,9 +193,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, SUPERSAMPLE) or projection
+    any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
-        oriented = np.zeros((fine.height, fine.width))
+        oriented = np.zeros((fine.height, fine.width)) if any_oriented else None
         for pop, w in zip(scene.populations, weights):
             t0 = time.perf_counter()
             spec = TableSpec(pop.aspect, float(n), q.table_resolution_deg, scene.max_internal)
@@ -214,6 +215,9 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
                 oriented += w * m
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
+        if oriented is None:
+            maps[li] = acc
+            continue
         if is_equirect and sun.disk_diameter_rad > 0.0 and oriented.any():
             from .maps import convolve_solar_disk
 
@@ -268,46 +272,48 @@ def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
         Forward-beam fraction.
     """
     cell_w = _cell_weights(table)
-    node = table.node
-    s = table.node_directions()
+    fwd_mask = table.forward_mask()
+    node_all = table.node
+    forward = float(np.sum(cell_w[node_all[fwd_mask]] * table.power[fwd_mask]))
+    keep = np.nonzero(_beam_mask(table, path_filter, fwd_mask))[0]
+    nk = node_all[keep]
     from .beams import angle_tangents
 
+    # Per node: direction, tangents, cell extent h and the offset of the cell's centre from
+    # the node (cells are cut in half at the domain's edges); gathered per beam below.
+    s = table.node_directions()
     tan = angle_tangents(s)  # (N, 2, 3)
-    e = table.direction.astype(np.float64)
-    jac = table.jacobian.astype(np.float64)
-    sb = s[node]
+    t_lo, t_hi, p_lo, p_hi = table.cell_bounds()
+    node_t = np.repeat(table.theta_rad, table.phi_rad.size)
+    node_p = np.tile(table.phi_rad, table.theta_rad.size)
+    h_node = np.stack([t_hi - t_lo, p_hi - p_lo], axis=1)
+    off_node = np.stack([0.5 * (t_lo + t_hi) - node_t, 0.5 * (p_lo + p_hi) - node_p], axis=1)
+
+    e = table.direction[keep].astype(np.float64)
+    jac = table.jacobian[keep].astype(np.float64)
+    sb = s[nk]
     cos_d = np.clip(-np.einsum("bk,bk->b", sb, e), -1.0, 1.0)
     dev = np.arccos(cos_d)
-    sin_d = np.sqrt(np.maximum(1.0 - cos_d * cos_d, 1e-30))
+    inv_sin_d = 1.0 / np.sqrt(np.maximum(1.0 - cos_d * cos_d, 1e-30))
     # dD = -d(cos D)/sin D with d(cos D) = -(ds·e + s·de)
-    dcos = -(np.einsum("bqk,bk->bq", tan[node], e) + np.einsum("bk,bqk->bq", sb, jac))
-    grad_d = -dcos / sin_d[:, None]
-    weight = cell_w[node] * table.power.astype(np.float64)
-    keep = _beam_mask(table, path_filter)
-    fwd_mask = table.forward_mask()
-    forward = float(np.sum(weight[fwd_mask]))
-    dev, grad_d, weight = dev[keep], grad_d[keep], weight[keep]
-    pg = table.power_grad.astype(np.float64)[keep]
-    pw = table.power.astype(np.float64)[keep]
-    # Each cell's extent about its node (cells are cut in half at the domain's edges).
-    t_lo, t_hi, p_lo, p_hi = table.cell_bounds()
-    nk = node[keep]
-    node_t = np.repeat(table.theta_rad, table.phi_rad.size)[nk]
-    node_p = np.tile(table.phi_rad, table.theta_rad.size)[nk]
-    h = (t_hi[nk] - t_lo[nk], p_hi[nk] - p_lo[nk])
-    off = (0.5 * (t_lo[nk] + t_hi[nk]) - node_t, 0.5 * (p_lo[nk] + p_hi[nk]) - node_p)
+    grad_d = (np.einsum("bqk,bk->bq", tan[nk], e) + np.einsum("bk,bqk->bq", sb, jac)) * inv_sin_d[:, None]
+    pw = table.power[keep].astype(np.float64)
+    weight = cell_w[nk] * pw
+    pg = table.power_grad[keep].astype(np.float64)
+    h = h_node[nk]
+    off = off_node[nk]
+    gh = grad_d * h  # deviation change across the cell, per side
     # Power-weighted centre of the cell's deviation distribution (first-order power gradient).
     with np.errstate(divide="ignore", invalid="ignore"):
-        shift = np.where(pw > 0, (grad_d[:, 0] * pg[:, 0] * h[0] ** 2 + grad_d[:, 1] * pg[:, 1] * h[1] ** 2) / (12.0 * pw), 0.0)
-    shift = shift + grad_d[:, 0] * off[0] + grad_d[:, 1] * off[1]
+        shift = np.where(pw > 0, np.einsum("bq,bq->b", gh * pg, h) / (12.0 * pw), 0.0)
+    shift += np.einsum("bq,bq->b", grad_d, off)
     # Near a TIR edge the exit direction moves infinitely fast (and the power tends to 0):
     # no cell can spread its light wider than MAX_CELL_SPREAD_RAD.
-    w1 = np.minimum(np.abs(grad_d[:, 0]) * h[0], MAX_CELL_SPREAD_RAD)
-    w2 = np.minimum(np.abs(grad_d[:, 1]) * h[1], MAX_CELL_SPREAD_RAD)
+    w12 = np.minimum(np.abs(gh), MAX_CELL_SPREAD_RAD)
+    w1, w2 = w12[:, 0], w12[:, 1]
     # The power-weighted centre cannot leave the cell's own deviation range.
     half_spread = 0.5 * (w1 + w2)
-    shift = np.clip(shift, -half_spread, half_spread)
-    centre = dev + shift
+    centre = dev + np.clip(shift, -half_spread, half_spread)
     k = int(math.ceil(math.pi / step_rad))
     edges = np.linspace(0.0, math.pi, k + 1)
     mass = splat_trapezoids(centre, w1, w2, weight, edges)
@@ -325,21 +331,38 @@ def splat_trapezoids(centre, width_a, width_b, weight, edges):
     """
     h = edges[1] - edges[0]
     k = edges.size - 1
-    a = np.maximum(width_a, h)
-    b = np.maximum(width_b, h)
-    amp = weight / (a * b)
-    pts = np.concatenate([centre - 0.5 * (a + b), centre - 0.5 * (a - b), centre + 0.5 * (a - b), centre + 0.5 * (a + b)])
-    sgn = np.concatenate([amp, -amp, -amp, amp])
+    inv = 1.0 / h
+    # Half-widths in steps; widths below one step are raised to one step.
+    ha = np.maximum(width_a, h) * (0.5 * inv)
+    hb = np.maximum(width_b, h) * (0.5 * inv)
+    amp = weight * 0.25 / (ha * hb)  # weight / (a b) with a, b in steps
     # Impulses at continuous positions x (in steps; x = 0 is the centre of bin 0) on a grid
     # padded wide enough that no impulse is clipped, so the double integral returns to zero.
-    x = (pts - edges[0]) / h - 0.5
-    pad = int(max(0.0, -np.floor(x.min()))) + 2 if x.size else 2
-    size = max(k, int(np.ceil(x.max())) + 1 if x.size else k) + pad + 3
-    i0 = np.floor(x).astype(np.int64) + pad
-    f = x + pad - i0
-    d2 = np.bincount(i0, weights=sgn * (1.0 - f), minlength=size) + np.bincount(i0 + 1, weights=sgn * f, minlength=size)
+    x0 = (centre - edges[0]) * inv - 0.5
+    reach = ha + hb
+    if x0.size:
+        lo = float(np.min(x0 - reach))
+        hi = float(np.max(x0 + reach))
+    else:
+        lo, hi = 0.0, 0.0
+    pad = int(max(0.0, -math.floor(lo))) + 2
+    size = max(k, int(math.ceil(hi)) + 1) + pad + 3
+    x0 += pad
+    d2 = np.zeros(size)
+    # The four corners of each trapezoid's second derivative: +amp, −amp, −amp, +amp.
+    for corner, sign in ((-reach, 1.0), (hb - ha, -1.0), (ha - hb, -1.0), (reach, 1.0)):
+        x = x0 + corner
+        i0 = x.astype(np.int64)  # x > 0 after padding: truncation is floor
+        f = x - i0
+        wf = amp * f
+        if sign > 0:
+            d2 += np.bincount(i0, weights=amp - wf, minlength=size)[:size]
+            d2 += np.bincount(i0 + 1, weights=wf, minlength=size)[:size]
+        else:
+            d2 -= np.bincount(i0, weights=amp - wf, minlength=size)[:size]
+            d2 -= np.bincount(i0 + 1, weights=wf, minlength=size)[:size]
     slope = np.cumsum(d2)  # slope on (x_m, x_m+1)
-    mass = (np.cumsum(slope) - slope) * (h * h)  # density at x_i = h Σ_{m<i} slope_m
+    mass = np.cumsum(slope) - slope  # density at x_i = h Σ_{m<i} slope_m (amp in step units)
     out = mass[pad:pad + k].copy()
     # Fold what the linear model puts below 0 or above π back into the range (mirror images).
     below = mass[:pad][::-1]
@@ -382,14 +405,24 @@ def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection):
     sin_c = np.sin(0.5 * (edges[:-1] + edges[1:]))
     c1 = np.concatenate([[0.0], np.cumsum(p * sin_c * step)])  # ∫ p sin D dD at the edges
     c2 = np.concatenate([[0.0], np.cumsum(0.5 * (c1[:-1] + c1[1:]) * step)])
-    centre, across_cols, across_rows = _pixel_deviation_steps(projection, s_world)
+    # An equirect map is mirror-symmetric about the sun's vertical: compute half its columns.
+    mirror = _equirect_mirror_columns(projection, s_world)
+    columns = _mirror_half_columns(mirror) if mirror is not None else None
+    centre, across_cols, across_rows, omega = _pixel_deviation_steps(projection, s_world, columns)
     a = np.maximum(across_cols, step)
     b = np.maximum(across_rows, step)
+    inv_step = 1.0 / step
+    last = edges.size - 2
 
     def second(x):
         # Beyond [0, π] the weighted density is 0: continue linearly with the end slope.
+        # The edges are uniform: linear interpolation by index, not by search.
         x_c = np.clip(x, 0.0, math.pi)
-        return np.interp(x_c, edges, c2) + (x - x_c) * np.interp(x_c, edges, c1)
+        t = x_c * inv_step
+        i = np.minimum(t.astype(np.int64), last)
+        f = t - i
+        c1_x = c1[i] + f * (c1[i + 1] - c1[i])
+        return c2[i] + f * (c2[i + 1] - c2[i]) + (x - x_c) * c1_x
 
     def second_sin(x):
         x_c = np.clip(x, 0.0, math.pi)
@@ -402,24 +435,75 @@ def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection):
     weight = trapezoid(second_sin)
     with np.errstate(invalid="ignore", divide="ignore"):
         val = np.where(weight > 0.0, trapezoid(second) / weight, 0.0)
-    val = np.where(projection.solid_angles() > 0.0, np.maximum(val, 0.0), 0.0)
-    return val
+    val = np.where(omega > 0.0, np.maximum(val, 0.0), 0.0)
+    if columns is None:
+        return val
+    out = np.empty((projection.height, projection.width))
+    out[:, columns] = val
+    out[:, mirror[columns]] = val
+    return out
 
 
-def _pixel_deviation_steps(projection, s_world):
-    """Angle from the sun at each pixel centre and its change across the pixel's columns and rows.
+def _mirror_half_columns(mirror):
+    """Columns that, with their mirror images, cover every column once or twice (sorted)."""
+    j = np.arange(mirror.size)
+    return np.nonzero(j <= mirror)[0]
+
+
+def _pixel_deviation_steps(projection, s_world, columns=None):
+    """Angle from the sun at each pixel centre, its change across the pixel's columns and rows,
+    and the pixel solid angles; for the given ``columns`` only (default all).
 
     From the pixel's corners: ``|mean(right) − mean(left)|`` and ``|mean(bottom) − mean(top)|``.
     """
     H, W = projection.height, projection.width
-    xc = np.arange(W + 1, dtype=float)
+    omega = projection.solid_angles()
+    if type(projection).__name__ == "EquirectProjection":
+        return _equirect_deviation_steps(projection, s_world, columns, omega)
+    if columns is None:
+        xc = np.arange(W + 1, dtype=float)
+        yc = np.arange(H + 1, dtype=float)
+        corners, _ = projection.pixel_to_direction(xc[None, :], yc[:, None])
+        dc = np.arccos(np.clip(corners @ s_world, -1.0, 1.0))
+        left, right = dc[:, :-1], dc[:, 1:]
+        centre = np.arccos(np.clip(projection.pixel_directions() @ s_world, -1.0, 1.0))
+    else:
+        cols = np.asarray(columns, dtype=float)
+        yc = np.arange(H + 1, dtype=float)
+        xs = np.concatenate([cols, cols + 1.0])
+        corners, _ = projection.pixel_to_direction(xs[None, :], yc[:, None])
+        dc = np.arccos(np.clip(corners @ s_world, -1.0, 1.0))
+        left, right = dc[:, :cols.size], dc[:, cols.size:]
+        mid, _ = projection.pixel_to_direction(cols[None, :] + 0.5, yc[:-1, None] + 0.5)
+        centre = np.arccos(np.clip(mid @ s_world, -1.0, 1.0))
+        omega = omega[:, columns]
+    across_cols = np.abs(0.5 * (right[:-1] + right[1:]) - 0.5 * (left[:-1] + left[1:]))
+    across_rows = np.abs(0.5 * (left[1:] + right[1:]) - 0.5 * (left[:-1] + right[:-1]))
+    return centre, across_cols, across_rows, omega
+
+
+def _equirect_deviation_steps(projection, s_world, columns, omega):
+    """:func:`_pixel_deviation_steps` for equirect maps, from separable row and column terms."""
+    H, W = projection.height, projection.width
+    cols = np.arange(W, dtype=float) if columns is None else np.asarray(columns, dtype=float)
+    s = np.asarray(s_world, dtype=float)
+
+    def cos_dev(x, y):
+        # Direction at pixel coordinates (x, y): lon = π − 2πx/W, polar = πy/H.
+        lon = np.pi - x * (2.0 * np.pi / W)
+        polar = np.clip(y, 0.0, H) * (np.pi / H)
+        horiz = np.cos(lon) * s[0] + np.sin(lon) * s[1]
+        return np.clip(np.sin(polar)[:, None] * horiz[None, :] + (np.cos(polar) * s[2])[:, None], -1.0, 1.0)
+
     yc = np.arange(H + 1, dtype=float)
-    corners, _ = projection.pixel_to_direction(xc[None, :], yc[:, None])
-    dc = np.arccos(np.clip(corners @ s_world, -1.0, 1.0))
-    across_cols = np.abs(0.5 * (dc[:-1, 1:] + dc[1:, 1:]) - 0.5 * (dc[:-1, :-1] + dc[1:, :-1]))
-    across_rows = np.abs(0.5 * (dc[1:, :-1] + dc[1:, 1:]) - 0.5 * (dc[:-1, :-1] + dc[:-1, 1:]))
-    centre = np.arccos(np.clip(projection.pixel_directions() @ s_world, -1.0, 1.0))
-    return centre, across_cols, across_rows
+    left = np.arccos(cos_dev(cols, yc))
+    right = np.arccos(cos_dev(cols + 1.0, yc))
+    centre = np.arccos(cos_dev(cols + 0.5, yc[:-1] + 0.5))
+    across_cols = np.abs(0.5 * (right[:-1] + right[1:]) - 0.5 * (left[:-1] + left[1:]))
+    across_rows = np.abs(0.5 * (left[1:] + right[1:]) - 0.5 * (left[:-1] + right[:-1]))
+    if columns is not None:
+        omega = omega[:, columns]
+    return centre, across_cols, across_rows, omega
 
 
 def _render_random(table, s_world, disk_diameter_rad, projection, path_filter):
