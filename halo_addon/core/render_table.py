@@ -194,6 +194,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, SUPERSAMPLE) or projection
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
+    rings = None  # pixel geometry of the random profiles, shared by all wavelengths
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
         oriented = np.zeros((fine.height, fine.width)) if any_oriented else None
@@ -206,7 +207,9 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
             _warn_narrow_tilt(pop, q, info)
             if pop.orientation.kind == "random":
-                m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter)
+                if rings is None:
+                    rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
+                m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter, rings)
                 acc += w * m
             else:
                 m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine,
@@ -382,12 +385,56 @@ def _disk_chord_kernel(radius_rad, step_rad):
     return k / k.sum()
 
 
-def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection):
+class _PixelRings:
+    """Per-pixel geometry of a radial profile's pixel means (one projection, sun and step).
+
+    Over a pixel the deviation is close to linear in the pixel coordinates, so its
+    distribution there is the trapezoid U(a) ⊗ U(b) of the deviation changes a, b across the
+    pixel's columns and rows: the four corners of that trapezoid and the exact trapezoid
+    average of sin D (the ring weight) depend on the view alone, so a spectral render
+    computes them once for all its wavelengths. Equirect maps keep half their columns
+    (mirror symmetry about the sun's vertical).
+    """
+
+    def __init__(self, projection, s_world, step_rad):
+        self.projection = projection
+        self.step = step_rad
+        self.mirror = _equirect_mirror_columns(projection, s_world)
+        self.columns = _mirror_half_columns(self.mirror) if self.mirror is not None else None
+        centre, across_cols, across_rows, omega = _pixel_deviation_steps(projection, s_world, self.columns)
+        a = np.maximum(across_cols, step_rad)
+        b = np.maximum(across_rows, step_rad)
+        self.corners = (centre + 0.5 * (a + b), centre + 0.5 * (a - b), centre - 0.5 * (a - b), centre - 0.5 * (a + b))
+        self.visible = omega > 0.0
+        self.weight = self.trapezoid(_second_sin)
+
+    def trapezoid(self, f):
+        x1, x2, x3, x4 = self.corners
+        return f(x1) - f(x2) - f(x3) + f(x4)
+
+    def expand(self, val):
+        if self.columns is None:
+            return val
+        out = np.empty((self.projection.height, self.projection.width))
+        out[:, self.columns] = val
+        out[:, self.mirror[self.columns]] = val
+        return out
+
+
+def _second_sin(x):
+    """Second antiderivative of sin D, continued linearly beyond [0, π]."""
+    x_c = np.clip(x, 0.0, math.pi)
+    return (x_c - np.sin(x_c)) + (x - x_c) * (1.0 - np.cos(x_c))
+
+
+def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, rings=None):
     """Pixel means of a radial phase-function profile around the sun.
 
     The profile (1/sr) is convolved with the solar disk across the radial direction (accurate
     where the deviation is large against the disk radius), then each pixel takes its average
-    over the deviations it spans (:func:`_pixel_deviation_steps`).
+    over the deviations it spans (:func:`_pixel_deviation_steps`): T[p sin D] / T[sin D] over
+    the pixel's trapezoid of deviations, each taken exactly from second antiderivatives
+    (second differences at the trapezoid's four corners, :class:`_PixelRings`).
     """
     band = 2.0 * math.pi * (np.cos(edges[:-1]) - np.cos(edges[1:]))
     p = mass / band
@@ -397,20 +444,11 @@ def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection):
         kern = _disk_chord_kernel(0.5 * disk_diameter_rad, step)
         ring = np.convolve(mass, kern, mode="same")
         p = ring / band
-    # Over a pixel the deviation is close to linear in the pixel coordinates, so its
-    # distribution there is the trapezoid U(a) ⊗ U(b) of the deviation changes a, b across
-    # the pixel's columns and rows, weighted by the ring's sin D: the pixel mean is
-    # T[p sin D] / T[sin D], each trapezoid average taken exactly from second antiderivatives
-    # (second differences at the trapezoid's four corners).
     sin_c = np.sin(0.5 * (edges[:-1] + edges[1:]))
     c1 = np.concatenate([[0.0], np.cumsum(p * sin_c * step)])  # ∫ p sin D dD at the edges
     c2 = np.concatenate([[0.0], np.cumsum(0.5 * (c1[:-1] + c1[1:]) * step)])
-    # An equirect map is mirror-symmetric about the sun's vertical: compute half its columns.
-    mirror = _equirect_mirror_columns(projection, s_world)
-    columns = _mirror_half_columns(mirror) if mirror is not None else None
-    centre, across_cols, across_rows, omega = _pixel_deviation_steps(projection, s_world, columns)
-    a = np.maximum(across_cols, step)
-    b = np.maximum(across_rows, step)
+    if rings is None or rings.projection is not projection or not math.isclose(rings.step, step, rel_tol=1e-12):
+        rings = _PixelRings(projection, s_world, step)
     inv_step = 1.0 / step
     last = edges.size - 2
 
@@ -424,24 +462,10 @@ def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection):
         c1_x = c1[i] + f * (c1[i + 1] - c1[i])
         return c2[i] + f * (c2[i + 1] - c2[i]) + (x - x_c) * c1_x
 
-    def second_sin(x):
-        x_c = np.clip(x, 0.0, math.pi)
-        return (x_c - np.sin(x_c)) + (x - x_c) * (1.0 - np.cos(x_c))
-
-    def trapezoid(f):
-        return (f(centre + 0.5 * (a + b)) - f(centre + 0.5 * (a - b))
-                - f(centre - 0.5 * (a - b)) + f(centre - 0.5 * (a + b)))
-
-    weight = trapezoid(second_sin)
     with np.errstate(invalid="ignore", divide="ignore"):
-        val = np.where(weight > 0.0, trapezoid(second) / weight, 0.0)
-    val = np.where(omega > 0.0, np.maximum(val, 0.0), 0.0)
-    if columns is None:
-        return val
-    out = np.empty((projection.height, projection.width))
-    out[:, columns] = val
-    out[:, mirror[columns]] = val
-    return out
+        val = np.where(rings.weight > 0.0, rings.trapezoid(second) / rings.weight, 0.0)
+    val = np.where(rings.visible, np.maximum(val, 0.0), 0.0)
+    return rings.expand(val)
 
 
 def _mirror_half_columns(mirror):
@@ -506,9 +530,9 @@ def _equirect_deviation_steps(projection, s_world, columns, omega):
     return centre, across_cols, across_rows, omega
 
 
-def _render_random(table, s_world, disk_diameter_rad, projection, path_filter):
+def _render_random(table, s_world, disk_diameter_rad, projection, path_filter, rings=None):
     edges, mass, forward = random_profile(table, path_filter)
-    return profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection), forward
+    return profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, rings), forward
 
 
 #: Beam tiers by power: (lower bound, stride). A beam carrying at least the bound is evaluated
