@@ -37,7 +37,7 @@ import numpy as np
 from .crystal import HexPrism
 from .ice import check_refractive_index
 from .optics import fresnel_reflectance, reflect, refract
-from .polygon import clip_below, max_min_last, pad_to_width, polygon_area_2d
+from .polygon import clip_below, max_min_rows, pad_rows, polygon_area_2d
 
 #: Default: trace until the untraced internal power is below this fraction (DESIGN §1).
 DEFAULT_REMAINDER_TOL = 1e-3
@@ -212,12 +212,14 @@ def _transfer_maps(frames, face, t, cand, cos_c):
         ``A00, A01, A10, A11, b0, b1`` per pair (components contiguous).
     """
     inv = 1.0 / np.where(cos_c > GRAZING_COS, cos_c, 1.0)
-    tf = t @ frames.to_face_flat  # (G, 16): p components of faces 0..7, then q components
-    w0 = np.take_along_axis(tf, cand, axis=1)
+    tf = (t @ frames.to_face_flat).ravel()  # (G·16): p components of faces 0..7, then q components
+    idx = cand + (16 * np.arange(cand.shape[0]))[:, None]
+    w0 = tf.take(idx)
     w0 *= inv
-    w1 = np.take_along_axis(tf, cand + 8, axis=1)
+    idx += 8
+    w1 = tf.take(idx)
     w1 *= inv
-    c = frames.coef_t[:, face[:, None] * 8 + cand]  # (9, G, C)
+    c = frames.coef_t.take(face[:, None] * 8 + cand, axis=1)  # (9, G, C)
     maps = np.empty((6,) + cos_c.shape)
     np.multiply(w0, c[4], out=maps[0])
     np.subtract(c[0], maps[0], out=maps[0])
@@ -234,124 +236,165 @@ def _transfer_maps(frames, face, t, cand, cos_c):
     return maps
 
 
-def _apply_maps(maps, poly):
-    """``A u + b`` at every vertex of ``poly`` (Q, M, 2) with ``maps`` (6, Q) as returned per
-    pair by :func:`_transfer_maps`; returns (Q, M, 2) and q − p (Q, M)."""
-    x, y = poly[..., 0], poly[..., 1]
-    out = np.empty(poly.shape)
-    p, q = out[..., 0], out[..., 1]
-    m = maps[:, :, None]
-    np.multiply(m[0], x, out=p)
-    p += m[1] * y
-    p += m[4]
-    np.multiply(m[2], x, out=q)
-    q += m[3] * y
-    q += m[5]
-    return out, q - p
-
-
 #: The six edge tests of the face coordinates: (coordinate p, q or q − p, sign).
 _EDGE_TESTS = ((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0))
+
+
+@dataclass
+class _Hits:
+    """The (beam, face) pairs of one reflection level where an internal beam reaches a face.
+
+    ``beam``, ``face``, ``cos``, ``area`` (K,): hit beam, face j, ``t·n_j`` and the world area
+    of the part on face j (0 where clipping left less than a triangle). The parts' polygons,
+    vertex-major in face j's coordinates: ``full`` lists ``(pair (k,), x (m, Q), y (m, Q),
+    column (k,))`` for pairs whose whole beam lands on face j (columns of the mapped group
+    arrays), ``part`` is ``(pair (k,), x (M, k), y (M, k), count (k,))`` for the clipped ones.
+    """
+
+    beam: np.ndarray
+    face: np.ndarray
+    cos: np.ndarray
+    area: np.ndarray
+    full: list
+    part: tuple | None
 
 
 def _hit_faces(frames, groups, face, t, aperp, cos_t):
     """Every (beam, face) pair where an internal beam reaches a face it travels towards.
 
-    ``groups`` lists ``(beam_index (G,), polygons (G, m, 2))`` on the beams' current faces
-    ``face`` (B,). The image of each polygon's bounding box settles most misses without
-    mapping any vertex; beams wholly inside a face keep their full cross-section without
-    clipping; beams wholly outside an edge are dropped; only the rest are clipped.
+    ``groups`` lists ``(start, x (m, G), y (m, G))``: the polygons of beams ``start`` to
+    ``start + G − 1`` on their current faces ``face`` (B,), vertex-major, ``m`` vertices each.
+    The image of each polygon's bounding box settles most misses without mapping any vertex;
+    beams wholly inside a face keep their full cross-section without clipping; beams wholly
+    outside an edge are dropped; only the rest are clipped, by the edges they cross.
 
-    Returns ``(b, j, area, pieces)``: hit beam and face per pair, the world area of the part
-    on face j, and ``pieces``, a list of ``(pair_index, polygons (G, m, 2))`` on face j.
+    Returns
+    -------
+    _Hits
     """
-    faces = np.arange(8)
-    bs, js, areas, pieces, part_polys, part_pairs, part_cross = [], [], [], [], [], [], []
-    n_pairs = 0
-    for bi, poly in groups:
-        # Dense over (beam, face) first: cheap elementwise work settles most pairs.
-        cand = _candidate_faces(cos_t[bi])  # (G, 4)
-        cg = np.take_along_axis(cos_t[bi], cand, axis=1)
-        maps = _transfer_maps(frames, face[bi], t[bi], cand, cg)
-        a00, a01, a10, a11, b0, b1 = maps
-        # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
-        lo = poly.min(axis=1)
-        hi = poly.max(axis=1)
-        cx, cy = (0.5 * (lo + hi)).T[:, :, None]
-        ex, ey = (0.5 * (hi - lo)).T[:, :, None]
-        hp, hq, hr = np.moveaxis(frames.half[cand], 2, 0)
-        mc0 = a00 * cx + a01 * cy + b0
-        mc1 = a10 * cx + a11 * cy + b1
-        near = cg > GRAZING_COS
-        near &= np.abs(mc0) - (np.abs(a00) * ex + np.abs(a01) * ey) <= hp
-        near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
-        near &= np.abs(mc1 - mc0) - (np.abs(a10 - a00) * ex + np.abs(a11 - a01) * ey) <= hr
-        r, col = np.nonzero(near)
-        if r.size == 0:
+    nb = face.size
+    # Dense over (beam, candidate face) first: cheap elementwise work settles most pairs.
+    cand = _candidate_faces(cos_t)  # (B, 4)
+    n_cand = cand.shape[1]
+    cg = cos_t.ravel().take(cand + (8 * np.arange(nb))[:, None])
+    maps = _transfer_maps(frames, face, t, cand, cg)
+    a00, a01, a10, a11, b0, b1 = maps
+    # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
+    cx, cy, ex, ey = np.empty((4, nb, 1))
+    for start, x, y in groups:
+        sl = slice(start, start + x.shape[1])
+        hi, lo = max_min_rows(x)
+        cx[sl, 0] = 0.5 * (hi + lo)
+        ex[sl, 0] = 0.5 * (hi - lo)
+        hi, lo = max_min_rows(y)
+        cy[sl, 0] = 0.5 * (hi + lo)
+        ey[sl, 0] = 0.5 * (hi - lo)
+    hp, hq, hr = (frames.half[:, e].take(cand) for e in range(3))
+    mc0 = a00 * cx
+    mc0 += a01 * cy
+    mc0 += b0
+    mc1 = a10 * cx
+    mc1 += a11 * cy
+    mc1 += b1
+    near = cg > GRAZING_COS
+    near &= np.abs(mc0) - (np.abs(a00) * ex + np.abs(a01) * ey) <= hp
+    near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
+    near &= np.abs(mc1 - mc0) - (np.abs(a10 - a00) * ex + np.abs(a11 - a01) * ey) <= hr
+    r, col = np.nonzero(near)  # r ascending: the pairs of each group are contiguous
+    flat = r * n_cand + col
+    j = cand.ravel().take(flat)
+    c = cg.ravel().take(flat)
+    pm = maps.reshape(6, -1).take(flat, axis=1)
+    n_near = r.size
+    ext = np.empty((6, n_near))  # max, min of p, q and q − p over the mapped vertices
+    mapped = []
+    bounds = np.searchsorted(r, [g[0] for g in groups] + [nb])
+    for gi, (start, x, y) in enumerate(groups):
+        lo_pair, hi_pair = bounds[gi], bounds[gi + 1]
+        if lo_pair == hi_pair:
             continue
-        b = bi[r]
-        j = cand[r, col]
-        c = cg[r, col]
-        maps = maps.reshape(6, -1)[:, r * cand.shape[1] + col]
-        half = frames.half[j]
-        u, uq = _apply_maps(maps, poly[r])
-        pmax, pmin = max_min_last(u[..., 0])
-        qmax, qmin = max_min_last(u[..., 1])
-        rmax, rmin = max_min_last(uq)
-        hp, hq, hr = half[:, 0], half[:, 1], half[:, 2]
-        miss = (pmin > hp) | (pmax < -hp) | (qmin > hq) | (qmax < -hq) | (rmin > hr) | (rmax < -hr)
-        full = (pmax <= hp) & (pmin >= -hp) & (qmax <= hq) & (qmin >= -hq) & (rmax <= hr) & (rmin >= -hr)
-        keep = np.nonzero(~miss)[0]
-        if keep.size == 0:
-            continue
-        fk = full[keep]
-        idx = np.arange(n_pairs, n_pairs + keep.size)
-        n_pairs += keep.size
-        bs.append(b[keep])
-        js.append(j[keep])
-        area = np.where(fk, aperp[b[keep]] / c[keep], 0.0)
-        areas.append(area)
-        full_rows = keep[fk]
-        if full_rows.size:
-            pieces.append((idx[fk], u[full_rows]))
-        part_rows = keep[~fk]
-        if part_rows.size:
-            part_polys.append(u[part_rows])
-            part_pairs.append(idx[~fk])
-            # Which edges each polygon crosses: clipping by one edge never makes it cross another.
-            part_cross.append(np.stack([pmax > hp, pmin < -hp, qmax > hq, qmin < -hq, rmax > hr, rmin < -hr],
-                                       axis=1)[part_rows])
-    if not bs:
-        empty = np.zeros(0, dtype=np.int64)
-        return empty, empty, np.zeros(0), []
-    b = np.concatenate(bs)
-    j = np.concatenate(js)
-    area = np.concatenate(areas)
-    if part_polys:
-        width = max(p.shape[1] for p in part_polys)
-        pv = np.concatenate([pad_to_width(p, width) for p in part_polys])
-        pc = np.concatenate([np.full(p.shape[0], p.shape[1], dtype=np.int64) for p in part_polys])
-        rows = np.concatenate(part_pairs)
-        pj = j[rows]
-        half = frames.half[pj]
-        crosses = np.concatenate(part_cross)
+        rows = r[lo_pair:hi_pair] - start
+        gx = x.take(rows, axis=1)
+        gy = y.take(rows, axis=1)
+        m0, m1, m2, m3, m4, m5 = pm[:, lo_pair:hi_pair]
+        u = gx * m0
+        u += gy * m1
+        u += m4
+        v = gx * m2
+        v += gy * m3
+        v += m5
+        w = v - u
+        sl = slice(lo_pair, hi_pair)
+        ext[0, sl], ext[1, sl] = max_min_rows(u)
+        ext[2, sl], ext[3, sl] = max_min_rows(v)
+        ext[4, sl], ext[5, sl] = max_min_rows(w)
+        mapped.append((lo_pair, u, v))
+    half = frames.half.T.take(j, axis=1)  # (3, Q)
+    crosses = np.empty((6, n_near), dtype=bool)
+    miss = np.zeros(n_near, dtype=bool)
+    for e in range(3):
+        h = half[e]
+        np.greater(ext[2 * e], h, out=crosses[2 * e])
+        np.less(ext[2 * e + 1], -h, out=crosses[2 * e + 1])
+        miss |= ext[2 * e + 1] > h
+        miss |= ext[2 * e] < -h
+    partial = crosses.any(axis=0)
+    keep = np.nonzero(~miss)[0]
+    renumber = np.cumsum(~miss) - 1
+    b = r.take(keep)
+    jk = j.take(keep)
+    ck = c.take(keep)
+    pk = partial.take(keep)
+    area = np.where(pk, 0.0, aperp.take(b) / ck)
+    full_pieces = []
+    part_x, part_y, part_pair, part_count = [], [], [], []
+    for lo_pair, u, v in mapped:
+        hi_pair = lo_pair + u.shape[1]
+        g_keep = ~miss[lo_pair:hi_pair]
+        g_part = partial[lo_pair:hi_pair]
+        cols = np.nonzero(g_keep & ~g_part)[0]
+        if cols.size:
+            full_pieces.append((renumber[lo_pair + cols], u, v, cols))
+        cols = np.nonzero(g_keep & g_part)[0]
+        if cols.size:
+            part_x.append(u.take(cols, axis=1))
+            part_y.append(v.take(cols, axis=1))
+            part_pair.append(lo_pair + cols)
+            part_count.append(np.full(cols.size, u.shape[0], dtype=np.int64))
+    part = None
+    if part_x:
+        width = max(a.shape[0] for a in part_x)
+        px = np.concatenate([pad_rows(a, width) for a in part_x], axis=1)
+        py = np.concatenate([pad_rows(a, width) for a in part_y], axis=1)
+        pc = np.concatenate(part_count)
+        near_idx = np.concatenate(part_pair)
+        ph = half.take(near_idx, axis=1)
+        pcross = crosses.take(near_idx, axis=1)
         for e, (coord, sign) in enumerate(_EDGE_TESTS):
-            sel = np.nonzero(crosses[:, e] & (pc > 0))[0]
+            sel = np.nonzero(pcross[e] & (pc > 0))[0]
             if sel.size == 0:
                 continue
-            sv = pv[sel]
-            x = sv[..., 1] - sv[..., 0] if coord == 2 else sv[..., coord]
-            sv, sc = clip_below(sv, pc[sel], sign * x - half[sel, coord, None])
-            if sv.shape[1] > pv.shape[1]:
-                pv = pad_to_width(pv, sv.shape[1])
-            pv[sel] = pad_to_width(sv, pv.shape[1])
+            whole = sel.size == pc.size
+            sx = px if whole else px.take(sel, axis=1)
+            sy = py if whole else py.take(sel, axis=1)
+            val = sx if coord == 0 else sy if coord == 1 else sy - sx
+            f = val * sign if sign < 0 else val.copy()
+            f -= ph[coord] if whole else ph[coord].take(sel)
+            sx, sy, sc = clip_below(sx, sy, pc.take(sel), f)
+            if whole:
+                px, py, pc = sx, sy, sc
+                continue
+            if sx.shape[0] > px.shape[0]:
+                px = pad_rows(px, sx.shape[0])
+                py = pad_rows(py, sx.shape[0])
+            px[:, sel] = pad_rows(sx, px.shape[0])
+            py[:, sel] = pad_rows(sy, px.shape[0])
             pc[sel] = sc
-        a2 = np.where(pc >= 3, np.abs(polygon_area_2d(pv)), 0.0) * frames.area_scale[pj]
-        area[rows] = a2
-        for cnt in np.unique(pc[pc >= 3]):
-            sel = np.nonzero(pc == cnt)[0]
-            pieces.append((rows[sel], pv[sel, :cnt]))
-    return b, j, area, pieces
+        pair = renumber.take(near_idx)
+        a2 = np.abs(polygon_area_2d(px, py)) * frames.area_scale.take(jk.take(pair))
+        area[pair] = np.where(pc >= 3, a2, 0.0)
+        part = (pair, px, py, pc)
+    return _Hits(beam=b, face=jk, cos=ck, area=area, full=full_pieces, part=part)
 
 
 def _refract_jac(d, dd, normal, n_ratio):
@@ -477,19 +520,23 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
            "exit": [face.astype(np.int8)]}
     out_path = [face[:, None].astype(np.int8)] if keep_paths else None
 
-    # Internal beams: polygon on the entry face, refracted travel direction.
+    # Internal beams: polygon on the entry face, refracted travel direction; beams ordered by
+    # the vertex count of their polygon so that each count is one contiguous group.
     t, dt, _ = _refract_jac(incoming, d_incoming, nf, n)
     power = frac * (1.0 - r_ext)
-    groups = []  # (beam index, polygons (G, m, 2) in the coordinates of the beam's face)
+    aperp = crystal.face_areas[face] * np.abs(np.einsum("bk,bk->b", t, nf))
     sizes = np.array([len(p) for p in frames.polygons])
-    for m in np.unique(sizes):
+    order = np.argsort(sizes[face], kind="stable")
+    src, face, t, dt, power, aperp, code = src[order], face[order], t[order], dt[order], power[order], aperp[order], code[order]
+    groups = []  # (first beam, x (m, G), y (m, G)) in the coordinates of the beams' faces
+    start = 0
+    for m in np.unique(sizes[face]):
         by_face = np.zeros((8, m, 2))
         for f in np.nonzero(sizes == m)[0]:
             by_face[f] = frames.polygons[f]
-        bi = np.nonzero(sizes[face] == m)[0]
-        if bi.size:
-            groups.append((bi, by_face[face[bi]]))
-    aperp = crystal.face_areas[face] * np.abs(np.einsum("bk,bk->b", t, nf))
+        g = face[start:start + np.count_nonzero(sizes[face] == m)]
+        groups.append((start, np.ascontiguousarray(by_face[g, :, 0].T), np.ascontiguousarray(by_face[g, :, 1].T)))
+        start += g.size
     entry = face.astype(np.int8)
     path = face[:, None].astype(np.int8) if keep_paths else None
 
@@ -499,37 +546,37 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
     while src.size:
         # Pair each internal beam with every face it travels towards (all faces in one batch).
         cos_t = t @ normals.T
-        b, j, area, pieces = _hit_faces(frames, groups, face, t, aperp, cos_t)
-        valid = area > 0.0
-        if not valid.all():
-            renumber = np.cumsum(valid) - 1
-            pieces = [(renumber[rows][valid[rows]], poly[valid[rows]]) for rows, poly in pieces]
-            b, j, area = b[valid], j[valid], area[valid]
-        cj = cos_t[b, j]
-        sub_power = power[b] * (area * cj / aperp[b])
+        hits = _hit_faces(frames, groups, face, t, aperp, cos_t)
+        b, j, cj, area = hits.beam, hits.face, hits.cos, hits.area
+        sub_power = power.take(b) * (area * cj / aperp.take(b))
+        bsrc = src.take(b)
         # Numerical leaks of the tiling (|sum of hit fractions − 1| ~ 1e-15) go to `pruned`.
         lost = power - np.bincount(b, weights=sub_power, minlength=power.size)
-        np.add.at(pruned, src, lost)
+        pruned += np.bincount(src, weights=lost, minlength=n_dir)
         nj = normals[j]
-        bsrc = src[b]
         r_int = fresnel_reflectance(cj, 1.0 / n)
-        exit_dir, exit_jac, tir = _refract_jac(t[b], dt[b], nj, 1.0 / n)
-        new_code = _append_face(code[b], j)
+        tb = t.take(b, axis=0)
+        dtb = dt.take(b, axis=0)
+        exit_dir, exit_jac, tir = _refract_jac(tb, dtb, nj, 1.0 / n)
+        new_code = _append_face(code.take(b), j)
         new_path = np.concatenate([path[b], j[:, None].astype(np.int8)], axis=1) if keep_paths else None
         exit_pow = sub_power * (1.0 - r_int)
         ok = ~tir & (exit_pow > 0.0)
         big = ok & (exit_pow >= prune_tol)
-        np.add.at(pruned, bsrc[ok & ~big], exit_pow[ok & ~big])
-        out["source"].append(bsrc[big])
-        out["direction"].append(exit_dir[big])
-        out["jacobian"].append(exit_jac[big])
-        out["power"].append(exit_pow[big])
-        out["code"].append(new_code[big])
-        out["length"].append(np.full(int(big.sum()), level + 2, dtype=np.int16))
-        out["entry"].append(entry[b][big])
-        out["exit"].append(j[big].astype(np.int8))
+        small = ok & ~big
+        if small.any():
+            pruned += np.bincount(bsrc[small], weights=exit_pow[small], minlength=n_dir)
+        sel = np.nonzero(big)[0]
+        out["source"].append(bsrc.take(sel))
+        out["direction"].append(exit_dir.take(sel, axis=0))
+        out["jacobian"].append(exit_jac.take(sel, axis=0))
+        out["power"].append(exit_pow.take(sel))
+        out["code"].append(new_code.take(sel))
+        out["length"].append(np.full(sel.size, level + 2, dtype=np.int16))
+        out["entry"].append(entry.take(b.take(sel)))
+        out["exit"].append(j.take(sel).astype(np.int8))
         if keep_paths:
-            out_path.append(new_path[big])
+            out_path.append(new_path[sel])
 
         # Reflected beams continue inside.
         level += 1
@@ -539,31 +586,49 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         else:
             remaining = np.bincount(bsrc, weights=ref_pow, minlength=n_dir)
             stop_dir = (remaining < remainder_tol) | (level > ADAPTIVE_MAX_INTERNAL)
-            stop = stop_dir[bsrc]
-        np.add.at(truncated, bsrc[stop], ref_pow[stop])
+            stop = stop_dir.take(bsrc)
+        if stop.any():
+            truncated += np.bincount(bsrc[stop], weights=ref_pow[stop], minlength=n_dir)
         small = ~stop & (ref_pow < prune_tol)
-        np.add.at(pruned, bsrc[small], ref_pow[small])
-        go = np.nonzero(~stop & ~small)[0]
-        src = bsrc[go]
-        t, dt = _reflect_jac(t[b[go]], dt[b[go]], nj[go])
-        power = ref_pow[go]
-        face = j[go]
-        aperp = area[go] * cj[go]
-        code = new_code[go]
-        entry = entry[b[go]]
-        if keep_paths:
-            path = new_path[go]
-        # Polygons of the continuing beams, grouped by vertex count.
-        new_index = np.full(b.size, -1, dtype=np.int64)
-        new_index[go] = np.arange(go.size)
+        if small.any():
+            pruned += np.bincount(bsrc[small], weights=ref_pow[small], minlength=n_dir)
+        go = ~stop & ~small & (area > 0.0)
+        # The continuing beams' polygons, grouped by vertex count (one contiguous run each).
         by_count = {}
-        for rows, poly in pieces:
-            ni = new_index[rows]
-            sel = ni >= 0
+        for pair, x, y, cols in hits.full:
+            sel = go.take(pair)
             if sel.any():
-                by_count.setdefault(poly.shape[1], []).append((ni[sel], poly[sel]))
-        groups = [(np.concatenate([q[0] for q in lst]), np.concatenate([q[1] for q in lst]))
-                  for _, lst in sorted(by_count.items())]
+                c_sel = cols[sel]
+                by_count.setdefault(x.shape[0], []).append((pair[sel], x.take(c_sel, axis=1), y.take(c_sel, axis=1)))
+        if hits.part is not None:
+            pair, x, y, pc = hits.part
+            sel = go.take(pair)
+            pc = np.where(sel, pc, 0)
+            for cnt in np.unique(pc[pc >= 3]):
+                cols = np.nonzero(pc == cnt)[0]
+                by_count.setdefault(int(cnt), []).append((pair.take(cols), x[:cnt].take(cols, axis=1),
+                                                          y[:cnt].take(cols, axis=1)))
+        groups = []
+        order = []
+        start = 0
+        for cnt in sorted(by_count):
+            lst = by_count[cnt]
+            order += [q[0] for q in lst]
+            x = np.concatenate([q[1] for q in lst], axis=1) if len(lst) > 1 else lst[0][1]
+            y = np.concatenate([q[2] for q in lst], axis=1) if len(lst) > 1 else lst[0][2]
+            groups.append((start, x, y))
+            start += x.shape[1]
+        order = np.concatenate(order) if order else np.zeros(0, dtype=np.int64)
+        src = bsrc.take(order)
+        bo = b.take(order)
+        t, dt = _reflect_jac(tb.take(order, axis=0), dtb.take(order, axis=0), nj.take(order, axis=0))
+        power = ref_pow.take(order)
+        face = j.take(order)
+        aperp = area.take(order) * cj.take(order)
+        code = new_code.take(order)
+        entry = entry.take(bo)
+        if keep_paths:
+            path = new_path[order]
 
     cat = {k: np.concatenate(vals) for k, vals in out.items()}
     paths = None
