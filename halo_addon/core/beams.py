@@ -553,27 +553,33 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         # Numerical leaks of the tiling (|sum of hit fractions − 1| ~ 1e-15) go to `pruned`.
         lost = power - np.bincount(b, weights=sub_power, minlength=power.size)
         pruned += np.bincount(src, weights=lost, minlength=n_dir)
-        nj = normals[j]
-        r_int = fresnel_reflectance(cj, 1.0 / n)
-        tb = t.take(b, axis=0)
-        dtb = dt.take(b, axis=0)
-        exit_dir, exit_jac, tir = _refract_jac(tb, dtb, nj, 1.0 / n)
+        r_int = fresnel_reflectance(cj, 1.0 / n)  # 1 at total internal reflection
         new_code = _append_face(code.take(b), j)
         new_path = np.concatenate([path[b], j[:, None].astype(np.int8)], axis=1) if keep_paths else None
         exit_pow = sub_power * (1.0 - r_int)
-        ok = ~tir & (exit_pow > 0.0)
+        ok = exit_pow > 0.0
         big = ok & (exit_pow >= prune_tol)
         small = ok & ~big
+        sel = np.nonzero(big)[0]
+        # Refract only the beams that are kept.
+        bs = b.take(sel)
+        exit_dir, exit_jac, tir = _refract_jac(t.take(bs, axis=0), dt.take(bs, axis=0), normals.take(j.take(sel), axis=0),
+                                               1.0 / n)
+        if tir.any():
+            # Rounding at the critical angle (R < 1 in Fresnel, sin > 1 in Snell): the sliver
+            # of power goes to `pruned`.
+            small[sel[tir]] = True
+            sel = sel[~tir]
+            bs, exit_dir, exit_jac = bs[~tir], exit_dir[~tir], exit_jac[~tir]
         if small.any():
             pruned += np.bincount(bsrc[small], weights=exit_pow[small], minlength=n_dir)
-        sel = np.nonzero(big)[0]
         out["source"].append(bsrc.take(sel))
-        out["direction"].append(exit_dir.take(sel, axis=0))
-        out["jacobian"].append(exit_jac.take(sel, axis=0))
+        out["direction"].append(exit_dir)
+        out["jacobian"].append(exit_jac)
         out["power"].append(exit_pow.take(sel))
         out["code"].append(new_code.take(sel))
         out["length"].append(np.full(sel.size, level + 2, dtype=np.int16))
-        out["entry"].append(entry.take(b.take(sel)))
+        out["entry"].append(entry.take(bs))
         out["exit"].append(j.take(sel).astype(np.int8))
         if keep_paths:
             out_path.append(new_path[sel])
@@ -621,7 +627,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         order = np.concatenate(order) if order else np.zeros(0, dtype=np.int64)
         src = bsrc.take(order)
         bo = b.take(order)
-        t, dt = _reflect_jac(tb.take(order, axis=0), dtb.take(order, axis=0), nj.take(order, axis=0))
+        t, dt = _reflect_jac(t.take(bo, axis=0), dt.take(bo, axis=0), normals.take(j.take(order), axis=0))
         power = ref_pow.take(order)
         face = j.take(order)
         aperp = area.take(order) * cj.take(order)

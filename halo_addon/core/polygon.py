@@ -92,8 +92,8 @@ def _clip_straddling(x, y, count, f):
         bad = np.nonzero(odd)[0]
         parts = []
         if good.size:
-            parts.append((good,) + _clip_straddling(x[:, good], y[:, good], count[good], f[:, good]))
-        parts.append((bad,) + _sutherland_hodgman(x[:, bad], y[:, bad], count[bad], f[:, bad]))
+            parts.append((good,) + _clip_straddling(x.take(good, axis=1), y.take(good, axis=1), count[good], f.take(good, axis=1)))
+        parts.append((bad,) + _sutherland_hodgman(x.take(bad, axis=1), y.take(bad, axis=1), count[bad], f.take(bad, axis=1)))
         width = max(q[1].shape[0] for q in parts)
         ox = np.empty((width, p))
         oy = np.empty((width, p))
@@ -174,7 +174,8 @@ def clip_below(x, y, count, f):
     straddle = np.nonzero((fmax > 0.0) & (count > 0))[0]
     if straddle.size == 0:
         return x, y, count
-    sx, sy, sc = _clip_straddling(x[:, straddle], y[:, straddle], count[straddle], f[:, straddle])
+    sx, sy, sc = _clip_straddling(x.take(straddle, axis=1), y.take(straddle, axis=1), count.take(straddle),
+                                  f.take(straddle, axis=1))
     width = max(m, sx.shape[0])
     x = pad_rows(x, width)
     y = pad_rows(y, width)
