@@ -7,7 +7,7 @@ import importlib
 import sys
 
 #: Modules that expose ``add_parser(subparsers)`` and set ``func`` (returns an exit status).
-COMMAND_MODULES = ("tables", "renderer", "speed_accuracy", "reference_cli")
+COMMAND_MODULES = ("tables", "renderer", "speed_accuracy", "reference_cli", "auto_bench")
 
 
 def build_parser():

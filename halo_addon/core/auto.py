@@ -2,7 +2,7 @@
 
 From what the camera sees — its angular pixel size and the part of the sky in its view — and a
 tolerance on the relative L1 error, choose the equirect map size, the incidence-table cell, the
-number of lattice orientations and the wavelengths of a bake:
+number of lattice orientations, the wavelengths and the ray-path classes of a bake:
 
 map resolution
     The halo is blurred by the solar disk (0.53°), so map pixels finer than half the disk add
@@ -11,25 +11,46 @@ map resolution
     multiple of 4 (the baked sun, at azimuth 0, then sits on a pixel edge).
 orientations
     The lattice noise of the ``table`` method falls as N^−½ and, per map pixel, as the pixel's
-    linear size: ``N = N_REF · (E_REF / tol)² · (P_REF / pixel)²``, with the reference point
-    measured on the S2 plates at the standard metric (E_REF at N_REF orientations, 0.25° pixels).
+    linear size: ``N = N_REF · (E_REF / tol)² · (P_REF / pixel)²``. Without a scene the
+    reference point is the S2 plates' whole sky at the standard metric (E_REF at N_REF
+    orientations, 0.25° pixels). Given the scene, the noise is measured in the camera's view
+    instead (:func:`probe_view`: two disjoint lattice segments of the probe), since it varies
+    tenfold between views: faint light (e.g. plates' anthelic region, beams the renderer strides)
+    is far noisier than the sundogs. A camera pixel wider than the map pixel averages the noise
+    down by the ratio.
 wavelengths
     Dispersion spreads the 22° halo's edge over ~1° (400–700 nm); at a map pixel comparable to
     that, colour needs fewer bands. ``WAVELENGTH_ERROR`` holds the measured L1 colour error of a
     dispersive 22° ring edge against 64 wavelengths (spectrum.ring_edge_colour_error); the
     smallest count within the tolerance is taken, scaled by how much of the edge one pixel
-    resolves.
+    resolves. Given the scene, the table is scaled by how colourful the camera's view really is
+    (:func:`probe_view`): its one-wavelength error against the edge model's, and a view whose
+    one-wavelength error is within the tolerance is baked with one wavelength.
+paths
+    The error of leaving out light is exact to state: every path class adds a non-negative map,
+    so the relative L1 error of dropping a set of classes is their share of the light inside
+    the camera's view (outside 2° around the sun, DESIGN §4). :func:`probe_view` measures each
+    class's share there with a coarse render of the view (the scene's populations at its sun,
+    the plan's table); the classes are dropped smallest first while their summed share stays
+    within ``PATH_FRACTION`` of the tolerance, and the lattice gets what is left.
 sky region
     The bake is full-sphere (the shader rotates it with the sun's azimuth, so every direction
-    may come into view); what the camera's view decides is the resolution above.
+    may come into view); the camera's view decides the resolution above and, given its
+    direction in the bake's frame (sun at azimuth 0), which light counts for dropping paths
+    and wavelengths. A camera without a direction, or wider than a pinhole can be, sees the
+    whole sphere.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
+import time
 
 import numpy as np
+
+from .conventions import sun_direction
+from .scene import PATH_CLASSES
 
 #: Reference lattice error: S2 plates at the standard metric (0.25° pixels), table method (mirror
 #: symmetry, 2× splat grid), against 2^21 orientations: 1.14% at 2^17, 0.47% at 2^19.
@@ -45,19 +66,75 @@ MAX_ORIENTATIONS = 1 << 22
 MAX_MAP_PIXEL_DEG = 1.0
 #: Angular width over which dispersion spreads the 22° halo's inner edge (400 → 700 nm).
 DISPERSION_WIDTH_DEG = 0.95
+#: Share of the tolerance that dropped path classes may take (the lattice noise and the colour
+#: error take the rest; errors of the three add at most linearly).
+PATH_FRACTION = 0.25
+#: The view probe: lattice orientations per class and index (the shares are integrals over the
+#: whole view, so lattice noise averages out: ~0.1% of the view's light at 2^14, measured on S2).
+PROBE_ORIENTATIONS = 1 << 14
+#: Probe pixel (pinhole views), degrees: the map's own floor (half the solar disk), so the colour
+#: of a dispersive edge is seen as sharp as the bake will show it.
+PROBE_PIXEL_DEG = 0.25
+#: Probe image width bounds, pixels (a 100° view gets 256 px, 0.39°; a 5° telephoto 20 px).
+PROBE_MIN_WIDTH = 16
+PROBE_MAX_WIDTH = 256
+#: Whole-sphere probe (panoramic camera, or no direction): 0.5° equirect pixels.
+PROBE_SPHERE_SIZE = (720, 360)
+#: Widest pinhole view; wider fields of view are probed over the whole sphere.
+PINHOLE_MAX_FOV_RAD = math.radians(170.0)
+#: Light within this angle of the sun does not count (DESIGN §4: the metric excludes it).
+SUN_EXCLUDE_RAD = math.radians(2.0)
+#: Wavelengths (nm) of the colour probe: the centres of two equal bands of the index range, where
+#: n(λ) is close to linear; the map's rate of change with n is measured between them.
+COLOUR_PROBE_COUNT = 2
+#: Wavelengths over which the linear one-wavelength error model is summed.
+COLOUR_MODEL_COUNT = 64
 
 
 @dataclass(frozen=True)
 class CameraView:
-    """What a camera sees: horizontal field of view and image size in pixels."""
+    """What a camera sees: horizontal field of view, image size, and where it looks.
+
+    Attributes
+    ----------
+    fov_rad : float
+        Horizontal field of view, radians (2π for a panoramic camera).
+    width_px, height_px : int
+        Image size, pixels.
+    look_dir : tuple of 3 float or None
+        Viewing direction of the image centre in the bake's frame (world frame with the sun at
+        the scene's azimuth); None: every direction may come into view.
+    up : tuple of 3 float
+        World vector that appears upwards in the image.
+    """
 
     fov_rad: float
     width_px: int
     height_px: int
+    look_dir: tuple | None = None
+    up: tuple = (0.0, 0.0, 1.0)
 
     @property
     def pixel_deg(self):
         return math.degrees(self.fov_rad) / max(self.width_px, 1)
+
+    def projection(self, max_width=None):
+        """The camera's pinhole view (``max_width`` caps its width, aspect kept), or None.
+
+        None when the camera has no direction or a field of view of ``PINHOLE_MAX_FOV_RAD`` or
+        more (it may see the whole sphere).
+        """
+        from .projection import PinholeProjection
+
+        if self.look_dir is None or not self.fov_rad < PINHOLE_MAX_FOV_RAD:
+            return None
+        width = int(self.width_px if max_width is None else min(self.width_px, max_width))
+        height = max(1, int(round(width * self.height_px / max(self.width_px, 1))))
+        look = np.asarray(self.look_dir, dtype=float)
+        up = np.asarray(self.up, dtype=float)
+        if np.linalg.norm(np.cross(look, up)) < 1e-6 * np.linalg.norm(look) * np.linalg.norm(up):
+            up = np.array([0.0, 1.0, 0.0])  # looking straight up or down: any up will do
+        return PinholeProjection(look, up, self.fov_rad, width, height)
 
 
 @dataclass(frozen=True)
@@ -73,9 +150,227 @@ class AutoPlan:
     tolerance: float
     predicted_lattice_error: float
     predicted_colour_error: float
+    path_filter: tuple[str, ...] | None = None
+    predicted_path_error: float = 0.0
+    class_shares: tuple[tuple[str, float], ...] = ()
+    probe_seconds: float = 0.0
 
 
-def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True):
+@dataclass(frozen=True)
+class ViewProbe:
+    """What a coarse render of the camera's view measured (:func:`probe_view`).
+
+    Attributes
+    ----------
+    class_shares : tuple of (str, float)
+        Each path class of :data:`scene.PATH_CLASSES` with its share of the light in the view
+        (outside ``SUN_EXCLUDE_RAD`` of the sun); the shares sum to 1 (all 0 if the view is dark).
+    lattice_error : float or None
+        Relative L1 lattice noise of one probe map in the view at ``orientations`` and
+        ``pixel_deg``; None when every population is ``random`` (no lattice).
+    orientations : int
+        Lattice orientations of the probe renders.
+    pixel_deg : float
+        The probe's pixel (horizontal field of view over width), degrees.
+    colour_rate : tuple of (str, float)
+        Per class, ``‖∂m_c/∂n‖₁ / ‖m‖₁``: the relative L1 rate of change of the class's map with
+        the refractive index (per unit n), measured between the colour probe's two wavelengths;
+        empty for a monochrome scene.
+    seconds : float
+        Wall time of the probe.
+    """
+
+    class_shares: tuple[tuple[str, float], ...]
+    lattice_error: float | None
+    orientations: int
+    pixel_deg: float
+    colour_rate: tuple[tuple[str, float], ...]
+    seconds: float
+
+    def share(self, names):
+        """Summed share of the classes ``names``."""
+        return float(sum(v for k, v in self.class_shares if k in names))
+
+    def one_wavelength_error(self, kept):
+        """Predicted relative L1 error of one wavelength against the full spectrum, classes ``kept``.
+
+        Linear in n (see :func:`one_wavelength_coefficient`): ``C · Σ_kept ‖∂m_c/∂n‖ / ‖m‖``.
+        """
+        rate = sum(v for k, v in self.colour_rate if k in kept)
+        return one_wavelength_coefficient() * rate
+
+
+def one_wavelength_coefficient(count=COLOUR_MODEL_COUNT):
+    """``C`` of the one-wavelength error model, dimensionless per unit n.
+
+    Notes
+    -----
+    A bake with one wavelength (λ₁, index n₁) shows the grey map ``m(n₁)``; the spectrum gives
+    ``Σ_i w_i m(n_i)`` with the white-balanced RGB weights ``w_i`` (Σ_i w_i = 1 per channel).
+    With ``m`` linear in n, the error in channel k is ``∂m/∂n · Σ_i w_ik (n_i − n₁)``, so the
+    relative L1 error over the three channels (the reference sums to 3‖m‖) is
+    ``‖∂m/∂n‖ · C`` with ``C = Σ_k |Σ_i w_ik (n_i − n₁)| / 3``. An edge shifted by more than its
+    width changes the L1 less than linearly, so the model errs on the safe side there.
+    """
+    from .ice import refractive_index_Warren2008
+    from .spectrum import spectral_rgb_weights, spread_wavelengths_nm
+
+    lam = spread_wavelengths_nm(count)
+    w = np.asarray(spectral_rgb_weights(lam), dtype=float)
+    n = refractive_index_Warren2008(lam)
+    n1 = float(refractive_index_Warren2008(spread_wavelengths_nm(1))[0])
+    return float(np.abs(w.T @ (n - n1)).sum() / 3.0)
+
+
+def view_weights(projection, sun_dir):
+    """Pixel solid angles (H, W) in sr, 0 within ``SUN_EXCLUDE_RAD`` of the sun (DESIGN §4)."""
+    omega = projection.solid_angles()
+    d = projection.pixel_directions()
+    near = (d @ np.asarray(sun_dir, dtype=float)) > math.cos(SUN_EXCLUDE_RAD)
+    return np.where(near, 0.0, omega)
+
+
+def probe_projection(camera):
+    """The probe's view: the camera's pinhole at ~``PROBE_PIXEL_DEG``, else the whole sphere."""
+    from .projection import EquirectProjection
+
+    width = int(np.clip(math.ceil(math.degrees(camera.fov_rad) / PROBE_PIXEL_DEG), PROBE_MIN_WIDTH, PROBE_MAX_WIDTH))
+    view = camera.projection(max_width=width)
+    return view if view is not None else EquirectProjection(*PROBE_SPHERE_SIZE)
+
+
+def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations=PROBE_ORIENTATIONS):
+    """Measure each path class's share of the light in ``camera``'s view, and its colour.
+
+    Parameters
+    ----------
+    scene : Scene
+        The scene to bake (its populations, sun, optics; its own ``path_filter`` is ignored).
+    camera : CameraView
+        In the scene's frame.
+    table_resolution_deg : float
+        Table cell of the probe renders (the bake's, so the tables are shared).
+    cache : TableCache, optional
+    orientations : int
+        Lattice orientations per class render.
+
+    Returns
+    -------
+    ViewProbe
+
+    Notes
+    -----
+    Monochrome scenes: one ``table`` render per class at the scene's index. Spectral scenes:
+    per class, renders at the two wavelengths of ``COLOUR_PROBE_COUNT`` bands (each its own
+    call, so both use the same lattice points and their difference is dispersion, not lattice
+    noise); the share is their mean, and ``‖m_c(n_b) − m_c(n_a)‖ / (n_b − n_a)`` over the
+    view's total the class's colour rate. Lattice noise (oriented populations): one more render
+    of the scene at two equal indices, whose second map takes the next lattice segment
+    (:func:`render_table.render_table`); against the sum of the class maps (the first segment)
+    the difference is noise only: ``E = ‖m₂ − m₁‖ / (√2 ‖m₁‖)``.
+    """
+    from .ice import refractive_index_Warren2008
+    from .projection import EquirectProjection
+    from .render_table import TableQuality, render_table
+    from .spectrum import spread_wavelengths_nm
+
+    t0 = time.perf_counter()
+    view = probe_projection(camera)
+    sun = scene.sun
+    omega = view_weights(view, sun_direction(sun.elevation_rad, sun.azimuth_rad))
+    if scene.optics.spectral:
+        n_values = [float(n) for n in refractive_index_Warren2008(spread_wavelengths_nm(COLOUR_PROBE_COUNT))]
+    else:
+        n_values = [float(scene.optics.refractive_index)]
+    quality = TableQuality("probe", float(table_resolution_deg), int(orientations))
+    names = tuple(scene.path_filter or PATH_CLASSES)
+    maps = {}
+    for name in names:
+        only = replace(scene, path_filter=(name,))
+        maps[name] = [np.asarray(render_table(only, view, [n], quality=quality, cache=cache).maps[0], dtype=np.float64)
+                      for n in n_values]
+    power = {name: np.array([float(np.sum(m * omega)) for m in ms]) for name, ms in maps.items()}
+    total = sum(power.values())  # per index
+    mean_total = float(np.mean(total))
+    if mean_total > 0.0:
+        shares = tuple((name, float(np.mean(power[name] / np.where(total > 0, total, 1.0)))) for name in names)
+    else:
+        shares = tuple((name, 0.0) for name in names)
+    lattice_error = None
+    if any(p.orientation.kind != "random" for p in scene.populations) and mean_total > 0.0:
+        first = sum(maps[name][0] for name in names)
+        second = np.asarray(render_table(scene, view, [n_values[0]] * 2, quality=quality, cache=cache).maps[1], dtype=np.float64)
+        lattice_error = float(np.sum(np.abs(second - first) * omega) / (math.sqrt(2.0) * np.sum(first * omega)))
+    if isinstance(view, EquirectProjection):
+        probe_pixel = 360.0 / view.width
+    else:
+        probe_pixel = math.degrees(camera.fov_rad) / view.width
+    rates = ()
+    if len(n_values) == 2 and mean_total > 0.0:
+        dn = n_values[0] - n_values[1]  # short wavelength first: larger n
+        rates = tuple((name, float(np.sum(np.abs(maps[name][0] - maps[name][1]) * omega)) / (abs(dn) * mean_total))
+                      for name in PATH_CLASSES)
+    return ViewProbe(shares, lattice_error, int(orientations), probe_pixel, rates, time.perf_counter() - t0)
+
+
+def choose_paths(probe, budget):
+    """Path classes to keep: drop the smallest shares while their sum stays within ``budget``.
+
+    Returns
+    -------
+    path_filter : tuple of str or None
+        The classes kept, in :data:`scene.PATH_CLASSES` order (None when that is all of them).
+    dropped_share : float
+        Summed share of the dropped classes (the relative L1 error of dropping them).
+    """
+    dropped, spent = [], 0.0
+    for name, share in sorted(probe.class_shares, key=lambda kv: kv[1]):
+        if spent + share > budget or len(dropped) == len(probe.class_shares) - 1:
+            break
+        dropped.append(name)
+        spent += share
+    kept = tuple(n for n in PATH_CLASSES if n in dict(probe.class_shares) and n not in dropped)
+    return (None if kept == PATH_CLASSES else kept), float(spent)
+
+
+def _wavelength_choice(pixel, tolerance, one_wavelength_error=None):
+    """``(count, predicted colour error)``: fewest wavelengths within ``tolerance``."""
+    # A pixel as wide as the dispersion band leaves only ~pixel/width of the edge's colour.
+    resolved = min(1.0, DISPERSION_WIDTH_DEG / pixel)
+    chroma = 1.0
+    if one_wavelength_error is not None:
+        if one_wavelength_error <= tolerance:
+            return 1, float(one_wavelength_error)
+        # The edge model's own one-wavelength error is the worst case the table stands for.
+        from .spectrum import ring_edge_colour_error
+
+        edge_one = ring_edge_colour_error([1])[1]["l1"]
+        chroma = min(1.0, one_wavelength_error / edge_one)
+    count, colour_error = 1, None
+    for c in sorted(WAVELENGTH_ERROR):
+        count, colour_error = c, WAVELENGTH_ERROR[c] * resolved * chroma
+        if colour_error <= tolerance:
+            break
+    return count, float(colour_error)
+
+
+def _lattice_choice(pixel, budget, e_ref=E_REF, n_ref=N_REF, p_ref=P_REF_DEG):
+    """``(orientations, predicted error)``: ``E = e_ref · sqrt(n_ref / N) · (p_ref / pixel)`` ≤ budget."""
+    n = n_ref * (e_ref / budget) ** 2 * (p_ref / pixel) ** 2
+    n = int(np.clip(2 ** math.ceil(math.log2(max(n, 1.0))), MIN_ORIENTATIONS, MAX_ORIENTATIONS))
+    return n, float(e_ref * math.sqrt(n_ref / n) * (p_ref / pixel))
+
+
+def worth_probing(scene):
+    """Whether the view probe can pay for itself: any oriented population, or colour.
+
+    A monochrome scene of ``random`` crystals bakes from one deviation profile in about the
+    time the probe takes, and has no lattice to size.
+    """
+    return scene.optics.spectral or any(p.orientation.kind != "random" for p in scene.populations)
+
+
+def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=None, cache=None):
     """Choose bake settings for ``camera`` within ``tolerance`` (relative L1).
 
     Parameters
@@ -87,6 +382,13 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True):
         Solar disk diameter (the halo's own blur).
     spectral : bool
         Whether colour is wanted at all (monochrome → one wavelength).
+    scene : Scene, optional
+        The scene to bake. Given it (and :func:`worth_probing`), the camera's view is probed
+        (:func:`probe_view`): the lattice is sized by the noise measured there, and the
+        plan drops path classes and wavelengths by what the view shows; ``spectral`` then
+        follows the scene's optics.
+    cache : TableCache, optional
+        Tables of the probe.
 
     Returns
     -------
@@ -99,20 +401,47 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True):
     width = int(4 * math.ceil(90.0 / pixel - 1e-6))  # 1e-6: Blender's float32 angles
     height = width // 2
     pixel = 360.0 / width
-    n = N_REF * (E_REF / tolerance) ** 2 * (P_REF_DEG / pixel) ** 2
-    n = int(np.clip(2 ** math.ceil(math.log2(max(n, 1.0))), MIN_ORIENTATIONS, MAX_ORIENTATIONS))
-    predicted = E_REF * math.sqrt(N_REF / n) * (P_REF_DEG / pixel)
     # Tables: the first-order cell model is accurate to ~1e-4 rad at 1° cells; 2° at coarse maps.
     table_res = 1.0 if pixel < 0.5 else 2.0
+    path_filter, path_error, shares, probe_seconds = None, 0.0, (), 0.0
+    one_error = probe = None
+    if scene is not None and worth_probing(scene):
+        probe = probe_view(scene, camera, table_res, cache=cache)
+        path_filter, path_error = choose_paths(probe, PATH_FRACTION * tolerance)
+        shares, probe_seconds = probe.class_shares, probe.seconds
+        if spectral:
+            one_error = probe.one_wavelength_error(path_filter or PATH_CLASSES)
+    if scene is not None:
+        spectral = scene.optics.spectral
     if spectral:
-        # A pixel as wide as the dispersion band leaves only ~pixel/width of the edge's colour.
-        resolved = min(1.0, DISPERSION_WIDTH_DEG / pixel)
-        count, colour_error = 1, None
-        for c in sorted(WAVELENGTH_ERROR):
-            count, colour_error = c, WAVELENGTH_ERROR[c] * resolved
-            if colour_error <= tolerance:
-                break
+        count, colour_error = _wavelength_choice(pixel, tolerance, one_error)
     else:
         count, colour_error = 1, 0.0
-    return AutoPlan(width, height, pixel, table_res, n, count, float(tolerance), float(predicted), float(colour_error))
+    if probe is None:
+        n, predicted = _lattice_choice(pixel, tolerance - path_error)
+    elif probe.lattice_error is None:
+        n, predicted = MIN_ORIENTATIONS, 0.0  # random populations only: no lattice
+    else:
+        # The camera sees the map's noise averaged over its own pixel when that is wider.
+        n, predicted = _lattice_choice(max(pixel, camera.pixel_deg), tolerance - path_error,
+                                       probe.lattice_error, probe.orientations, probe.pixel_deg)
+    return AutoPlan(width, height, pixel, table_res, n, count, float(tolerance), predicted, colour_error,
+                    path_filter, path_error, shares, probe_seconds)
 
+
+def planned_scene(scene, auto):
+    """``scene`` as the plan bakes it: its path filter and (spectral) its wavelength count."""
+    from .scene import Optics
+    from .spectrum import spread_wavelengths_nm
+
+    optics = scene.optics
+    if optics.spectral:
+        optics = Optics(refractive_index=None, wavelengths_nm=tuple(float(w) for w in spread_wavelengths_nm(auto.wavelength_count)))
+    return replace(scene, optics=optics, path_filter=auto.path_filter)
+
+
+def planned_quality(auto):
+    """The ``table`` method's quality of the plan (:class:`render_table.TableQuality`)."""
+    from .render_table import TableQuality
+
+    return TableQuality("auto", auto.table_resolution_deg, auto.orientations)
