@@ -156,3 +156,95 @@ def test_read_speed_of_a_50_megabyte_table(tmp_path, capsys):
     with capsys.disabled():
         print(f"\nEXR read: {raw_mb:.0f} MB raw ({os.path.getsize(path) / 1e6:.0f} MB on disk) in {dt:.3f} s")
     assert len(got) == 200
+
+
+def special_float16(shape, seed=0):
+    """Random binary16 bit patterns that are numbers (NaN payloads do not survive OpenImageIO's
+    half → float → half read), plus ±0, ±inf and the smallest subnormal."""
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2**16, size=shape, dtype=np.uint32).astype(np.uint16)
+    a = bits.view(np.float16).copy()
+    a[np.isnan(a)] = 1.5
+    a.flat[:5] = [0.0, -0.0, np.inf, -np.inf, np.float16(2.0**-24)]
+    return a
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_half_channels_are_stored_half_and_round_trip_bit_exact(tmp_path, backend):
+    import OpenEXR
+
+    h = special_float16((6, 7), 7)
+    f = special_float32((6, 7), 8)
+    write_exr(tmp_path / "h.exr", {"h": h, "f": f}, backend=backend)
+    got, _ = read_exr(tmp_path / "h.exr", backend=backend)
+    assert got["h"].dtype == np.float16 and got["f"].dtype == np.float32
+    np.testing.assert_array_equal(got["h"].view(np.uint16), h.view(np.uint16))
+    assert_bit_equal(got["f"], f)
+    with OpenEXR.File(str(tmp_path / "h.exr"), separate_channels=True) as fh:
+        assert fh.channels()["h"].type() == OpenEXR.HALF
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("compression", exr_io.COMPRESSIONS)
+def test_every_compression_is_lossless_and_recorded(tmp_path, backend, compression):
+    import OpenEXR
+
+    chans = {"a": special_float32((16, 40), 9), "b": special_float16((16, 40), 10)}
+    write_exr(tmp_path / "c.exr", chans, {"halo.units": "1/sr"}, backend=backend, compression=compression)
+    got, hdr = read_exr(tmp_path / "c.exr", backend=backend)
+    assert_bit_equal(got["a"], chans["a"])
+    np.testing.assert_array_equal(got["b"].view(np.uint16), chans["b"].view(np.uint16))
+    assert hdr == {"halo.units": "1/sr"}
+    with OpenEXR.File(str(tmp_path / "c.exr"), header_only=True) as fh:
+        expected = getattr(OpenEXR, exr_io._OPENEXR_COMPRESSION[compression])
+        assert fh.header()["compression"] == expected
+
+
+def test_unknown_compression_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="compression"):
+        write_exr(tmp_path / "u.exr", {"Y": np.zeros((2, 2))}, compression="dwaa")
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_layers_group_rgb_and_rgba_of_one_type(tmp_path, backend):
+    rng = np.random.default_rng(11)
+    f32 = lambda: rng.random((3, 5)).astype(np.float32)  # noqa: E731
+    f16 = lambda: rng.random((3, 5)).astype(np.float16)  # noqa: E731
+    chans = {"d.R": f32(), "d.G": f32(), "d.B": f32(),  # a float layer
+             "j.x.R": f16(), "j.x.G": f16(), "j.x.B": f16(), "j.x.A": f16(),  # a half RGBA layer
+             "R": f32(), "G": f32(), "B": f32(),  # top level
+             "m.R": f32(), "m.G": f16(), "m.B": f32(),  # mixed types: stays apart
+             "p.R": f32(), "p.G": f32(),  # incomplete: stays apart
+             "d.Z": f32()}
+    write_exr(tmp_path / "l.exr", chans, backend=backend)
+    got, _ = read_exr(tmp_path / "l.exr", backend=backend, layers=True)
+    assert sorted(got) == sorted(["d", "j.x", "RGB", "m.R", "m.G", "m.B", "p.R", "p.G", "d.Z"])
+    assert list(got) == sorted(got)
+    np.testing.assert_array_equal(got["d"], np.stack([chans["d.R"], chans["d.G"], chans["d.B"]], -1))
+    assert got["j.x"].dtype == np.float16 and got["j.x"].shape == (3, 5, 4)
+    np.testing.assert_array_equal(got["j.x"][..., 3], chans["j.x.A"])
+    np.testing.assert_array_equal(got["RGB"][..., 1], chans["G"])
+    assert got["m.G"].dtype == np.float16
+    plain, _ = read_exr(tmp_path / "l.exr", backend=backend)
+    assert sorted(plain) == sorted(chans)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_corrupt_files_raise_os_error(tmp_path, backend):
+    (tmp_path / "g.exr").write_bytes(b"definitely not an EXR")
+    with pytest.raises(OSError, match="g.exr"):
+        read_exr(tmp_path / "g.exr", backend=backend)
+    write_rgb_exr(tmp_path / "t.exr", special_float32((64, 64, 3), 12), {}, backend="openexr")
+    data = (tmp_path / "t.exr").read_bytes()
+    (tmp_path / "t.exr").write_bytes(data[: len(data) // 2])
+    with pytest.raises(OSError):
+        read_exr(tmp_path / "t.exr", backend=backend, layers=True)
+
+
+def test_rgb_reader_widens_half_to_float32(tmp_path):
+    rgb = special_float16((4, 4, 3), 13)
+    write_exr(tmp_path / "h.exr", {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]})
+    got, _ = read_rgb_exr(tmp_path / "h.exr")
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, rgb.astype(np.float32))

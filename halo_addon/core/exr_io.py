@@ -1,4 +1,4 @@
-"""Float32 OpenEXR files with named channels and string header attributes.
+"""OpenEXR files with named float channels and string header attributes.
 
 Two back ends, chosen at call time:
 
@@ -6,8 +6,16 @@ Two back ends, chosen at call time:
 - ``OpenImageIO`` — Blender bundles it (Blender does not bundle ``OpenEXR``), so inside
   Blender the same calls work without extra wheels.
 
-Files are single-part scanline images, ZIP compressed (lossless, 16-line blocks), every
-channel ``FLOAT`` (32-bit). Values round-trip bit for bit, NaN payloads and −0 included.
+Files are single-part scanline images, ZIP compressed by default (lossless, 16-line blocks;
+``compression=`` picks another lossless scheme). A float16 channel is stored ``HALF``, every
+other channel ``FLOAT`` (32-bit); reads return each channel in its stored type. Values
+round-trip bit for bit, NaN payloads and −0 included (so integers may travel as float32 bit
+patterns; the OpenImageIO reader would rescale ``UINT`` channels as normalised integers).
+
+Layers: with ``read_exr(..., layers=True)`` channels ``<layer>.R``, ``.G``, ``.B`` (and
+``.A``) of one pixel type come back as one (H, W, 3 or 4) array named ``<layer>`` (top-level
+R, G, B[, A]: ``"RGB"``/``"RGBA"``) — OpenEXR's own grouping, which decodes straight into the
+interleaved array (no copy); OpenImageIO's result is stacked to match.
 
 Channel order: OpenEXR stores channels sorted by name (byte order), whatever order they are
 written in, so :func:`read_exr` returns them in that sorted order. Use names, never
@@ -47,6 +55,13 @@ RESERVED_HEADER_KEYS = frozenset(
 )
 _OIIO_BOOKKEEPING_PREFIXES = ("oiio:", "openexr:", "exr:")
 BACKENDS = ("openexr", "openimageio")
+#: Lossless compressions both back ends write and Blender's OpenImageIO (OpenEXR 3.3) reads.
+#: Decoding speed (a 160 MB table on the project's 2-core machine, one thread): none 0.05 s,
+#: rle 0.27 s, zip 0.38 s, zips 0.41 s, piz 0.94 s; zip gives the smallest files.
+COMPRESSIONS = ("none", "rle", "zips", "zip", "piz")
+_OPENEXR_COMPRESSION = {"none": "NO_COMPRESSION", "rle": "RLE_COMPRESSION", "zips": "ZIPS_COMPRESSION",
+                        "zip": "ZIP_COMPRESSION", "piz": "PIZ_COMPRESSION"}
+_LAYER_SUFFIXES = ("R", "G", "B", "A")
 
 
 def _import_backend(backend=None):
@@ -93,7 +108,7 @@ def _check_channels(channels):
             raise ValueError(f"channel {name!r} has shape {a.shape}, other channels have {shape}")
         if a.dtype.kind not in "fiu":
             raise ValueError(f"channel {name!r} must be numeric, got dtype {a.dtype}")
-        out[name] = np.ascontiguousarray(a, dtype=np.float32)
+        out[name] = np.ascontiguousarray(a, dtype=np.float16 if a.dtype == np.float16 else np.float32)
     return out
 
 
@@ -111,8 +126,8 @@ def _check_header(header):
     return dict(header)
 
 
-def write_exr(path, channels, header=None, *, backend=None):
-    """Write a float32, ZIP-compressed scanline EXR.
+def write_exr(path, channels, header=None, *, backend=None, compression="zip"):
+    """Write a scanline EXR of FLOAT (and HALF) channels.
 
     Parameters
     ----------
@@ -120,11 +135,14 @@ def write_exr(path, channels, header=None, *, backend=None):
         Output file; written to a temporary file in the same folder and renamed into place,
         so a failed write leaves no partial file.
     channels : dict of str -> array_like, each shape (H, W)
-        Channel name to values; converted to float32.
+        Channel name to values: float16 arrays are stored ``HALF`` as they are, anything else
+        is converted to float32 and stored ``FLOAT``.
     header : dict of str -> str, optional
         Extra string attributes (e.g. ``halo.scene``, ``halo.units``).
     backend : {"openexr", "openimageio"}, optional
         Force a back end (tests); default: ``OpenEXR`` if importable, else ``OpenImageIO``.
+    compression : {"zip", "none", "rle", "zips", "piz"}
+        Lossless compression (:data:`COMPRESSIONS`); ``"none"`` decodes fastest.
 
     Raises
     ------
@@ -135,6 +153,8 @@ def write_exr(path, channels, header=None, *, backend=None):
     """
     chans = _check_channels(channels)
     hdr = _check_header(header)
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
     name, module = _import_backend(backend)
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
@@ -142,9 +162,9 @@ def write_exr(path, channels, header=None, *, backend=None):
     os.close(fd)
     try:
         if name == "openexr":
-            _write_openexr(module, tmp, chans, hdr)
+            _write_openexr(module, tmp, chans, hdr, compression)
         else:
-            _write_oiio(module, tmp, chans, hdr)
+            _write_oiio(module, tmp, chans, hdr, compression)
         os.chmod(tmp, 0o666 & ~_current_umask())  # mkstemp makes 0600; honour the umask
         os.replace(tmp, path)
     finally:
@@ -158,20 +178,22 @@ def _current_umask():
     return mask
 
 
-def _write_openexr(OpenEXR, path, chans, hdr):
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+def _write_openexr(OpenEXR, path, chans, hdr, compression):
+    header = {"compression": getattr(OpenEXR, _OPENEXR_COMPRESSION[compression]), "type": OpenEXR.scanlineimage}
     header.update(hdr)
     # OpenEXR.File converts the dicts it is given in place: hand it copies.
     with OpenEXR.File(dict(header), dict(chans)) as f:
         f.write(path)
 
 
-def _write_oiio(oiio, path, chans, hdr):
+def _write_oiio(oiio, path, chans, hdr, compression):
     names = list(chans)
     h, w = chans[names[0]].shape
     spec = oiio.ImageSpec(w, h, len(names), "float")
     spec.channelnames = tuple(names)
-    spec.attribute("compression", "zip")
+    # Per-channel formats; the float32 buffer below holds half values exactly.
+    spec.channelformats = tuple(oiio.TypeDesc("half" if chans[n].dtype == np.float16 else "float") for n in names)
+    spec.attribute("compression", compression)
     for key, value in hdr.items():
         spec.attribute(key, value)
     out = oiio.ImageOutput.create(path)
@@ -180,45 +202,93 @@ def _write_oiio(oiio, path, chans, hdr):
     try:
         if not out.open(path, spec):
             raise OSError(f"OpenImageIO cannot open {path!r} for writing: {out.geterror()}")
-        pixels = np.stack([chans[n] for n in names], axis=-1)
+        pixels = np.stack([chans[n] for n in names], axis=-1).astype(np.float32, copy=False)
         if not out.write_image(pixels):
             raise OSError(f"OpenImageIO failed writing {path!r}: {out.geterror()}")
     finally:
         out.close()
 
 
-def read_exr(path, *, backend=None):
-    """Read every channel of an EXR file as float32, with its string attributes.
+def read_exr(path, *, backend=None, layers=False):
+    """Read every channel of an EXR file, with its string attributes.
 
     Parameters
     ----------
     path : str or os.PathLike
     backend : {"openexr", "openimageio"}, optional
         As in :func:`write_exr`.
+    layers : bool
+        Return channels ``<layer>.R``, ``.G``, ``.B`` (and ``.A``) of one pixel type as one
+        array of shape (H, W, 3 or 4) named ``<layer>`` (module docstring).
 
     Returns
     -------
-    channels : dict of str -> ndarray, shape (H, W), float32
-        In the file's (sorted by name) channel order.
+    channels : dict of str -> ndarray, shape (H, W) (layers: (H, W, 3 | 4))
+        Sorted by name; ``FLOAT`` channels as float32, ``HALF`` as float16, ``UINT`` as uint32.
     header : dict of str -> str
         String attributes, without the format's and back ends' own attributes.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    OSError
+        The file is not a readable EXR (truncated, corrupt).
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no such EXR file: {path!r}")
     name, module = _import_backend(backend)
-    if name == "openexr":
-        return _read_openexr(module, path)
-    return _read_oiio(module, path)
+    try:
+        if name == "openexr":
+            channels, header = _read_openexr(module, path, layers)
+        else:
+            channels, header = _read_oiio(module, path)
+            if layers:
+                channels = _group_layers(channels)
+    except (RuntimeError, ValueError) as exc:  # the libraries' ways of saying "corrupt"
+        raise OSError(f"cannot read EXR file {path!r}: {exc}") from exc
+    return dict(sorted(channels.items())), header
 
 
-def _read_openexr(OpenEXR, path):
-    with OpenEXR.File(path, separate_channels=True) as f:
-        header = {k: v for k, v in f.header().items() if isinstance(v, str) and k not in RESERVED_HEADER_KEYS}
-        channels = {}
-        for cname, ch in f.channels().items():
-            channels[cname] = np.ascontiguousarray(ch.pixels, dtype=np.float32)
-    return channels, header
+def _layer_of(name):
+    """``(layer, suffix)`` of a channel name: ``"a.b.R" -> ("a.b", "R")``, ``"R" -> ("", "R")``."""
+    layer, _, suffix = name.rpartition(".")
+    return layer, suffix
+
+
+def _group_layers(channels):
+    """Stack ``<layer>.R/G/B[/A]`` channels of one dtype into (H, W, 3|4) arrays (OpenEXR's rule)."""
+    by_layer = {}
+    for cname, a in channels.items():
+        layer, suffix = _layer_of(cname)
+        if suffix in _LAYER_SUFFIXES:
+            by_layer.setdefault(layer, {})[suffix] = a
+    out = dict(channels)
+    for layer, parts in by_layer.items():
+        if not all(c in parts for c in "RGB"):
+            continue
+        members = [c for c in _LAYER_SUFFIXES if c in parts]
+        if len({parts[c].dtype for c in members}) != 1:
+            continue
+        for c in members:
+            del out[f"{layer}.{c}" if layer else c]
+        out[layer or "".join(members)] = np.stack([parts[c] for c in members], axis=-1)
+    return out
+
+
+def _read_openexr(OpenEXR, path, layers=False):
+    try:
+        with OpenEXR.File(path, separate_channels=not layers) as f:
+            header = {k: v for k, v in f.header().items() if isinstance(v, str) and k not in RESERVED_HEADER_KEYS}
+            channels = {cname: ch.pixels for cname, ch in f.channels().items()}
+    except ValueError:
+        if not layers:
+            raise
+        # OpenEXR refuses to group a layer of mixed pixel types: read separately, group the rest.
+        channels, header = _read_openexr(OpenEXR, path, False)
+        return _group_layers(channels), header
+    return {k: np.ascontiguousarray(v) for k, v in channels.items()}, header
 
 
 def _read_oiio(oiio, path):
@@ -228,9 +298,22 @@ def _read_oiio(oiio, path):
     try:
         spec = inp.spec()
         names = list(spec.channelnames)
+        formats = [str(t) for t in spec.channelformats] or [str(spec.format)] * len(names)
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
         if pixels is None:
             raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
+        pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+        channels = {}
+        for i, n in enumerate(names):
+            if formats[i] == "uint":  # read natively: a float read rescales normalised integers
+                raw = inp.read_image(0, 0, i, i + 1, "uint")
+                if raw is None:
+                    raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
+                channels[n] = np.asarray(raw, dtype=np.uint32).reshape(spec.height, spec.width)
+            elif formats[i] == "half":
+                channels[n] = pixels[..., i].astype(np.float16)  # exact: the values are halves
+            else:
+                channels[n] = np.ascontiguousarray(pixels[..., i])
         header = {}
         for attrib in spec.extra_attribs:
             if not isinstance(attrib.value, str) or attrib.name in RESERVED_HEADER_KEYS:
@@ -240,9 +323,7 @@ def _read_oiio(oiio, path):
             header[attrib.name] = attrib.value
     finally:
         inp.close()
-    pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
-    channels = {n: np.ascontiguousarray(pixels[..., names.index(n)]) for n in sorted(names)}
-    return channels, header
+    return dict(sorted(channels.items())), header
 
 
 def write_rgb_exr(path, rgb, header=None, *, backend=None):
@@ -266,11 +347,11 @@ def read_rgb_exr(path, *, backend=None):
 
     Returns
     -------
-    rgb : ndarray, shape (H, W, 3), float32
+    rgb : ndarray, shape (H, W, 3), float32 (HALF channels are widened)
     header : dict of str -> str
     """
     channels, header = read_exr(path, backend=backend)
     missing = [c for c in "RGB" if c not in channels]
     if missing:
         raise ValueError(f"{os.fspath(path)!r} has no channel(s) {missing}; it has {sorted(channels)}")
-    return np.stack([channels[c] for c in "RGB"], axis=-1), header
+    return np.stack([channels[c] for c in "RGB"], axis=-1).astype(np.float32, copy=False), header

@@ -47,7 +47,7 @@ from .ice import check_refractive_index
 #: Beams below this power fraction are not stored (their power is reported as ``pruned``).
 TABLE_PRUNE_TOL = 1e-5
 #: Bump when the stored layout or the physics changes: cached tables are keyed by it.
-TABLE_FORMAT_VERSION = 3
+TABLE_FORMAT_VERSION = 4
 #: A beam whose direction is within this angle of the incident travel direction is the forward
 #: beam (through parallel faces): left out of maps, reported as ``forward_fraction``. Far above
 #: the float32 storage error of directions (~1e-7) and far below any real deviation.
@@ -107,7 +107,9 @@ class IncidenceTable:
         Intercepted area (diameter-1 crystal); untraced remainder; dropped beams; power of the
         forward beams (all fractions of the intercepted power).
     power : ndarray float32 (B,); direction float32 (B, 3); jacobian float32 (B, 2, 3)
-        (∂e/∂θ, ∂e/∂φ); power_grad float32 (B, 2) (∂P/∂θ, ∂P/∂φ), per radian.
+        (∂e/∂θ, ∂e/∂φ); power_grad float32 (B, 2) (∂P/∂θ, ∂P/∂φ), per radian. In a table
+        read by :func:`load_table` these are views (jacobian and power_grad of per-derivative
+        blocks, so not C-contiguous) and jacobian, power_grad carry half-precision values.
     path_id : uint32 (B,) into ``path_codes`` (int64, base-9 face digits);
     length, entry_face, exit_face : uint8 (B,); forward : bool (B,)
     """
@@ -397,45 +399,108 @@ def reduce_to_domain(towards_light):
 
 # --- storage ----------------------------------------------------------------------------
 
+#: Pixels per row of the stored image; every array lies flat along the rows of its channel(s).
 _EXR_WIDTH = 1024
+#: Compression of cached tables. Reloading a 0.25° table (aspect 0.2, 4.5 M beams) on the
+#: project's 2-core machine: uncompressed (180 MB) 0.18 s CPU, of which 0.06 s decoding; ZIP
+#: (69 MB) 0.54 s. The cache trades disk for the ≤ 0.5 s reload target.
+TABLE_COMPRESSION = "none"
+#: Fields stored as IEEE half (binary16, relative rounding ≤ 2⁻¹¹) when every value's magnitude
+#: is at most the largest finite half; otherwise, or if any is not finite, as float32. The
+#: renderer multiplies them by offsets of at most half a cell: on the 0.25° aspect-0.2 table
+#: (|J| up to 228) the rounding moves a beam by at most 1.3e-4 rad (0.03 cell, 3% of a 0.25°
+#: pixel; power-weighted mean 1e-4 cell) and a linearised power by at most 8e-6.
+_HALF_FIELDS = ("jacobian", "power_grad")
+_HALF_MAX = float(np.finfo(np.float16).max)
+_FACE_BLOCK = 1 << 18
 
 
-def save_table(path, table):
-    """Write ``table`` as a single-part float32 EXR (integers stored bit-cast in FLOAT channels).
+def _as_words(a):
+    """The bytes of ``a`` as little-endian uint32 words (int64/float64 give two per value)."""
+    a = np.ascontiguousarray(a)
+    return a.astype(a.dtype.newbyteorder("<"), copy=False).view(np.uint32).ravel()
 
-    Every array is flattened into channels of one 1024-wide image; the header records each
-    array's length, the spec (inputs), normalisation, units and the code version.
+
+def _half_ok(a):
+    return bool(np.all(np.isfinite(a))) and (a.size == 0 or float(np.abs(a).max()) <= _HALF_MAX)
+
+
+def save_table(path, table, compression=None):
+    """Write ``table`` as a single-part scanline EXR (format :data:`TABLE_FORMAT_VERSION`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    table : IncidenceTable
+    compression : str, optional
+        An :data:`~halo_addon.core.exr_io.COMPRESSIONS` name; default
+        :data:`TABLE_COMPRESSION` (none: fastest reload).
+
+    Notes
+    -----
+    Every per-beam array lies flat along the rows of an image :data:`_EXR_WIDTH` wide, one
+    channel per component: ``beam.direction.{R,G,B}`` (x, y, z; float32), ``beam.power``
+    (float32), ``beam.path_id`` (uint32 bit patterns in a FLOAT channel),
+    ``beam.jacobian_theta.{R,G,B}``, ``beam.jacobian_phi.{R,G,B}``, ``beam.power_grad_theta``,
+    ``beam.power_grad_phi`` (HALF, or FLOAT when a value is out of half's range). Per-node
+    and per-path arrays (``node.start``, ``node.cross_section``, ``node.truncated``,
+    ``node.pruned`` as int64/float64, ``path.code`` int64, ``path.faces`` = length | entry << 8
+    | exit << 16) are the bit patterns of one FLOAT channel ``table.small`` at the word offsets
+    the header's ``halo.table.layout`` gives, so they round-trip exactly. A beam's length and
+    faces come from its path; a table whose paths do not fix them also stores ``beam.faces``.
+    The header also records the spec (inputs), grid, normalisation, units, precision and the
+    code version.
     """
     from . import exr_io
     from .. import __version__
 
-    arrays = {
-        "node.start_lo": (table.node_start & 0xFFFFFFFF).astype(np.uint32),
-        "node.start_hi": (table.node_start >> 32).astype(np.uint32),
-        "node.cross_section": table.cross_section.astype(np.float32),
-        "node.truncated": table.truncated.astype(np.float32),
-        "node.pruned": table.pruned.astype(np.float32),
-        "beam.power": table.power,
-        "beam.dir.x": table.direction[:, 0], "beam.dir.y": table.direction[:, 1], "beam.dir.z": table.direction[:, 2],
-        "beam.jac.theta.x": table.jacobian[:, 0, 0], "beam.jac.theta.y": table.jacobian[:, 0, 1],
-        "beam.jac.theta.z": table.jacobian[:, 0, 2], "beam.jac.phi.x": table.jacobian[:, 1, 0],
-        "beam.jac.phi.y": table.jacobian[:, 1, 1], "beam.jac.phi.z": table.jacobian[:, 1, 2],
-        "beam.grad.theta": table.power_grad[:, 0], "beam.grad.phi": table.power_grad[:, 1],
-        "beam.path_id": table.path_id,
-        "beam.faces": (table.length.astype(np.uint32) | (table.entry_face.astype(np.uint32) << 8)
-                       | (table.exit_face.astype(np.uint32) << 16)),
-        "path.code_lo": (table.path_codes & 0xFFFFFFFF).astype(np.uint32),
-        "path.code_hi": (table.path_codes >> 32).astype(np.uint32),
-    }
-    longest = max(a.size for a in arrays.values())
-    height = max(1, -(-longest // _EXR_WIDTH))
-    channels = {}
-    lengths = {}
-    for name, a in arrays.items():
-        flat = np.zeros(height * _EXR_WIDTH, dtype=np.float32)
-        flat[:a.size] = a.view(np.float32) if a.dtype == np.uint32 else a.astype(np.float32)
-        channels[name] = flat.reshape(height, _EXR_WIDTH)
-        lengths[name] = int(a.size)
+    n_beams, n_nodes, n_paths = int(table.power.size), int(table.n_nodes), int(table.path_codes.size)
+    faces = (table.length.astype(np.uint32) | (table.entry_face.astype(np.uint32) << 8)
+             | (table.exit_face.astype(np.uint32) << 16))
+    path_id = table.path_id.astype(np.uint32)
+    path_faces = np.zeros(n_paths, dtype=np.uint32)
+    path_faces[path_id] = faces
+    faces_by_path = bool(np.array_equal(path_faces[path_id], faces))
+
+    small = [("node.start", table.node_start.astype(np.int64)),
+             ("node.cross_section", table.cross_section.astype(np.float64)),
+             ("node.truncated", table.truncated.astype(np.float64)),
+             ("node.pruned", table.pruned.astype(np.float64)),
+             ("path.code", table.path_codes.astype(np.int64)),
+             ("path.faces", path_faces)]
+    words, small_layout, offset = [], {}, 0
+    for name, a in small:
+        w = _as_words(a)
+        small_layout[name] = [a.dtype.name, offset, int(a.size)]
+        words.append(w)
+        offset += w.size
+    small_words = np.concatenate(words)
+
+    height = max(1, -(-max(n_beams, small_words.size) // _EXR_WIDTH))
+
+    def flat(values, dtype):
+        out = np.zeros(height * _EXR_WIDTH, dtype=dtype)
+        out[:values.size] = values
+        return out.reshape(height, _EXR_WIDTH)
+
+    def bits(values):
+        return flat(values.view(np.float32), np.float32)
+
+    precision = {f: ("half" if _half_ok(getattr(table, f)) else "float") for f in _HALF_FIELDS}
+    jac_t = np.float16 if precision["jacobian"] == "half" else np.float32
+    grad_t = np.float16 if precision["power_grad"] == "half" else np.float32
+    channels = {"beam.power": flat(table.power, np.float32), "beam.path_id": bits(path_id),
+                "beam.power_grad_theta": flat(table.power_grad[:, 0], grad_t),
+                "beam.power_grad_phi": flat(table.power_grad[:, 1], grad_t),
+                "table.small": bits(small_words)}
+    for i, c in enumerate("RGB"):
+        channels[f"beam.direction.{c}"] = flat(table.direction[:, i], np.float32)
+        channels[f"beam.jacobian_theta.{c}"] = flat(table.jacobian[:, 0, i], jac_t)
+        channels[f"beam.jacobian_phi.{c}"] = flat(table.jacobian[:, 1, i], jac_t)
+    if not faces_by_path:
+        channels["beam.faces"] = bits(faces)
+    layout = {"beams": n_beams, "nodes": n_nodes, "paths": n_paths, "width": _EXR_WIDTH,
+              "faces": "path.faces" if faces_by_path else "beam.faces", "small": small_layout}
     header = {
         "halo.kind": "incidence_table",
         "halo.table.spec": json.dumps(asdict(table.spec), sort_keys=True),
@@ -444,60 +509,100 @@ def save_table(path, table):
         "halo.table.grid": json.dumps({"n_theta": int(table.theta_rad.size), "n_phi": int(table.phi_rad.size),
                                        "theta": "regular nodes over [0, 90] deg from the c-axis, ends included",
                                        "phi": "regular nodes over [0, 30] deg from face 0 towards +Y, ends included"}),
-        "halo.table.lengths": json.dumps(lengths, sort_keys=True),
+        "halo.table.layout": json.dumps(layout, sort_keys=True),
         "halo.table.normalisation": "beam.power: fraction of the power intercepted from that direction; "
                                     "per node sum(power) + truncated + pruned = 1; node.cross_section: "
                                     "intercepted area of a crystal of diameter 1",
-        "halo.table.units": "angles rad; jac: d(exit direction)/d(theta, phi) per rad; grad: d(power)/d(theta, phi) per rad",
-        "halo.table.integers": "node.start_*, beam.path_id, beam.faces, path.code_*: uint32 bit patterns in FLOAT channels; "
-                               "beam.faces = length | entry << 8 | exit << 16",
+        "halo.table.units": "angles rad; beam.direction: unit travel direction, crystal frame, R G B = x y z; "
+                            "jacobian_theta/phi: d(direction)/d(theta), d(direction)/d(phi) per rad; "
+                            "power_grad_theta/phi: d(power)/d(theta), d(power)/d(phi) per rad",
+        "halo.table.precision": json.dumps({"beam.jacobian": precision["jacobian"],
+                                            "beam.power_grad": precision["power_grad"],
+                                            "beam.direction": "float", "beam.power": "float",
+                                            "node.*": "float64 exact"}, sort_keys=True),
+        "halo.table.integers": "beam.path_id, beam.faces, table.small: little-endian uint32 words as bit patterns "
+                               "in FLOAT channels; table.small holds the arrays of halo.table.layout 'small' "
+                               "(dtype, word offset, count); faces = length | entry << 8 | exit << 16; "
+                               "beam i lies at row i // width, column i % width",
         "halo.table.stats": json.dumps({"bake_seconds": table.bake_seconds, **table.stats}),
         "halo.code_version": __version__,
     }
-    exr_io.write_exr(path, channels, header)
+    exr_io.write_exr(path, channels, header, compression=compression or TABLE_COMPRESSION)
 
 
 def load_table(path):
-    """Read a table written by :func:`save_table`."""
+    """Read a table written by :func:`save_table`.
+
+    Per-beam arrays are views of the decoded channels where the layout allows (direction,
+    power, path ids); ``jacobian`` (B, 2, 3) and ``power_grad`` (B, 2) are float32 views of
+    (2, B, 3) and (2, B) blocks (one contiguous half → float32 conversion each, no interleave).
+
+    Raises
+    ------
+    OSError, ValueError, KeyError
+        Not a readable table of this format (:class:`TableCache` rebuilds such files).
+    """
     from . import exr_io
 
-    channels, header = exr_io.read_exr(path)
+    channels, header = exr_io.read_exr(path, layers=True)
     if header.get("halo.kind") != "incidence_table":
         raise ValueError(f"{path} is not a halo incidence table")
-    if int(header.get("halo.table.format", -1)) != TABLE_FORMAT_VERSION:
+    if header.get("halo.table.format") != str(TABLE_FORMAT_VERSION):
         raise ValueError(f"{path} has table format {header.get('halo.table.format')}, expected {TABLE_FORMAT_VERSION}")
-    lengths = json.loads(header["halo.table.lengths"])
+    layout = json.loads(header["halo.table.layout"])
+    n_beams, n_nodes, n_paths = int(layout["beams"]), int(layout["nodes"]), int(layout["paths"])
 
-    def get(name, as_uint=False):
-        flat = channels[name].reshape(-1)[: lengths[name]]
-        return flat.view(np.uint32) if as_uint else flat
+    def beam(name, cols=0):
+        a = channels[name]
+        flat = a.reshape(-1, cols) if cols else a.reshape(-1)
+        if a.ndim != (3 if cols else 2) or flat.shape[0] < n_beams:
+            raise ValueError(f"{path}: channel {name!r} has shape {a.shape}, too small for {n_beams} beams")
+        return flat[:n_beams]
+
+    small = channels["table.small"].reshape(-1).view(np.uint32)
+
+    def piece(name):
+        dtype, offset, count = layout["small"][name]
+        dtype = np.dtype(dtype).newbyteorder("<")
+        n_words = count * dtype.itemsize // 4
+        if offset < 0 or offset + n_words > small.size:
+            raise ValueError(f"{path}: {name} lies outside table.small")
+        return small[offset:offset + n_words].view(dtype).astype(dtype.newbyteorder("="))
 
     spec = TableSpec(**json.loads(header["halo.table.spec"]))
     grid = json.loads(header["halo.table.grid"])
     n_t, n_p = grid["n_theta"], grid["n_phi"]
+    node_start = piece("node.start")
+    path_codes = piece("path.code")
+    path_id = beam("beam.path_id").view(np.uint32)
+    if (n_t * n_p != n_nodes or node_start.size != n_nodes + 1 or node_start[0] != 0 or node_start[-1] != n_beams
+            or np.any(np.diff(node_start) < 0) or path_codes.size != n_paths
+            or (n_beams and int(path_id.max()) >= n_paths)):
+        raise ValueError(f"{path}: inconsistent table layout")
+    jacobian = np.empty((2, n_beams, 3), dtype=np.float32)
+    jacobian[0] = beam("beam.jacobian_theta", 3)
+    jacobian[1] = beam("beam.jacobian_phi", 3)
+    power_grad = np.empty((2, n_beams), dtype=np.float32)
+    power_grad[0] = beam("beam.power_grad_theta")
+    power_grad[1] = beam("beam.power_grad_phi")
+    length, entry, exit_ = (np.empty(n_beams, dtype=np.uint8) for _ in range(3))
+    per_beam = layout["faces"] == "beam.faces"
+    faces = beam("beam.faces").view(np.uint32) if per_beam else piece("path.faces")
+    # Blocks of beams keep the lookup's temporaries small (fresh memory is slow to touch here).
+    for lo in range(0, n_beams, _FACE_BLOCK):
+        sl = slice(lo, lo + _FACE_BLOCK)
+        f = faces[sl] if per_beam else np.take(faces, path_id[sl])
+        f = f.astype("<u4", copy=False).view(np.uint8).reshape(-1, 4)
+        length[sl], entry[sl], exit_[sl] = f[:, 0], f[:, 1], f[:, 2]
     theta, phi = _grid(n_t, n_p)
-    faces = get("beam.faces", True)
     stats = json.loads(header.get("halo.table.stats", "{}"))
     return IncidenceTable(
-        spec=spec,
-        theta_rad=theta,
-        phi_rad=phi,
-        node_start=get("node.start_lo", True).astype(np.int64) | (get("node.start_hi", True).astype(np.int64) << 32),
-        cross_section=get("node.cross_section").astype(np.float64),
-        truncated=get("node.truncated").astype(np.float64),
-        pruned=get("node.pruned").astype(np.float64),
-        power=get("beam.power").copy(),
-        direction=np.stack([get("beam.dir.x"), get("beam.dir.y"), get("beam.dir.z")], axis=1),
-        jacobian=np.stack([np.stack([get("beam.jac.theta.x"), get("beam.jac.theta.y"), get("beam.jac.theta.z")], 1),
-                           np.stack([get("beam.jac.phi.x"), get("beam.jac.phi.y"), get("beam.jac.phi.z")], 1)], 1),
-        power_grad=np.stack([get("beam.grad.theta"), get("beam.grad.phi")], axis=1),
-        path_id=get("beam.path_id", True).copy(),
-        length=(faces & 0xFF).astype(np.uint8),
-        entry_face=((faces >> 8) & 0xFF).astype(np.uint8),
-        exit_face=((faces >> 16) & 0xFF).astype(np.uint8),
-        path_codes=get("path.code_lo", True).astype(np.int64) | (get("path.code_hi", True).astype(np.int64) << 32),
-        bake_seconds=float(stats.pop("bake_seconds", 0.0)),
-        stats=stats,
+        spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start,
+        cross_section=piece("node.cross_section"), truncated=piece("node.truncated"), pruned=piece("node.pruned"),
+        power=beam("beam.power"), direction=beam("beam.direction", 3),
+        jacobian=jacobian.transpose(1, 0, 2), power_grad=power_grad.T, path_id=path_id,
+        length=length, entry_face=entry, exit_face=exit_, path_codes=path_codes,
+        bake_seconds=float(stats.pop("bake_seconds", 0.0)), stats=stats,
     )
 
 
@@ -530,8 +635,10 @@ class TableCache:
         if os.path.exists(path):
             try:
                 table = load_table(path)
-            except (OSError, ValueError, KeyError):
+            except (OSError, ValueError, KeyError, TypeError):
                 table = None  # a stale or broken file is rebuilt below
+            if table is not None and table.spec != spec:
+                table = None  # another table under this name (a key collision or a copied file)
         hit = table is not None
         if table is None:
             table = bake_table(spec, workers=self.workers)

@@ -1,0 +1,242 @@
+"""Table storage (issue 2 §5): the EXR round trip, its header, the half-precision fields, the
+cache's rebuild of stale or broken files, and renders from a reloaded table.
+
+Small tables (4° and 2° cells, a few thousand to 80 000 beams) keep the file fast; the
+reload-time target itself is a benchmark figure (``python -m halo_addon.bench tables``).
+"""
+
+import dataclasses
+import importlib.util
+import json
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from halo_addon import __version__
+from halo_addon.core import exr_io, render_table, table3d
+from halo_addon.core.projection import EquirectProjection
+from halo_addon.core.render_table import TableQuality
+from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
+from halo_addon.core.table3d import TABLE_FORMAT_VERSION, TableCache, TableSpec, bake_table, load_table, save_table
+
+N_ICE = 1.31
+#: IEEE binary16 round-to-nearest: relative error ≤ 2⁻¹¹ (unit roundoff, 10 stored mantissa
+#: bits) for normal numbers; absolute error ≤ 2⁻²⁵ (half the subnormal spacing 2⁻²⁴) below.
+HALF_REL_TOL = 2.0 ** -11
+HALF_ABS_TOL = 2.0 ** -25
+#: Fields stored exactly (float32 and integers bit for bit, node arrays as float64).
+#: Largest beam shift from half-rounded Jacobians, in cells: far below a pixel of a map drawn
+#: at the table's own resolution (the 0.25° aspect-0.2 table's worst case is 0.03 cell).
+HALF_SHIFT_TOL_CELLS = 0.1
+EXACT_FIELDS = tuple(f for f in table3d._ARRAY_FIELDS if f not in ("jacobian", "power_grad"))
+
+
+@pytest.fixture(scope="module")
+def table():
+    """Aspect-1 columns at 4° (23 × 9 = 207 nodes, ~21 000 beams, |jacobian| up to ~120)."""
+    return bake_table(TableSpec(1.0, N_ICE, 4.0, None), workers=1)
+
+
+@pytest.fixture(scope="module")
+def reloaded(table, tmp_path_factory):
+    path = tmp_path_factory.mktemp("storage") / "t.exr"
+    save_table(path, table)
+    return path, load_table(path)
+
+
+def _assert_same(a, b):
+    assert a.dtype == b.dtype and a.shape == b.shape
+    np.testing.assert_array_equal(a, b)
+
+
+def test_float32_and_integer_fields_round_trip_exactly(table, reloaded):
+    _, back = reloaded
+    for f in EXACT_FIELDS:
+        _assert_same(getattr(table, f), getattr(back, f))
+    # Bit patterns, not just values (−0 and NaN would hide behind array_equal).
+    np.testing.assert_array_equal(table.direction.view(np.uint32), back.direction.view(np.uint32))
+    np.testing.assert_array_equal(table.power.view(np.uint32), back.power.view(np.uint32))
+    assert back.spec == table.spec
+    assert back.stats == table.stats and back.bake_seconds == table.bake_seconds
+    np.testing.assert_array_equal(back.energy_residual(), table.energy_residual())
+
+
+def test_half_fields_within_binary16_rounding(table, reloaded):
+    _, back = reloaded
+    for f in ("jacobian", "power_grad"):
+        exact, got = getattr(table, f).astype(np.float64), getattr(back, f)
+        assert got.dtype == np.float32 and got.shape == exact.shape
+        err = np.abs(got - exact)
+        assert np.all(err <= HALF_REL_TOL * np.abs(exact) + HALF_ABS_TOL), f
+        # Not stored as float32 after all: some values did round.
+        assert err.max() > 0.0, f
+    # What the renderer sees: e + J·(Δθ, Δφ) with offsets of at most half a cell; rounding J
+    # moves a beam by at most the propagated binary16 bound, here a few percent of the cell.
+    h_t, h_p = table.d_theta_rad / 2, table.d_phi_rad / 2
+    j = table.jacobian.astype(np.float64)
+    dj = back.jacobian - j
+    shift_rad = np.linalg.norm(dj[:, 0] * h_t + dj[:, 1] * h_p, axis=1)
+    bound_rad = np.linalg.norm(HALF_REL_TOL * (np.abs(j[:, 0]) * h_t + np.abs(j[:, 1]) * h_p)
+                               + HALF_ABS_TOL * (h_t + h_p), axis=1)
+    assert np.all(shift_rad <= bound_rad)
+    assert shift_rad.max() < HALF_SHIFT_TOL_CELLS * table.d_theta_rad
+
+
+def test_header_records_inputs_normalisation_units_version_and_format(table, reloaded):
+    path, _ = reloaded
+    channels, header = exr_io.read_exr(path)
+    assert header["halo.kind"] == "incidence_table"
+    assert json.loads(header["halo.table.spec"]) == dataclasses.asdict(table.spec)
+    assert header["halo.table.key"] == table.spec.key()
+    assert header["halo.table.format"] == str(TABLE_FORMAT_VERSION) == "4"
+    assert header["halo.code_version"] == __version__
+    assert "fraction of the power intercepted" in header["halo.table.normalisation"]
+    assert "rad" in header["halo.table.units"]
+    assert json.loads(header["halo.table.precision"])["beam.jacobian"] == "half"
+    grid = json.loads(header["halo.table.grid"])
+    assert (grid["n_theta"], grid["n_phi"]) == (table.theta_rad.size, table.phi_rad.size) == (23, 9)
+    layout = json.loads(header["halo.table.layout"])
+    assert (layout["beams"], layout["nodes"], layout["paths"]) == (table.power.size, table.n_nodes,
+                                                                  table.path_codes.size)
+    # Stored types: half where precision allows, float32 elsewhere; uncompressed by default.
+    assert channels["beam.jacobian_theta.R"].dtype == np.float16
+    assert channels["beam.direction.R"].dtype == np.float32
+    import OpenEXR
+
+    with OpenEXR.File(str(path), header_only=True) as f:
+        assert f.header()["compression"] == OpenEXR.NO_COMPRESSION
+
+
+def test_zip_compressed_table_reads_the_same(table, reloaded, tmp_path):
+    _, back = reloaded
+    save_table(tmp_path / "z.exr", table, compression="zip")
+    assert os.path.getsize(tmp_path / "z.exr") < os.path.getsize(reloaded[0])
+    zipped = load_table(tmp_path / "z.exr")
+    for f in table3d._ARRAY_FIELDS:
+        _assert_same(getattr(zipped, f), getattr(back, f))
+
+
+def test_out_of_half_range_field_is_stored_as_float32(table, tmp_path):
+    jac = table.jacobian.copy()
+    jac[3, 1, 2] = 1e6  # beyond half's largest finite value, 65504
+    odd = dataclasses.replace(table, jacobian=jac)
+    save_table(tmp_path / "f.exr", odd)
+    back = load_table(tmp_path / "f.exr")
+    _assert_same(np.ascontiguousarray(back.jacobian), jac)
+    assert np.all(np.abs(back.power_grad - table.power_grad) <= HALF_REL_TOL * np.abs(table.power_grad) + HALF_ABS_TOL)
+
+
+def test_faces_stored_per_beam_when_paths_do_not_fix_them(table, tmp_path):
+    entry = table.entry_face.copy()
+    entry[5] = (entry[5] + 1) % 8  # the same path id now has two entry faces
+    odd = dataclasses.replace(table, entry_face=entry)
+    save_table(tmp_path / "p.exr", odd)
+    _, header = exr_io.read_exr(tmp_path / "p.exr")
+    assert json.loads(header["halo.table.layout"])["faces"] == "beam.faces"
+    back = load_table(tmp_path / "p.exr")
+    for f in ("length", "entry_face", "exit_face"):
+        _assert_same(getattr(back, f), getattr(odd, f))
+
+
+def _rewrite_header(path, **changes):
+    channels, header = exr_io.read_exr(path)
+    exr_io.write_exr(path, channels, {**header, **changes}, compression="none")
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated", "stale_format", "other_spec", "bad_layout"])
+def test_broken_or_stale_cache_file_is_rebuilt(table, tmp_path, damage):
+    cache = TableCache(str(tmp_path), workers=1)
+    spec = table.spec
+    path = cache.path_for(spec)
+    if damage == "garbage":
+        with open(path, "wb") as f:
+            f.write(b"not an EXR file")
+    else:
+        save_table(path, table)
+        if damage == "truncated":
+            with open(path, "r+b") as f:
+                f.truncate(os.path.getsize(path) // 2)
+        elif damage == "stale_format":
+            _rewrite_header(path, **{"halo.table.format": str(TABLE_FORMAT_VERSION - 1)})
+        elif damage == "other_spec":
+            other = dataclasses.asdict(dataclasses.replace(spec, aspect=2.0))
+            _rewrite_header(path, **{"halo.table.spec": json.dumps(other)})
+        else:
+            layout = json.loads(exr_io.read_exr(path)[1]["halo.table.layout"])
+            _rewrite_header(path, **{"halo.table.layout": json.dumps({**layout, "beams": layout["beams"] + 1})})
+    got, hit = cache.get(spec)
+    assert not hit
+    _assert_same(got.power, table.power)
+    back, hit = TableCache(str(tmp_path)).get(spec)  # the rebuilt file now loads
+    assert hit
+    _assert_same(back.path_id, table.path_id)
+
+
+def test_good_cache_file_is_a_hit(table, tmp_path):
+    cache = TableCache(str(tmp_path), workers=1)
+    save_table(cache.path_for(table.spec), table)
+    got, hit = cache.get(table.spec)
+    assert hit
+    _assert_same(got.power, table.power)
+
+
+#: Reloaded vs in-memory render (relative L1 over the map). The only difference is the half
+#: rounding (≤ 2⁻¹¹ relative) of J and ∂P: beams move by < 0.01 of a 2° cell, and the random
+#: profile's exit-area determinant shifts most near the caustic. Measured 3e-5 (plates) and
+#: 2.6e-4 (random); swapping the θ and φ derivatives gives 7e-2 and 4e-2.
+RELOADED_RENDER_TOL = 2e-3
+
+
+@pytest.mark.parametrize("population", [Population(0.2, Orientation("plate", math.radians(3.0))),
+                                        Population(1.0, Orientation("random"))], ids=["plate", "random"])
+def test_render_from_reloaded_table_matches_in_memory(tmp_path, population):
+    scene = Scene(Sun(math.radians(20.0), math.radians(90.0), math.radians(0.53)), (population,), Optics(N_ICE))
+    proj = EquirectProjection(90, 45)
+    quality = TableQuality("test", 2.0, 1 << 12)
+    fresh = TableCache(str(tmp_path), workers=1)
+    mem = render_table.render_table(scene, proj, [N_ICE], quality=quality, cache=fresh)
+    assert not mem.info["tables"][0]["cached"]
+    disk = render_table.render_table(scene, proj, [N_ICE], quality=quality, cache=TableCache(str(tmp_path)))
+    assert disk.info["tables"][0]["cached"]
+    a, b = mem.maps[0].astype(np.float64), disk.maps[0].astype(np.float64)
+    assert a.sum() > 0.0
+    assert np.abs(a - b).sum() / a.sum() <= RELOADED_RENDER_TOL
+    np.testing.assert_array_equal(mem.forward_fraction, disk.forward_fraction)
+
+
+def _blender_site_packages():
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    root = list(spec.submodule_search_locations)[0]
+    for version in sorted(os.listdir(root)):
+        cand = os.path.join(root, version, "python", "lib", "python3.11", "site-packages")
+        if os.path.isdir(os.path.join(cand, "OpenImageIO")):
+            return cand
+    return None
+
+
+def _have_oiio():
+    site = _blender_site_packages()
+    if site and site not in sys.path:
+        sys.path.append(site)
+    return importlib.util.find_spec("OpenImageIO") is not None
+
+
+@pytest.mark.skipif(not _have_oiio(), reason="Blender's bundled OpenImageIO not found")
+def test_openimageio_fallback_writes_and_reads_the_same_table(table, reloaded, tmp_path, monkeypatch):
+    """Inside Blender there is no OpenEXR module: tables go through OpenImageIO."""
+    path, back = reloaded
+    monkeypatch.setitem(sys.modules, "OpenEXR", None)
+    assert exr_io._import_backend()[0] == "openimageio"
+    via_oiio = load_table(path)  # a file OpenEXR wrote
+    save_table(tmp_path / "o.exr", table)
+    written_by_oiio = load_table(tmp_path / "o.exr")
+    monkeypatch.delitem(sys.modules, "OpenEXR")
+    read_by_openexr = load_table(tmp_path / "o.exr")
+    for other in (via_oiio, written_by_oiio, read_by_openexr):
+        for f in table3d._ARRAY_FIELDS:
+            _assert_same(getattr(other, f), getattr(back, f))
