@@ -370,7 +370,7 @@ def worth_probing(scene):
     return scene.optics.spectral or any(p.orientation.kind != "random" for p in scene.populations)
 
 
-def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=None, cache=None):
+def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=None, cache=None, probe=None):
     """Choose bake settings for ``camera`` within ``tolerance`` (relative L1).
 
     Parameters
@@ -389,6 +389,8 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
         follows the scene's optics.
     cache : TableCache, optional
         Tables of the probe.
+    probe : ViewProbe, optional
+        A probe of this scene and camera already taken (at the plan's table cell).
 
     Returns
     -------
@@ -404,15 +406,16 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
     # Tables: the first-order cell model is accurate to ~1e-4 rad at 1° cells; 2° at coarse maps.
     table_res = 1.0 if pixel < 0.5 else 2.0
     path_filter, path_error, shares, probe_seconds = None, 0.0, (), 0.0
-    one_error = probe = None
-    if scene is not None and worth_probing(scene):
+    one_error = None
+    if scene is not None:
+        spectral = scene.optics.spectral
+    if probe is None and scene is not None and worth_probing(scene):
         probe = probe_view(scene, camera, table_res, cache=cache)
+    if probe is not None:
         path_filter, path_error = choose_paths(probe, PATH_FRACTION * tolerance)
         shares, probe_seconds = probe.class_shares, probe.seconds
         if spectral:
             one_error = probe.one_wavelength_error(path_filter or PATH_CLASSES)
-    if scene is not None:
-        spectral = scene.optics.spectral
     if spectral:
         count, colour_error = _wavelength_choice(pixel, tolerance, one_error)
     else:
@@ -430,14 +433,17 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
 
 
 def planned_scene(scene, auto):
-    """``scene`` as the plan bakes it: its path filter and (spectral) its wavelength count."""
+    """``scene`` as the plan bakes it: its path filter and (spectral) its wavelength count.
+
+    A scene's own ``path_filter`` stays when the plan drops nothing (the plan's is a subset of it).
+    """
     from .scene import Optics
     from .spectrum import spread_wavelengths_nm
 
     optics = scene.optics
     if optics.spectral:
         optics = Optics(refractive_index=None, wavelengths_nm=tuple(float(w) for w in spread_wavelengths_nm(auto.wavelength_count)))
-    return replace(scene, optics=optics, path_filter=auto.path_filter)
+    return replace(scene, optics=optics, path_filter=scene.path_filter if auto.path_filter is None else auto.path_filter)
 
 
 def planned_quality(auto):
