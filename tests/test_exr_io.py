@@ -248,3 +248,54 @@ def test_rgb_reader_widens_half_to_float32(tmp_path):
     got, _ = read_rgb_exr(tmp_path / "h.exr")
     assert got.dtype == np.float32
     np.testing.assert_array_equal(got, rgb.astype(np.float32))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_parts_keep_their_own_sizes_channels_and_headers(tmp_path, backend):
+    from halo_addon.core.exr_io import read_exr_parts, write_exr_parts
+
+    big = {"a.R": special_float32((9, 8), 14), "a.G": special_float32((9, 8), 15), "a.B": special_float32((9, 8), 16),
+           "h": special_float16((9, 8), 17)}
+    small = {"n": special_float32((2, 8), 18)}
+    parts = {"beams": (big, {"halo.kind": "test", "halo.units": "rad"}), "index": (small, {})}
+    write_exr_parts(tmp_path / "m.exr", parts, backend=backend, compression="none")
+    got = read_exr_parts(tmp_path / "m.exr", backend=backend)
+    assert list(got) == ["beams", "index"]
+    for pname, (chans, hdr) in parts.items():
+        back, back_hdr = got[pname]
+        assert sorted(back) == sorted(chans) and back_hdr == hdr
+        for k, v in chans.items():
+            np.testing.assert_array_equal(back[k].view(np.uint8), v.view(np.uint8))
+    first, hdr = read_exr(tmp_path / "m.exr", backend=backend, layers=True)  # the first part
+    assert sorted(first) == ["a", "h"] and first["a"].shape == (9, 8, 3) and hdr == parts["beams"][1]
+    # Single-part files are one unnamed part.
+    write_exr(tmp_path / "s.exr", small, backend=backend)
+    assert list(read_exr_parts(tmp_path / "s.exr", backend=backend)) == [""]
+
+
+@pytest.mark.skipif(not HAVE_OIIO, reason="Blender's bundled OpenImageIO not found")
+def test_back_ends_read_each_others_multipart_files(tmp_path):
+    from halo_addon.core.exr_io import read_exr_parts, write_exr_parts
+
+    parts = {"p": ({"x": special_float32((5, 4), 19), "y": special_float16((5, 4), 20)}, {"halo.a": "1"}),
+             "q": ({"z": special_float32((1, 4), 21)}, {"halo.b": "2"})}
+    for writer, reader in (("openexr", "openimageio"), ("openimageio", "openexr")):
+        write_exr_parts(tmp_path / f"{writer}.exr", parts, backend=writer)
+        got = read_exr_parts(tmp_path / f"{writer}.exr", backend=reader)
+        assert list(got) == ["p", "q"]
+        for pname, (chans, hdr) in parts.items():
+            assert got[pname][1] == hdr
+            for k, v in chans.items():
+                np.testing.assert_array_equal(got[pname][0][k].view(np.uint8), v.view(np.uint8))
+
+
+def test_bad_parts_are_refused(tmp_path):
+    from halo_addon.core.exr_io import write_exr_parts
+
+    with pytest.raises(ValueError, match="non-empty dict"):
+        write_exr_parts(tmp_path / "b.exr", {})
+    with pytest.raises(ValueError, match="part names"):
+        write_exr_parts(tmp_path / "b.exr", {"": ({"x": np.zeros((1, 1))}, {})})
+    with pytest.raises(ValueError, match="shape"):
+        write_exr_parts(tmp_path / "b.exr", {"p": ({"x": np.zeros((1, 1)), "y": np.zeros((2, 1))}, {})})
+    assert os.listdir(tmp_path) == []

@@ -91,7 +91,7 @@ def test_header_records_inputs_normalisation_units_version_and_format(table, rel
     assert header["halo.kind"] == "incidence_table"
     assert json.loads(header["halo.table.spec"]) == dataclasses.asdict(table.spec)
     assert header["halo.table.key"] == table.spec.key()
-    assert header["halo.table.format"] == str(TABLE_FORMAT_VERSION) == "4"
+    assert header["halo.table.format"] == str(TABLE_FORMAT_VERSION)
     assert header["halo.code_version"] == __version__
     assert "fraction of the power intercepted" in header["halo.table.normalisation"]
     assert "rad" in header["halo.table.units"]
@@ -101,6 +101,11 @@ def test_header_records_inputs_normalisation_units_version_and_format(table, rel
     layout = json.loads(header["halo.table.layout"])
     assert (layout["beams"], layout["nodes"], layout["paths"]) == (table.power.size, table.n_nodes,
                                                                   table.path_codes.size)
+    # Two parts: the beams, and the per-node and per-path index (no padding to the beam count).
+    parts = exr_io.read_exr_parts(path)
+    assert list(parts) == ["beams", "index"]
+    index_bytes = sum(c.nbytes for c in parts["index"][0].values())
+    assert index_bytes < 8 * 8 * (table.n_nodes + table.path_codes.size + 2 * table3d._EXR_WIDTH)
     # Stored types: half where precision allows, float32 elsewhere; uncompressed by default.
     assert channels["beam.jacobian_theta.R"].dtype == np.float16
     assert channels["beam.direction.R"].dtype == np.float32

@@ -6,9 +6,11 @@ Two back ends, chosen at call time:
 - ``OpenImageIO`` — Blender bundles it (Blender does not bundle ``OpenEXR``), so inside
   Blender the same calls work without extra wheels.
 
-Files are single-part scanline images, ZIP compressed by default (lossless, 16-line blocks;
-``compression=`` picks another lossless scheme). A float16 channel is stored ``HALF``, every
-other channel ``FLOAT`` (32-bit); reads return each channel in its stored type. Values
+Files are scanline images — one part (:func:`write_exr`) or several of their own sizes
+(:func:`write_exr_parts`, e.g. the incidence tables) — ZIP compressed by default (lossless,
+16-line blocks; ``compression=`` picks another lossless scheme). A float16 channel is stored
+``HALF``, every other channel ``FLOAT`` (32-bit); reads return each channel in its stored
+type. Values
 round-trip bit for bit, NaN payloads and −0 included (so integers may travel as float32 bit
 patterns; the OpenImageIO reader would rescale ``UINT`` channels as normalised integers).
 
@@ -151,8 +153,33 @@ def write_exr(path, channels, header=None, *, backend=None, compression="zip"):
     ImportError
         Neither back end is available.
     """
-    chans = _check_channels(channels)
-    hdr = _check_header(header)
+    _write(path, [(None, _check_channels(channels), _check_header(header))], backend, compression)
+
+
+def write_exr_parts(path, parts, *, backend=None, compression="zip"):
+    """Write a multi-part scanline EXR: one part (its own size, channels and header) per entry.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        As in :func:`write_exr` (atomic).
+    parts : dict of str -> (channels, header)
+        Part name to its channels (as in :func:`write_exr`; one shape within a part) and its
+        string attributes (or None). All parts share the first part's display window.
+    backend, compression
+        As in :func:`write_exr`; one compression for every part.
+    """
+    if not isinstance(parts, dict) or not parts:
+        raise ValueError("parts must be a non-empty dict of name -> (channels, header)")
+    checked = []
+    for pname, (channels, header) in parts.items():
+        if not isinstance(pname, str) or not pname:
+            raise ValueError(f"part names must be non-empty strings, got {pname!r}")
+        checked.append((pname, _check_channels(channels), _check_header(header)))
+    _write(path, checked, backend, compression)
+
+
+def _write(path, parts, backend, compression):
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
     name, module = _import_backend(backend)
@@ -162,9 +189,9 @@ def write_exr(path, channels, header=None, *, backend=None, compression="zip"):
     os.close(fd)
     try:
         if name == "openexr":
-            _write_openexr(module, tmp, chans, hdr, compression)
+            _write_openexr(module, tmp, parts, compression)
         else:
-            _write_oiio(module, tmp, chans, hdr, compression)
+            _write_oiio(module, tmp, parts, compression)
         os.chmod(tmp, 0o666 & ~_current_umask())  # mkstemp makes 0600; honour the umask
         os.replace(tmp, path)
     finally:
@@ -178,33 +205,51 @@ def _current_umask():
     return mask
 
 
-def _write_openexr(OpenEXR, path, chans, hdr, compression):
-    header = {"compression": getattr(OpenEXR, _OPENEXR_COMPRESSION[compression]), "type": OpenEXR.scanlineimage}
-    header.update(hdr)
-    # OpenEXR.File converts the dicts it is given in place: hand it copies.
-    with OpenEXR.File(dict(header), dict(chans)) as f:
+def _write_openexr(OpenEXR, path, parts, compression):
+    base = {"compression": getattr(OpenEXR, _OPENEXR_COMPRESSION[compression]), "type": OpenEXR.scanlineimage}
+    if len(parts) == 1 and parts[0][0] is None:
+        _, chans, hdr = parts[0]
+        # OpenEXR.File converts the dicts it is given in place: hand it copies.
+        with OpenEXR.File({**base, **hdr}, dict(chans)) as f:
+            f.write(path)
+        return
+    h0, w0 = next(iter(parts[0][1].values())).shape
+    display = ((0, 0), (w0 - 1, h0 - 1))  # the format wants one display window for all parts
+    objs = [OpenEXR.Part({**base, "displayWindow": display, **hdr}, dict(chans), pname) for pname, chans, hdr in parts]
+    with OpenEXR.File(objs) as f:
         f.write(path)
 
 
-def _write_oiio(oiio, path, chans, hdr, compression):
+def _oiio_spec(oiio, chans, hdr, compression, pname, display):
     names = list(chans)
     h, w = chans[names[0]].shape
     spec = oiio.ImageSpec(w, h, len(names), "float")
     spec.channelnames = tuple(names)
-    # Per-channel formats; the float32 buffer below holds half values exactly.
+    # Per-channel formats; the float32 buffer written holds half values exactly.
     spec.channelformats = tuple(oiio.TypeDesc("half" if chans[n].dtype == np.float16 else "float") for n in names)
     spec.attribute("compression", compression)
+    if pname is not None:
+        spec.attribute("oiio:subimagename", pname)
+        spec.full_x, spec.full_y, spec.full_width, spec.full_height = 0, 0, display[0], display[1]
     for key, value in hdr.items():
         spec.attribute(key, value)
+    return spec
+
+
+def _write_oiio(oiio, path, parts, compression):
+    h0, w0 = next(iter(parts[0][1].values())).shape
+    specs = [_oiio_spec(oiio, chans, hdr, compression, pname, (w0, h0)) for pname, chans, hdr in parts]
     out = oiio.ImageOutput.create(path)
     if out is None:
         raise OSError(f"OpenImageIO cannot create {path!r}: {oiio.geterror()}")
     try:
-        if not out.open(path, spec):
-            raise OSError(f"OpenImageIO cannot open {path!r} for writing: {out.geterror()}")
-        pixels = np.stack([chans[n] for n in names], axis=-1).astype(np.float32, copy=False)
-        if not out.write_image(pixels):
-            raise OSError(f"OpenImageIO failed writing {path!r}: {out.geterror()}")
+        for i, ((_, chans, _), spec) in enumerate(zip(parts, specs)):
+            ok = out.open(path, tuple(specs)) if i == 0 else out.open(path, spec, "AppendSubimage")
+            if not ok:
+                raise OSError(f"OpenImageIO cannot open {path!r} for writing: {out.geterror()}")
+            pixels = np.stack([chans[n] for n in spec.channelnames], axis=-1).astype(np.float32, copy=False)
+            if not out.write_image(pixels):
+                raise OSError(f"OpenImageIO failed writing {path!r}: {out.geterror()}")
     finally:
         out.close()
 
@@ -235,20 +280,43 @@ def read_exr(path, *, backend=None, layers=False):
     OSError
         The file is not a readable EXR (truncated, corrupt).
     """
+    return next(iter(_read(path, backend, layers, first_only=True).values()))
+
+
+def read_exr_parts(path, *, backend=None, layers=False):
+    """Read every part of an EXR file.
+
+    Returns
+    -------
+    dict of str -> (channels, header)
+        In file order, keyed by part name (``""`` for an unnamed single part); each value as
+        :func:`read_exr` returns for one part.
+
+    Raises
+    ------
+    FileNotFoundError, OSError
+        As in :func:`read_exr`.
+    """
+    return _read(path, backend, layers, first_only=False)
+
+
+def _read(path, backend, layers, first_only):
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no such EXR file: {path!r}")
     name, module = _import_backend(backend)
     try:
         if name == "openexr":
-            channels, header = _read_openexr(module, path, layers)
+            parts = _read_openexr(module, path, layers, first_only)
         else:
-            channels, header = _read_oiio(module, path)
+            parts = _read_oiio(module, path, first_only)
             if layers:
-                channels = _group_layers(channels)
+                parts = {k: (_group_layers(c), h) for k, (c, h) in parts.items()}
     except (RuntimeError, ValueError) as exc:  # the libraries' ways of saying "corrupt"
         raise OSError(f"cannot read EXR file {path!r}: {exc}") from exc
-    return dict(sorted(channels.items())), header
+    if not parts:  # OpenEXR reports a truncated file as one without parts
+        raise OSError(f"cannot read EXR file {path!r}: no readable part")
+    return {k: (dict(sorted(c.items())), h) for k, (c, h) in parts.items()}
 
 
 def _layer_of(name):
@@ -277,53 +345,66 @@ def _group_layers(channels):
     return out
 
 
-def _read_openexr(OpenEXR, path, layers=False):
+def _string_attributes(items):
+    return {k: v for k, v in items if isinstance(v, str) and k not in RESERVED_HEADER_KEYS
+            and not k.startswith(_OIIO_BOOKKEEPING_PREFIXES)}
+
+
+def _read_openexr(OpenEXR, path, layers, first_only):
     try:
         with OpenEXR.File(path, separate_channels=not layers) as f:
-            header = {k: v for k, v in f.header().items() if isinstance(v, str) and k not in RESERVED_HEADER_KEYS}
-            channels = {cname: ch.pixels for cname, ch in f.channels().items()}
+            parts = {}
+            for part in f.parts[:1] if first_only else f.parts:
+                channels = {cname: np.ascontiguousarray(ch.pixels) for cname, ch in part.channels.items()}
+                parts[part.name() or ""] = (channels, _string_attributes(part.header.items()))
     except ValueError:
         if not layers:
             raise
         # OpenEXR refuses to group a layer of mixed pixel types: read separately, group the rest.
-        channels, header = _read_openexr(OpenEXR, path, False)
-        return _group_layers(channels), header
-    return {k: np.ascontiguousarray(v) for k, v in channels.items()}, header
+        parts = _read_openexr(OpenEXR, path, False, first_only)
+        return {k: (_group_layers(c), h) for k, (c, h) in parts.items()}
+    return parts
 
 
-def _read_oiio(oiio, path):
+def _read_oiio(oiio, path, first_only):
     inp = oiio.ImageInput.open(path)
     if inp is None:
         raise OSError(f"OpenImageIO cannot read {path!r}: {oiio.geterror()}")
+    parts = {}
     try:
-        spec = inp.spec()
-        names = list(spec.channelnames)
-        formats = [str(t) for t in spec.channelformats] or [str(spec.format)] * len(names)
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
-        if pixels is None:
-            raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
-        pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
-        channels = {}
-        for i, n in enumerate(names):
-            if formats[i] == "uint":  # read natively: a float read rescales normalised integers
-                raw = inp.read_image(0, 0, i, i + 1, "uint")
-                if raw is None:
-                    raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
-                channels[n] = np.asarray(raw, dtype=np.uint32).reshape(spec.height, spec.width)
-            elif formats[i] == "half":
-                channels[n] = pixels[..., i].astype(np.float16)  # exact: the values are halves
-            else:
-                channels[n] = np.ascontiguousarray(pixels[..., i])
-        header = {}
-        for attrib in spec.extra_attribs:
-            if not isinstance(attrib.value, str) or attrib.name in RESERVED_HEADER_KEYS:
-                continue
-            if attrib.name.startswith(_OIIO_BOOKKEEPING_PREFIXES):
-                continue
-            header[attrib.name] = attrib.value
+        index = 0
+        while inp.seek_subimage(index, 0):
+            spec = inp.spec()
+            pname = spec.getattribute("oiio:subimagename") if spec.getattribute("oiio:subimages") else None
+            parts[pname or ""] = (_read_oiio_part(inp, spec, path, index),
+                                  _string_attributes((a.name, a.value) for a in spec.extra_attribs))
+            index += 1
+            if first_only:
+                break
     finally:
         inp.close()
-    return dict(sorted(channels.items())), header
+    return parts
+
+
+def _read_oiio_part(inp, spec, path, index):
+    names = list(spec.channelnames)
+    formats = [str(t) for t in spec.channelformats] or [str(spec.format)] * len(names)
+    pixels = inp.read_image(index, 0, 0, spec.nchannels, "float")
+    if pixels is None:
+        raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
+    pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    channels = {}
+    for i, n in enumerate(names):
+        if formats[i] == "uint":  # read natively: a float read rescales normalised integers
+            raw = inp.read_image(index, 0, i, i + 1, "uint")
+            if raw is None:
+                raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
+            channels[n] = np.asarray(raw, dtype=np.uint32).reshape(spec.height, spec.width)
+        elif formats[i] == "half":
+            channels[n] = pixels[..., i].astype(np.float16)  # exact: the values are halves
+        else:
+            channels[n] = np.ascontiguousarray(pixels[..., i])
+    return channels
 
 
 def write_rgb_exr(path, rgb, header=None, *, backend=None):

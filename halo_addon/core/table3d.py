@@ -47,7 +47,7 @@ from .ice import check_refractive_index
 #: Beams below this power fraction are not stored (their power is reported as ``pruned``).
 TABLE_PRUNE_TOL = 1e-5
 #: Bump when the stored layout or the physics changes: cached tables are keyed by it.
-TABLE_FORMAT_VERSION = 4
+TABLE_FORMAT_VERSION = 5
 #: A beam whose direction is within this angle of the incident travel direction is the forward
 #: beam (through parallel faces): left out of maps, reported as ``forward_fraction``. Far above
 #: the float32 storage error of directions (~1e-7) and far below any real deviation.
@@ -399,7 +399,7 @@ def reduce_to_domain(towards_light):
 
 # --- storage ----------------------------------------------------------------------------
 
-#: Pixels per row of the stored image; every array lies flat along the rows of its channel(s).
+#: Pixels per row of the stored images; every array lies flat along the rows of its channel(s).
 _EXR_WIDTH = 1024
 #: Compression of cached tables. Reloading a 0.25° table (aspect 0.2, 4.5 M beams) on the
 #: project's 2-core machine: uncompressed (180 MB) 0.18 s CPU, of which 0.06 s decoding; ZIP
@@ -425,8 +425,16 @@ def _half_ok(a):
     return bool(np.all(np.isfinite(a))) and (a.size == 0 or float(np.abs(a).max()) <= _HALF_MAX)
 
 
+def _rows(values, n_values, dtype):
+    """``values`` laid flat along rows :data:`_EXR_WIDTH` wide, zero-padded to ``n_values``."""
+    height = max(1, -(-n_values // _EXR_WIDTH))
+    out = np.zeros(height * _EXR_WIDTH, dtype=dtype)
+    out[:values.size] = values
+    return out.reshape(height, _EXR_WIDTH)
+
+
 def save_table(path, table, compression=None):
-    """Write ``table`` as a single-part scanline EXR (format :data:`TABLE_FORMAT_VERSION`).
+    """Write ``table`` as a two-part scanline EXR (format :data:`TABLE_FORMAT_VERSION`).
 
     Parameters
     ----------
@@ -438,18 +446,18 @@ def save_table(path, table, compression=None):
 
     Notes
     -----
-    Every per-beam array lies flat along the rows of an image :data:`_EXR_WIDTH` wide, one
-    channel per component: ``beam.direction.{R,G,B}`` (x, y, z; float32), ``beam.power``
-    (float32), ``beam.path_id`` (uint32 bit patterns in a FLOAT channel),
+    Arrays lie flat along the rows of images :data:`_EXR_WIDTH` wide (element i at row
+    i // width, column i % width), one channel per component. Part ``beams`` (its header
+    carries every ``halo.*`` attribute): ``beam.direction.{R,G,B}`` (x, y, z; float32),
+    ``beam.power`` (float32), ``beam.path_id`` (uint32 bit patterns in a FLOAT channel),
     ``beam.jacobian_theta.{R,G,B}``, ``beam.jacobian_phi.{R,G,B}``, ``beam.power_grad_theta``,
-    ``beam.power_grad_phi`` (HALF, or FLOAT when a value is out of half's range). Per-node
-    and per-path arrays (``node.start``, ``node.cross_section``, ``node.truncated``,
-    ``node.pruned`` as int64/float64, ``path.code`` int64, ``path.faces`` = length | entry << 8
-    | exit << 16) are the bit patterns of one FLOAT channel ``table.small`` at the word offsets
-    the header's ``halo.table.layout`` gives, so they round-trip exactly. A beam's length and
-    faces come from its path; a table whose paths do not fix them also stores ``beam.faces``.
-    The header also records the spec (inputs), grid, normalisation, units, precision and the
-    code version.
+    ``beam.power_grad_phi`` (HALF, or FLOAT when a value is out of half's range). Part
+    ``index``: ``node.start`` (int64), ``node.cross_section``, ``node.truncated``,
+    ``node.pruned`` (float64), ``path.code`` (int64), ``path.faces`` (uint32, length | entry
+    << 8 | exit << 16), each as little-endian 32-bit words in a FLOAT channel, so they
+    round-trip exactly. A beam's length and faces come from its path; a table whose paths do
+    not fix them also stores ``beam.faces``. The header records the spec (inputs), grid,
+    layout, normalisation, units, precision and the code version.
     """
     from . import exr_io
     from .. import __version__
@@ -462,45 +470,34 @@ def save_table(path, table, compression=None):
     path_faces[path_id] = faces
     faces_by_path = bool(np.array_equal(path_faces[path_id], faces))
 
-    small = [("node.start", table.node_start.astype(np.int64)),
-             ("node.cross_section", table.cross_section.astype(np.float64)),
-             ("node.truncated", table.truncated.astype(np.float64)),
-             ("node.pruned", table.pruned.astype(np.float64)),
-             ("path.code", table.path_codes.astype(np.int64)),
-             ("path.faces", path_faces)]
-    words, small_layout, offset = [], {}, 0
-    for name, a in small:
-        w = _as_words(a)
-        small_layout[name] = [a.dtype.name, offset, int(a.size)]
-        words.append(w)
-        offset += w.size
-    small_words = np.concatenate(words)
+    index = {"node.start": table.node_start.astype(np.int64),
+             "node.cross_section": table.cross_section.astype(np.float64),
+             "node.truncated": table.truncated.astype(np.float64),
+             "node.pruned": table.pruned.astype(np.float64),
+             "path.code": table.path_codes.astype(np.int64),
+             "path.faces": path_faces}
+    index_words = {name: _as_words(a) for name, a in index.items()}
+    longest = max(w.size for w in index_words.values())
+    index_channels = {name: _rows(w.view(np.float32), longest, np.float32) for name, w in index_words.items()}
 
-    height = max(1, -(-max(n_beams, small_words.size) // _EXR_WIDTH))
-
-    def flat(values, dtype):
-        out = np.zeros(height * _EXR_WIDTH, dtype=dtype)
-        out[:values.size] = values
-        return out.reshape(height, _EXR_WIDTH)
-
-    def bits(values):
-        return flat(values.view(np.float32), np.float32)
+    def beams(values, dtype=np.float32):
+        return _rows(values, n_beams, dtype)
 
     precision = {f: ("half" if _half_ok(getattr(table, f)) else "float") for f in _HALF_FIELDS}
     jac_t = np.float16 if precision["jacobian"] == "half" else np.float32
     grad_t = np.float16 if precision["power_grad"] == "half" else np.float32
-    channels = {"beam.power": flat(table.power, np.float32), "beam.path_id": bits(path_id),
-                "beam.power_grad_theta": flat(table.power_grad[:, 0], grad_t),
-                "beam.power_grad_phi": flat(table.power_grad[:, 1], grad_t),
-                "table.small": bits(small_words)}
+    channels = {"beam.power": beams(table.power), "beam.path_id": beams(path_id.view(np.float32)),
+                "beam.power_grad_theta": beams(table.power_grad[:, 0], grad_t),
+                "beam.power_grad_phi": beams(table.power_grad[:, 1], grad_t)}
     for i, c in enumerate("RGB"):
-        channels[f"beam.direction.{c}"] = flat(table.direction[:, i], np.float32)
-        channels[f"beam.jacobian_theta.{c}"] = flat(table.jacobian[:, 0, i], jac_t)
-        channels[f"beam.jacobian_phi.{c}"] = flat(table.jacobian[:, 1, i], jac_t)
+        channels[f"beam.direction.{c}"] = beams(table.direction[:, i])
+        channels[f"beam.jacobian_theta.{c}"] = beams(table.jacobian[:, 0, i], jac_t)
+        channels[f"beam.jacobian_phi.{c}"] = beams(table.jacobian[:, 1, i], jac_t)
     if not faces_by_path:
-        channels["beam.faces"] = bits(faces)
+        channels["beam.faces"] = beams(faces.view(np.float32))
     layout = {"beams": n_beams, "nodes": n_nodes, "paths": n_paths, "width": _EXR_WIDTH,
-              "faces": "path.faces" if faces_by_path else "beam.faces", "small": small_layout}
+              "faces": "path.faces" if faces_by_path else "beam.faces",
+              "index": {name: [a.dtype.name, int(a.size)] for name, a in index.items()}}
     header = {
         "halo.kind": "incidence_table",
         "halo.table.spec": json.dumps(asdict(table.spec), sort_keys=True),
@@ -519,15 +516,16 @@ def save_table(path, table, compression=None):
         "halo.table.precision": json.dumps({"beam.jacobian": precision["jacobian"],
                                             "beam.power_grad": precision["power_grad"],
                                             "beam.direction": "float", "beam.power": "float",
-                                            "node.*": "float64 exact"}, sort_keys=True),
-        "halo.table.integers": "beam.path_id, beam.faces, table.small: little-endian uint32 words as bit patterns "
-                               "in FLOAT channels; table.small holds the arrays of halo.table.layout 'small' "
-                               "(dtype, word offset, count); faces = length | entry << 8 | exit << 16; "
-                               "beam i lies at row i // width, column i % width",
+                                            "index": "exact"}, sort_keys=True),
+        "halo.table.integers": "beam.path_id, beam.faces and every channel of part 'index': little-endian "
+                               "uint32 words as bit patterns in FLOAT channels (int64/float64: two words per "
+                               "value; dtype and count in halo.table.layout 'index'); faces = length | "
+                               "entry << 8 | exit << 16; element i at row i // width, column i % width",
         "halo.table.stats": json.dumps({"bake_seconds": table.bake_seconds, **table.stats}),
         "halo.code_version": __version__,
     }
-    exr_io.write_exr(path, channels, header, compression=compression or TABLE_COMPRESSION)
+    exr_io.write_exr_parts(path, {"beams": (channels, header), "index": (index_channels, {})},
+                           compression=compression or TABLE_COMPRESSION)
 
 
 def load_table(path):
@@ -544,11 +542,13 @@ def load_table(path):
     """
     from . import exr_io
 
-    channels, header = exr_io.read_exr(path, layers=True)
+    parts = exr_io.read_exr_parts(path, layers=True)
+    channels, header = parts["beams"]
     if header.get("halo.kind") != "incidence_table":
         raise ValueError(f"{path} is not a halo incidence table")
     if header.get("halo.table.format") != str(TABLE_FORMAT_VERSION):
         raise ValueError(f"{path} has table format {header.get('halo.table.format')}, expected {TABLE_FORMAT_VERSION}")
+    index_channels, _ = parts["index"]
     layout = json.loads(header["halo.table.layout"])
     n_beams, n_nodes, n_paths = int(layout["beams"]), int(layout["nodes"]), int(layout["paths"])
 
@@ -559,21 +559,20 @@ def load_table(path):
             raise ValueError(f"{path}: channel {name!r} has shape {a.shape}, too small for {n_beams} beams")
         return flat[:n_beams]
 
-    small = channels["table.small"].reshape(-1).view(np.uint32)
-
-    def piece(name):
-        dtype, offset, count = layout["small"][name]
+    def index(name):
+        dtype, count = layout["index"][name]
         dtype = np.dtype(dtype).newbyteorder("<")
+        words = index_channels[name].reshape(-1).view(np.uint32)
         n_words = count * dtype.itemsize // 4
-        if offset < 0 or offset + n_words > small.size:
-            raise ValueError(f"{path}: {name} lies outside table.small")
-        return small[offset:offset + n_words].view(dtype).astype(dtype.newbyteorder("="))
+        if n_words > words.size:
+            raise ValueError(f"{path}: channel {name!r} is too small for {count} values")
+        return words[:n_words].view(dtype).astype(dtype.newbyteorder("="))
 
     spec = TableSpec(**json.loads(header["halo.table.spec"]))
     grid = json.loads(header["halo.table.grid"])
     n_t, n_p = grid["n_theta"], grid["n_phi"]
-    node_start = piece("node.start")
-    path_codes = piece("path.code")
+    node_start = index("node.start")
+    path_codes = index("path.code")
     path_id = beam("beam.path_id").view(np.uint32)
     if (n_t * n_p != n_nodes or node_start.size != n_nodes + 1 or node_start[0] != 0 or node_start[-1] != n_beams
             or np.any(np.diff(node_start) < 0) or path_codes.size != n_paths
@@ -587,7 +586,7 @@ def load_table(path):
     power_grad[1] = beam("beam.power_grad_phi")
     length, entry, exit_ = (np.empty(n_beams, dtype=np.uint8) for _ in range(3))
     per_beam = layout["faces"] == "beam.faces"
-    faces = beam("beam.faces").view(np.uint32) if per_beam else piece("path.faces")
+    faces = beam("beam.faces").view(np.uint32) if per_beam else index("path.faces")
     # Blocks of beams keep the lookup's temporaries small (fresh memory is slow to touch here).
     for lo in range(0, n_beams, _FACE_BLOCK):
         sl = slice(lo, lo + _FACE_BLOCK)
@@ -598,7 +597,7 @@ def load_table(path):
     stats = json.loads(header.get("halo.table.stats", "{}"))
     return IncidenceTable(
         spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start,
-        cross_section=piece("node.cross_section"), truncated=piece("node.truncated"), pruned=piece("node.pruned"),
+        cross_section=index("node.cross_section"), truncated=index("node.truncated"), pruned=index("node.pruned"),
         power=beam("beam.power"), direction=beam("beam.direction", 3),
         jacobian=jacobian.transpose(1, 0, 2), power_grad=power_grad.T, path_id=path_id,
         length=length, entry_face=entry, exit_face=exit_, path_codes=path_codes,
