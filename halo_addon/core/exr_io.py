@@ -309,8 +309,8 @@ def _read(path, backend, layers, first_only):
         if name == "openexr":
             parts = _read_openexr(module, path, layers, first_only)
         else:
-            parts = _read_oiio(module, path, first_only)
-            if layers:
+            parts = _read_oiio(module, path, layers, first_only)
+            if layers:  # layers whose channels OpenImageIO did not list together
                 parts = {k: (_group_layers(c), h) for k, (c, h) in parts.items()}
     except (RuntimeError, ValueError) as exc:  # the libraries' ways of saying "corrupt"
         raise OSError(f"cannot read EXR file {path!r}: {exc}") from exc
@@ -366,7 +366,7 @@ def _read_openexr(OpenEXR, path, layers, first_only):
     return parts
 
 
-def _read_oiio(oiio, path, first_only):
+def _read_oiio(oiio, path, layers, first_only):
     inp = oiio.ImageInput.open(path)
     if inp is None:
         raise OSError(f"OpenImageIO cannot read {path!r}: {oiio.geterror()}")
@@ -376,7 +376,7 @@ def _read_oiio(oiio, path, first_only):
         while inp.seek_subimage(index, 0):
             spec = inp.spec()
             pname = spec.getattribute("oiio:subimagename") if spec.getattribute("oiio:subimages") else None
-            parts[pname or ""] = (_read_oiio_part(inp, spec, path, index),
+            parts[pname or ""] = (_read_oiio_part(inp, spec, path, index, layers),
                                   _string_attributes((a.name, a.value) for a in spec.extra_attribs))
             index += 1
             if first_only:
@@ -386,24 +386,47 @@ def _read_oiio(oiio, path, first_only):
     return parts
 
 
-def _read_oiio_part(inp, spec, path, index):
+_OIIO_DTYPES = {"float": np.float32, "half": np.float16, "uint": np.uint32}
+
+
+def _oiio_runs(names, formats, layers):
+    """``(begin, end, key)`` channel ranges to read in one call each: a layer (OpenEXR's rule,
+    its members adjacent in R, G, B, A order) under its layer name, else one channel (key None)."""
+    members = {}
+    for i, n in enumerate(names):
+        layer, suffix = _layer_of(n)
+        if suffix in _LAYER_SUFFIXES:
+            members.setdefault(layer, {})[suffix] = i
+    runs, i = [], 0
+    while i < len(names):
+        layer, suffix = _layer_of(names[i])
+        group = members.get(layer, {}) if layers and suffix == "R" else {}
+        order = [group[c] for c in _LAYER_SUFFIXES if c in group]
+        if (all(c in group for c in "RGB") and order == list(range(i, i + len(order)))
+                and len({formats[j] for j in order}) == 1):
+            runs.append((i, i + len(order), layer or "".join(c for c in _LAYER_SUFFIXES if c in group)))
+            i += len(order)
+        else:
+            runs.append((i, i + 1, None))
+            i += 1
+    return runs
+
+
+def _read_oiio_part(inp, spec, path, index, layers):
+    """Channels of one subimage, each range read in its stored type (exact, no interleaving)."""
     names = list(spec.channelnames)
     formats = [str(t) for t in spec.channelformats] or [str(spec.format)] * len(names)
-    pixels = inp.read_image(index, 0, 0, spec.nchannels, "float")
-    if pixels is None:
-        raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
-    pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     channels = {}
-    for i, n in enumerate(names):
-        if formats[i] == "uint":  # read natively: a float read rescales normalised integers
-            raw = inp.read_image(index, 0, i, i + 1, "uint")
-            if raw is None:
-                raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
-            channels[n] = np.asarray(raw, dtype=np.uint32).reshape(spec.height, spec.width)
-        elif formats[i] == "half":
-            channels[n] = pixels[..., i].astype(np.float16)  # exact: the values are halves
+    for begin, end, key in _oiio_runs(names, formats, layers):
+        fmt = formats[begin] if formats[begin] in _OIIO_DTYPES else "float"
+        pixels = inp.read_image(index, 0, begin, end, fmt)
+        if pixels is None:
+            raise OSError(f"OpenImageIO failed reading {path!r}: {inp.geterror()}")
+        pixels = np.asarray(pixels, dtype=_OIIO_DTYPES[fmt]).reshape(spec.height, spec.width, end - begin)
+        if key is None:
+            channels[names[begin]] = pixels[..., 0]
         else:
-            channels[n] = np.ascontiguousarray(pixels[..., i])
+            channels[key] = pixels
     return channels
 
 
