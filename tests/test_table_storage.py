@@ -27,10 +27,10 @@ N_ICE = 1.31
 #: bits) for normal numbers; absolute error ≤ 2⁻²⁵ (half the subnormal spacing 2⁻²⁴) below.
 HALF_REL_TOL = 2.0 ** -11
 HALF_ABS_TOL = 2.0 ** -25
-#: Fields stored exactly (float32 and integers bit for bit, node arrays as float64).
 #: Largest beam shift from half-rounded Jacobians, in cells: far below a pixel of a map drawn
 #: at the table's own resolution (the 0.25° aspect-0.2 table's worst case is 0.03 cell).
 HALF_SHIFT_TOL_CELLS = 0.1
+#: Fields stored exactly (float32 and integers bit for bit, node arrays as float64).
 EXACT_FIELDS = tuple(f for f in table3d._ARRAY_FIELDS if f not in ("jacobian", "power_grad"))
 
 
@@ -71,7 +71,7 @@ def test_half_fields_within_binary16_rounding(table, reloaded):
         assert got.dtype == np.float32 and got.shape == exact.shape
         err = np.abs(got - exact)
         assert np.all(err <= HALF_REL_TOL * np.abs(exact) + HALF_ABS_TOL), f
-        # Not stored as float32 after all: some values did round.
+        # Stored as half indeed: some values rounded.
         assert err.max() > 0.0, f
     # What the renderer sees: e + J·(Δθ, Δφ) with offsets of at most half a cell; rounding J
     # moves a beam by at most the propagated binary16 bound, here a few percent of the cell.
@@ -122,6 +122,18 @@ def test_zip_compressed_table_reads_the_same(table, reloaded, tmp_path):
     zipped = load_table(tmp_path / "z.exr")
     for f in table3d._ARRAY_FIELDS:
         _assert_same(getattr(zipped, f), getattr(back, f))
+
+
+def test_cache_writes_the_compression_it_is_given(table, tmp_path):
+    import OpenEXR
+
+    cache = TableCache(str(tmp_path), workers=1, compression="zip")
+    cache.get(table.spec)
+    with OpenEXR.File(cache.path_for(table.spec), header_only=True) as f:
+        assert f.header()["compression"] == OpenEXR.ZIP_COMPRESSION
+    got, hit = TableCache(str(tmp_path)).get(table.spec)
+    assert hit
+    _assert_same(got.direction, table.direction)
 
 
 def test_out_of_half_range_field_is_stored_as_float32(table, tmp_path):

@@ -402,8 +402,8 @@ def reduce_to_domain(towards_light):
 #: Pixels per row of the stored images; every array lies flat along the rows of its channel(s).
 _EXR_WIDTH = 1024
 #: Compression of cached tables. Reloading a 0.25° table (aspect 0.2, 4.5 M beams) on the
-#: project's 2-core machine: uncompressed (180 MB) 0.18 s CPU, of which 0.06 s decoding; ZIP
-#: (69 MB) 0.54 s. The cache trades disk for the ≤ 0.5 s reload target.
+#: project's 2-core machine: uncompressed (164 MB) 0.19 s CPU, of which 0.06 s decoding; ZIP
+#: (69 MB) 0.55 s. The cache trades disk for the ≤ 0.5 s reload target.
 TABLE_COMPRESSION = "none"
 #: Fields stored as IEEE half (binary16, relative rounding ≤ 2⁻¹¹) when every value's magnitude
 #: is at most the largest finite half; otherwise, or if any is not finite, as float32. The
@@ -616,9 +616,10 @@ def default_cache_dir():
 class TableCache:
     """Tables on disk keyed by their inputs (:meth:`TableSpec.key`), plus an in-memory layer."""
 
-    def __init__(self, root=None, workers=None):
+    def __init__(self, root=None, workers=None, compression=None):
         self.root = root or default_cache_dir()
         self.workers = workers
+        self.compression = compression or TABLE_COMPRESSION  # "zip": 2.4x smaller, 2.8x slower to reload
         self._memory = {}
 
     def path_for(self, spec):
@@ -642,7 +643,7 @@ class TableCache:
         if table is None:
             table = bake_table(spec, workers=self.workers)
             os.makedirs(self.root, exist_ok=True)
-            save_table(path, table)
+            save_table(path, table, compression=self.compression)
         self._memory[key] = table
         return table, hit
 
