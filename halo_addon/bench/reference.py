@@ -25,12 +25,21 @@ import time
 import numpy as np
 
 from ..core.scene_json import scene_to_dict
-from ..core.table3d import TABLE_FORMAT_VERSION
 from .measure import Setting, bench_dir, error, render_rgb, scene_sun_dir, table_cache
 from .scenes import PAPER_SCENES, build_scenes, is_random_only
 
-#: The independent Monte Carlo references (read-only, shared with the team).
-INDEPENDENT_DIR = os.environ.get("HALO_INDEPENDENT_MC", "/work/shared/reference/independent_mc")
+#: The independent Monte Carlo references (read-only): ``shared/reference/independent_mc``
+#: beside the project (``$HALO_INDEPENDENT_MC`` overrides).
+INDEPENDENT_DIR = os.environ.get(
+    "HALO_INDEPENDENT_MC",
+    os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))),
+                 "shared", "reference", "independent_mc"))
+#: Version of the reference maps, part of every reference's key. Bump it when a change moves
+#: reference maps by more than 0.01 % (standard metric); storage-only changes of the table
+#: format (format 4: half-precision Jacobians, beams move by at most 0.03 of a cell) do not.
+#: 4: power gradients by (node, path) neighbours (table format 3), exact random-profile pixel
+#: means (b863315), the cone integration for plates and columns.
+REFERENCE_MAP_VERSION = 4
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
 CROSSCHECK_RAYS = 1 << 22
 #: … and for the 16-wavelength S6 (every ray is traced once per wavelength).
@@ -54,7 +63,7 @@ class ReferenceSpec:
     def key(self, scene):
         payload = json.dumps({"scene": scene_to_dict(scene), "setting": self.setting.as_dict(),
                               "check": self.check.as_dict(), "size": [self.width, self.height],
-                              "mc_rays": self.mc_rays, "table_format": TABLE_FORMAT_VERSION}, sort_keys=True)
+                              "mc_rays": self.mc_rays, "table_format": REFERENCE_MAP_VERSION}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
