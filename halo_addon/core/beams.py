@@ -37,7 +37,7 @@ import numpy as np
 from .crystal import HexPrism
 from .ice import check_refractive_index
 from .optics import fresnel_reflectance, reflect, refract
-from .polygon import clip_below, max_min_rows, pad_rows, polygon_area_2d
+from .polygon import clip_columns, max_min_rows, pad_rows, polygon_area_2d
 
 #: Default: trace until the untraced internal power is below this fraction (DESIGN §1).
 DEFAULT_REMAINDER_TOL = 1e-3
@@ -146,6 +146,8 @@ class _FaceFrames:
     polygons: tuple  # face polygons in face coordinates, (4 or 6, 2) each
     to_face_flat: np.ndarray  # (3, 16): columns p of faces 0..7, then q of faces 0..7
     coef_t: np.ndarray  # (9, 64): K (2×2), m, k, s for the pair ``8 i + j``
+    cand: np.ndarray  # (96, 4) candidate faces of the case ``(6 i + k)·2 + top``, see _candidate_faces
+    cand_const: np.ndarray  # (12, 96, 4): per case, the coef_t rows and half-widths of its candidates
 
 
 def _face_frames(crystal):
@@ -178,31 +180,43 @@ def _face_frames(crystal):
     s = -np.einsum("jk,ijk->ij", normals, diff)
     coef = np.concatenate([K.reshape(64, 4), m.reshape(64, 2), k.reshape(64, 2), s.reshape(64, 1)], axis=1)
     to_face_flat = np.concatenate([to_face[:, 0, :].T, to_face[:, 1, :].T], axis=1)
+    coef_t = np.ascontiguousarray(coef.T)
+    cases = np.arange(96)
+    i, k, top = cases // 12, (cases // 2) % 6, cases % 2
+    cand = np.stack([(k + 5) % 6, k, (k + 1) % 6, np.where(top == 1, 6, 7)], axis=1)
+    cand_const = np.concatenate([coef_t[:, i[:, None] * 8 + cand], half[cand].transpose(2, 0, 1)], axis=0)
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
-                       to_face_flat=to_face_flat, coef_t=np.ascontiguousarray(coef.T))
+                       to_face_flat=to_face_flat, coef_t=coef_t, cand=cand, cand_const=cand_const)
 
 
-def _candidate_faces(cos_t):
-    """The faces a travel direction can reach, shape (G, 4): the prism face most nearly facing
-    it and its two neighbours (the other three face away: at least 90° from it), and the basal
-    face on its side. ``cos_t`` (G, 8) is t·n per face."""
-    k = np.argmax(cos_t[:, :6], axis=1)
-    return np.stack([(k + 5) % 6, k, (k + 1) % 6, np.where(cos_t[:, 6] > 0.0, 6, 7)], axis=1)
+def _candidate_case(face, cos_t):
+    """Which faces a travel direction can reach, as a case index ``(6·face + k)·2 + top`` into
+    ``_FaceFrames.cand`` (G,): the prism face k most nearly facing it and its two neighbours
+    (the other three face away: at least 90° from it), and the basal face on its side (top =
+    face 6). ``cos_t`` (G, 8) is t·n per face; faces k and k + 3 are antiparallel."""
+    a0, a1, a2 = np.abs(cos_t[:, 0]), np.abs(cos_t[:, 1]), np.abs(cos_t[:, 2])
+    k = np.where(a1 >= a2, 1, 2)
+    k[(a0 >= a1) & (a0 >= a2)] = 0
+    k += 3 * (cos_t.ravel().take(k + 8 * np.arange(k.size)) < 0.0)
+    k += 6 * face
+    k *= 2
+    k += cos_t[:, 6] > 0.0
+    return k
 
 
-def _transfer_maps(frames, face, t, cand, cos_c):
+def _transfer_maps(frames, t, cand, const, cos_c):
     """Affine maps ``u' = A u + b`` carrying each beam's face coordinates along its travel
     direction to the planes of its candidate faces.
 
     Parameters
     ----------
     frames : _FaceFrames
-    face : ndarray of int, shape (G,)
-        Current face of each beam.
     t : ndarray, shape (G, 3)
         Travel directions.
     cand : ndarray of int, shape (G, C)
         Candidate target faces.
+    const : ndarray, shape (12, G, C)
+        The candidates' map constants (``coef_t`` rows) and half-widths (``_FaceFrames``).
     cos_c : ndarray, shape (G, C)
         ``t·n_j`` of the candidates; only pairs with ``cos_c > GRAZING_COS`` are meaningful.
 
@@ -219,7 +233,7 @@ def _transfer_maps(frames, face, t, cand, cos_c):
     idx += 8
     w1 = tf.take(idx)
     w1 *= inv
-    c = frames.coef_t.take(face[:, None] * 8 + cand, axis=1)  # (9, G, C)
+    c = const
     maps = np.empty((6,) + cos_c.shape)
     np.multiply(w0, c[4], out=maps[0])
     np.subtract(c[0], maps[0], out=maps[0])
@@ -274,10 +288,12 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     """
     nb = face.size
     # Dense over (beam, candidate face) first: cheap elementwise work settles most pairs.
-    cand = _candidate_faces(cos_t)  # (B, 4)
+    case = _candidate_case(face, cos_t)
+    cand = frames.cand.take(case, axis=0)  # (B, 4)
     n_cand = cand.shape[1]
+    const = frames.cand_const.take(case, axis=1)  # (12, B, 4)
     cg = cos_t.ravel().take(cand + (8 * np.arange(nb))[:, None])
-    maps = _transfer_maps(frames, face, t, cand, cg)
+    maps = _transfer_maps(frames, t, cand, const, cg)
     a00, a01, a10, a11, b0, b1 = maps
     # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
     cx, cy, ex, ey = np.empty((4, nb, 1))
@@ -289,7 +305,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         hi, lo = max_min_rows(y)
         cy[sl, 0] = 0.5 * (hi + lo)
         ey[sl, 0] = 0.5 * (hi - lo)
-    hp, hq, hr = (frames.half[:, e].take(cand) for e in range(3))
+    hp, hq, hr = const[9:]  # hr = inf for the prism candidates
     mc0 = a00 * cx
     mc0 += a01 * cy
     mc0 += b0
@@ -299,7 +315,9 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     near = cg > GRAZING_COS
     near &= np.abs(mc0) - (np.abs(a00) * ex + np.abs(a01) * ey) <= hp
     near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
-    near &= np.abs(mc1 - mc0) - (np.abs(a10 - a00) * ex + np.abs(a11 - a01) * ey) <= hr
+    # q − p bounds only the basal candidate (column 3): prism faces have no such edges.
+    near[:, 3] &= (np.abs(mc1[:, 3] - mc0[:, 3]) - (np.abs(a10[:, 3] - a00[:, 3]) * ex[:, 0]
+                                                   + np.abs(a11[:, 3] - a01[:, 3]) * ey[:, 0]) <= hr[:, 3])
     r, col = np.nonzero(near)  # r ascending: the pairs of each group are contiguous
     flat = r * n_cand + col
     j = cand.ravel().take(flat)
@@ -374,22 +392,13 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
             sel = np.nonzero(pcross[e] & (pc > 0))[0]
             if sel.size == 0:
                 continue
-            whole = sel.size == pc.size
-            sx = px if whole else px.take(sel, axis=1)
-            sy = py if whole else py.take(sel, axis=1)
-            val = sx if coord == 0 else sy if coord == 1 else sy - sx
-            f = val * sign if sign < 0 else val.copy()
-            f -= ph[coord] if whole else ph[coord].take(sel)
-            sx, sy, sc = clip_below(sx, sy, pc.take(sel), f)
-            if whole:
-                px, py, pc = sx, sy, sc
-                continue
-            if sx.shape[0] > px.shape[0]:
-                px = pad_rows(px, sx.shape[0])
-                py = pad_rows(py, sx.shape[0])
-            px[:, sel] = pad_rows(sx, px.shape[0])
-            py[:, sel] = pad_rows(sy, px.shape[0])
-            pc[sel] = sc
+            f = (px if coord == 0 else py).take(sel, axis=1)
+            if coord == 2:
+                f -= px.take(sel, axis=1)
+            if sign < 0:
+                np.negative(f, out=f)
+            f -= ph[coord].take(sel)
+            px, py = clip_columns(px, py, pc, sel, f)
         pair = renumber.take(near_idx)
         a2 = np.abs(polygon_area_2d(px, py)) * frames.area_scale.take(jk.take(pair))
         area[pair] = np.where(pc >= 3, a2, 0.0)

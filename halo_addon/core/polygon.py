@@ -64,57 +64,63 @@ def _sutherland_hodgman(x, y, count, f):
     return ox, oy, new_count
 
 
-def _clip_straddling(x, y, count, f):
+def _clip_straddling(x, y, cols, count, f):
     """Sutherland–Hodgman for convex polygons that straddle ``f = 0`` (some ``f <= 0``, some
     ``f > 0``): the kept part is the run of inside vertices between the edge where the boundary
     enters (out → in) and the one where it leaves (in → out), plus the two crossing points,
     starting at the entering crossing point (a cyclic rotation of Sutherland–Hodgman's output).
 
+    ``x, y`` (M, P) are the whole batch; the polygons clipped are its columns ``cols`` (S,),
+    with ``count`` (S,) vertices and ``f`` (M, S) at their slots. Returns the clipped polygons
+    ``ox, oy`` (M', S) and their counts (S,).
+
     Padding slots repeat vertex 0, so slot k's successor is slot k + 1 (slot 0 after the last
     slot) for every valid vertex, and padding slots never cross: no mask and no modulus.
     """
-    m, p = f.shape
+    m, s = f.shape
+    p = x.shape[1]
     inside = f <= 0.0
     in_next = np.empty_like(inside)
     in_next[:-1] = inside[1:]
     in_next[-1] = inside[0]
     lk, lc = np.nonzero(inside & ~in_next)
     ek, ec = np.nonzero(in_next & ~inside)
-    leave = np.full(p, -1)
-    enter = np.full(p, -1)
+    leave = np.full(s, -1)
+    enter = np.full(s, -1)
     leave[lc] = lk
     enter[ec] = ek
-    if lc.size != p or ec.size != p or leave.min() < 0 or enter.min() < 0:
+    if lc.size != s or ec.size != s or leave.min() < 0 or enter.min() < 0:
         # Rounding can make near-duplicate vertices on the line flip sides more than once:
         # those polygons take the general algorithm.
-        odd = (np.bincount(lc, minlength=p) != 1) | (np.bincount(ec, minlength=p) != 1)
+        odd = (np.bincount(lc, minlength=s) != 1) | (np.bincount(ec, minlength=s) != 1)
         good = np.nonzero(~odd)[0]
         bad = np.nonzero(odd)[0]
         parts = []
         if good.size:
-            parts.append((good,) + _clip_straddling(x.take(good, axis=1), y.take(good, axis=1), count[good], f.take(good, axis=1)))
-        parts.append((bad,) + _sutherland_hodgman(x.take(bad, axis=1), y.take(bad, axis=1), count[bad], f.take(bad, axis=1)))
+            parts.append((good,) + _clip_straddling(x, y, cols[good], count[good], f.take(good, axis=1)))
+        bc = cols[bad]
+        parts.append((bad,) + _sutherland_hodgman(x.take(bc, axis=1), y.take(bc, axis=1), count[bad], f.take(bad, axis=1)))
         width = max(q[1].shape[0] for q in parts)
-        ox = np.empty((width, p))
-        oy = np.empty((width, p))
-        new_count = np.empty(p, dtype=count.dtype)
-        for cols, px, py, pc in parts:
-            ox[:, cols] = pad_rows(px, width)
-            oy[:, cols] = pad_rows(py, width)
-            new_count[cols] = pc
+        ox = np.empty((width, s))
+        oy = np.empty((width, s))
+        new_count = np.empty(s, dtype=count.dtype)
+        for sub, px, py, pc in parts:
+            ox[:, sub] = pad_rows(px, width)
+            oy[:, sub] = pad_rows(py, width)
+            new_count[sub] = pc
         return ox, oy, new_count
     n_in = leave - enter
     n_in += np.where(n_in < 0, count, 0)
-    col = np.arange(p)
     xf, yf, ff = x.ravel(), y.ravel(), f.ravel()
+    local = np.arange(s)
 
     def crossing(k):
         k1 = k + 1
         k1[k1 == m] = 0
-        a = k * p + col
-        b = k1 * p + col
-        fa = ff.take(a)
-        t = fa / (fa - ff.take(b))
+        fa = ff.take(k * s + local)
+        t = fa / (fa - ff.take(k1 * s + local))
+        a = k * p + cols
+        b = k1 * p + cols
         xa = xf.take(a)
         ya = yf.take(a)
         return xa + t * (xf.take(b) - xa), ya + t * (yf.take(b) - ya)
@@ -126,12 +132,12 @@ def _clip_straddling(x, y, count, f):
     src -= np.where(src >= count[None, :], count[None, :], 0)
     np.minimum(src, m - 1, out=src)
     src *= p
-    src += col
+    src += cols
     ox = xf.take(src)
     oy = yf.take(src)
     ox[0] = fx
     oy[0] = fy
-    last = (n_in + 1) * p + col
+    last = (n_in + 1) * s + local
     ox.ravel()[last] = lx
     oy.ravel()[last] = ly
     pad = np.arange(width)[:, None] > (n_in + 1)[None, :]
@@ -140,25 +146,27 @@ def _clip_straddling(x, y, count, f):
     return ox, oy, n_in + 2
 
 
-def clip_below(x, y, count, f):
-    """Clip padded convex polygons to ``f <= 0``, given ``f`` at every slot.
+def clip_columns(x, y, count, cols, f):
+    """Clip some of a batch of padded convex polygons to ``f <= 0``, given ``f`` at their slots.
 
     Parameters
     ----------
     x, y : ndarray, shape (M, P)
-        Vertex-major padded polygons (slots past ``count`` repeat vertex 0); may be modified
-        in place.
+        Vertex-major padded polygons (slots past ``count`` repeat vertex 0); updated in place
+        unless they must grow.
     count : ndarray of int, shape (P,)
-        Valid vertices per polygon (0 = empty).
-    f : ndarray, shape (M, P)
-        A function affine in the vertex position, evaluated at every slot; the kept part is
-        ``f <= 0``.
+        Valid vertices per polygon (0 = empty); updated in place.
+    cols : ndarray of int, shape (S,)
+        The polygons to clip.
+    f : ndarray, shape (M, S)
+        A function affine in the vertex position, evaluated at every slot of those polygons;
+        the kept part is ``f <= 0``.
 
     Returns
     -------
     x, y : ndarray, shape (M', P)
-        Clipped padded polygons, ``M' >= M`` (the inputs themselves when nothing straddles).
-    count : ndarray of int, shape (P,)
+        The batch with those polygons clipped, ``M' >= M`` (the inputs, updated, unless a
+        clipped polygon needs more slots).
 
     Notes
     -----
@@ -166,25 +174,31 @@ def clip_below(x, y, count, f):
     valid vertices: polygons wholly inside or outside are settled without clipping, and only
     those that straddle ``f = 0`` go through Sutherland–Hodgman.
     """
-    m, p = f.shape
-    if p == 0:
-        return x, y, count
+    if cols.size == 0:
+        return x, y
+    m, p = x.shape
     fmax, fmin = max_min_rows(f)
-    count = np.where(fmin > 0.0, 0, count)
-    straddle = np.nonzero((fmax > 0.0) & (count > 0))[0]
-    if straddle.size == 0:
-        return x, y, count
-    sx, sy, sc = _clip_straddling(x.take(straddle, axis=1), y.take(straddle, axis=1), count.take(straddle),
-                                  f.take(straddle, axis=1))
-    width = max(m, sx.shape[0])
-    x = pad_rows(x, width)
-    y = pad_rows(y, width)
-    if straddle.size == p:
-        return pad_rows(sx, width), pad_rows(sy, width), sc
-    x[:, straddle] = pad_rows(sx, width)
-    y[:, straddle] = pad_rows(sy, width)
-    count[straddle] = sc
-    return x, y, count
+    cnt = count.take(cols)
+    out_all = fmin > 0.0
+    if out_all.any():
+        count[cols[out_all]] = 0
+    straddle = (fmax > 0.0) & ~out_all & (cnt > 0)
+    if not straddle.all():
+        k = np.nonzero(straddle)[0]
+        if k.size == 0:
+            return x, y
+        cols, cnt, f = cols.take(k), cnt.take(k), f.take(k, axis=1)
+    ox, oy, oc = _clip_straddling(x, y, cols, cnt, f)
+    width = ox.shape[0]
+    if width > m:
+        x, y, m = pad_rows(x, width), pad_rows(y, width), width
+    elif width < m:
+        ox, oy = pad_rows(ox, m), pad_rows(oy, m)
+    idx = (np.arange(m) * p)[:, None] + cols
+    x.put(idx, ox)
+    y.put(idx, oy)
+    count[cols] = oc
+    return x, y
 
 
 def polygon_area_2d(x, y):
