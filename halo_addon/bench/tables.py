@@ -142,28 +142,35 @@ def _mb(b):
     return f"{b / 1e6:.1f} MB"
 
 
+def _flags(wall_cpu, target):
+    """``"ok/ok"``-style verdicts of (wall, CPU) seconds against a target (shared machine: both)."""
+    return "/".join("ok" if t <= target else "MISS" for t in wall_cpu)
+
+
 def format_report(rows, throughput):
     out = ["3-D incidence tables (n = 1.31, one wavelength, default reflections: until the untraced remainder < "
            f"{rows[0]['remainder_tol'] if rows else 1e-3:g}; beams below TABLE_PRUNE_TOL = {TABLE_PRUNE_TOL:g} pruned; "
            f"stored as table format {TABLE_FORMAT_VERSION}, EXR compression {rows[0]['compression'] if rows else '-'})",
            "times: wall/CPU seconds (bake CPU includes its worker processes); reload: median of "
-           f"{RELOAD_REPEATS} in this process, and in fresh processes", ""]
+           f"{RELOAD_REPEATS} in this process, and in fresh processes; targets judged on wall/CPU (the slower reload)",
+           ""]
     head = (f"{'aspect':>6} {'res':>6} {'dirs':>7} {'beams/dir':>9} {'memory':>9} {'disk':>9} {'bake s':>13} "
-            f"{'(≤10)':>6} {'reload s':>11} {'fresh reload':>12} {'(≤0.5)':>6} {'max trunc':>9} {'mean trunc':>10} "
+            f"{'(≤10)':>9} {'reload s':>11} {'fresh reload':>12} {'(≤0.5)':>9} {'max trunc':>9} {'mean trunc':>10} "
             f"{'max pruned':>10} {'K max':>5} {'load':>9}")
     out.append(head)
     for r in rows:
-        ok_b = "ok" if r["bake_seconds"] <= BAKE_TARGET_S else "MISS"
-        worst = max(r["reload_seconds"], r["fresh_reload_seconds"]) if math.isfinite(r["fresh_reload_seconds"]) \
-            else r["reload_seconds"]
-        ok_r = "ok" if worst <= RELOAD_TARGET_S else "MISS"
+        ok_b = _flags((r["bake_seconds"], r["bake_cpu_seconds"]), BAKE_TARGET_S)
+        fresh_ok = math.isfinite(r["fresh_reload_seconds"])
+        ok_r = _flags((max(r["reload_seconds"], r["fresh_reload_seconds"]) if fresh_ok else r["reload_seconds"],
+                       max(r["reload_cpu_seconds"], r["fresh_reload_cpu_seconds"]) if fresh_ok else r["reload_cpu_seconds"]),
+                      RELOAD_TARGET_S)
         bake = f"{r['bake_seconds']:.1f}/{r['bake_cpu_seconds']:.1f}"
         reload = f"{r['reload_seconds']:.3f}/{r['reload_cpu_seconds']:.3f}"
         fresh = f"{r['fresh_reload_seconds']:.2f}/{r['fresh_reload_cpu_seconds']:.2f}"
         load = f"{r['load_average_1min_before_bake']:.1f}-{r['load_average_1min_after_reload']:.1f}"
         out.append(f"{r['aspect']:>6g} {r['resolution_deg']:>5g}° {r['directions']:>7d} {r['beams_per_direction']:>9.1f} "
-                   f"{_mb(r['bytes_in_memory']):>9} {_mb(r['bytes_on_disk']):>9} {bake:>13} {ok_b:>6} "
-                   f"{reload:>11} {fresh:>12} {ok_r:>6} {r['max_truncated']:>9.2e} {r['mean_truncated']:>10.2e} "
+                   f"{_mb(r['bytes_in_memory']):>9} {_mb(r['bytes_on_disk']):>9} {bake:>13} {ok_b:>9} "
+                   f"{reload:>11} {fresh:>12} {ok_r:>9} {r['max_truncated']:>9.2e} {r['mean_truncated']:>10.2e} "
                    f"{r['max_pruned']:>10.2e} {r['max_internal_traced']:>5d} {load:>9}")
     if throughput:
         out += ["", "beam tracer throughput (one process, directions spread over the fundamental domain)",
