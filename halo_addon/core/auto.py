@@ -333,32 +333,108 @@ def choose_paths(probe, budget):
     return (None if kept == PATH_CLASSES else kept), float(spent)
 
 
-def _wavelength_choice(pixel, tolerance, one_wavelength_error=None):
-    """``(count, predicted colour error)``: fewest wavelengths within ``tolerance``."""
+def colour_errors(pixel, one_wavelength_error=None):
+    """Predicted colour error (relative L1) of each candidate wavelength count: ``{count: error}``.
+
+    Without a probe, the counts of ``WAVELENGTH_ERROR`` with the edge model's errors scaled by
+    how much of the edge one map pixel resolves; with the view's one-wavelength error, also
+    count 1 at that error, and the model scaled by the view's colour against the edge's.
+    """
     # A pixel as wide as the dispersion band leaves only ~pixel/width of the edge's colour.
     resolved = min(1.0, DISPERSION_WIDTH_DEG / pixel)
-    chroma = 1.0
+    chroma, errors = 1.0, {}
     if one_wavelength_error is not None:
-        if one_wavelength_error <= tolerance:
-            return 1, float(one_wavelength_error)
-        # The edge model's own one-wavelength error is the worst case the table stands for.
         from .spectrum import ring_edge_colour_error
 
-        edge_one = ring_edge_colour_error([1])[1]["l1"]
-        chroma = min(1.0, one_wavelength_error / edge_one)
-    count, colour_error = 1, None
+        errors[1] = float(one_wavelength_error)
+        # The edge model's own one-wavelength error is the worst case the table stands for.
+        chroma = min(1.0, one_wavelength_error / ring_edge_colour_error([1])[1]["l1"])
     for c in sorted(WAVELENGTH_ERROR):
-        count, colour_error = c, WAVELENGTH_ERROR[c] * resolved * chroma
-        if colour_error <= tolerance:
-            break
-    return count, float(colour_error)
+        errors[c] = float(WAVELENGTH_ERROR[c] * resolved * chroma)
+    return errors
 
 
-def _lattice_choice(pixel, budget, e_ref=E_REF, n_ref=N_REF, p_ref=P_REF_DEG):
-    """``(orientations, predicted error)``: ``E = e_ref · sqrt(n_ref / N) · (p_ref / pixel)`` ≤ budget."""
-    n = n_ref * (e_ref / budget) ** 2 * (p_ref / pixel) ** 2
-    n = int(np.clip(2 ** math.ceil(math.log2(max(n, 1.0))), MIN_ORIENTATIONS, MAX_ORIENTATIONS))
-    return n, float(e_ref * math.sqrt(n_ref / n) * (p_ref / pixel))
+def _wavelength_choice(pixel, tolerance, one_wavelength_error=None):
+    """``(count, predicted colour error)``: fewest wavelengths within ``tolerance`` (else the most)."""
+    errors = colour_errors(pixel, one_wavelength_error)
+    for c in sorted(errors):
+        if errors[c] <= tolerance:
+            return c, errors[c]
+    return max(errors), errors[max(errors)]
+
+
+def spectral_noise_factor(count):
+    """Lattice noise of an RGB map over that of one index map, at equal orientations per index.
+
+    Each wavelength takes its own lattice segment (render_table), so channel k's noise is
+    ``sqrt(Σ_i w_ik²)`` times one map's; the mean over R, G, B: 1.06 at 4 wavelengths, 0.63 at
+    16, 0.45 at 32 (equal positive weights would give 1/sqrt(count); the colour-matching
+    weights' negative lobes make it larger).
+    """
+    if count <= 1:
+        return 1.0
+    from .spectrum import spectral_rgb_weights, spread_wavelengths_nm
+
+    w = np.asarray(spectral_rgb_weights(spread_wavelengths_nm(count)), dtype=float)
+    return float(np.sqrt((w * w).sum(axis=0)).mean())
+
+
+def _per_index(n, count):
+    from .render_table import MIN_ORIENTATIONS_PER_INDEX
+
+    return max(n // count, min(n, MIN_ORIENTATIONS_PER_INDEX))
+
+
+def _lattice_choice(pixel, budget, e_ref=E_REF, n_ref=N_REF, p_ref=P_REF_DEG, count=1):
+    """``(orientations, predicted error)``: fewest N (a power of 2) with predicted error ≤ budget.
+
+    ``E(N) = e_ref · sqrt(n_ref / N_index) · (p_ref / pixel) · spectral_noise_factor(count)``
+    with ``N_index`` the orientations each of ``count`` indices gets (:func:`_per_index`);
+    ``MAX_ORIENTATIONS`` when none is enough.
+    """
+    factor = spectral_noise_factor(count)
+    n = MIN_ORIENTATIONS
+    while True:
+        predicted = e_ref * math.sqrt(n_ref / _per_index(n, count)) * (p_ref / pixel) * factor
+        if predicted <= budget or n >= MAX_ORIENTATIONS:
+            return n, float(predicted)
+        n *= 2
+
+
+def _joint_choice(pixel, budget, probe, one_wavelength_error, lattice_pixel):
+    """Wavelengths and orientations sharing ``budget``: the cheapest pair within it.
+
+    Work is about ``max(N, count · MIN_ORIENTATIONS_PER_INDEX)`` lattice orientations (oriented
+    populations) or ``count`` profiles (``random`` only); ties go to fewer wavelengths. If no
+    pair fits, the most wavelengths and orientations.
+
+    Returns ``(count, colour_error, orientations, lattice_error)``.
+    """
+    from .render_table import MIN_ORIENTATIONS_PER_INDEX
+
+    errors = colour_errors(pixel, one_wavelength_error) if one_wavelength_error is not None else {1: 0.0}
+    best = None
+    for count in sorted(errors):
+        rest = budget - errors[count]
+        if rest <= 0.0:
+            continue
+        if probe.lattice_error is None:
+            n, lattice = MIN_ORIENTATIONS, 0.0  # random populations only: no lattice
+            cost = count
+        else:
+            n, lattice = _lattice_choice(lattice_pixel, rest, probe.lattice_error, probe.orientations, probe.pixel_deg, count)
+            if lattice > rest:
+                continue
+            cost = max(n, count * MIN_ORIENTATIONS_PER_INDEX)
+        if best is None or cost < best[0]:
+            best = (cost, count, errors[count], n, lattice)
+    if best is None:
+        count = max(errors)
+        if probe.lattice_error is None:
+            return count, errors[count], MIN_ORIENTATIONS, 0.0
+        n, lattice = _lattice_choice(lattice_pixel, 0.0, probe.lattice_error, probe.orientations, probe.pixel_deg, count)
+        return count, errors[count], n, lattice
+    return best[1], best[2], best[3], best[4]
 
 
 def worth_probing(scene):
@@ -416,18 +492,18 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
         shares, probe_seconds = probe.class_shares, probe.seconds
         if spectral:
             one_error = probe.one_wavelength_error(path_filter or PATH_CLASSES)
-    if spectral:
-        count, colour_error = _wavelength_choice(pixel, tolerance, one_error)
-    else:
-        count, colour_error = 1, 0.0
     if probe is None:
+        if spectral:
+            count, colour_error = _wavelength_choice(pixel, tolerance, None)
+        else:
+            count, colour_error = 1, 0.0
         n, predicted = _lattice_choice(pixel, tolerance - path_error)
-    elif probe.lattice_error is None:
-        n, predicted = MIN_ORIENTATIONS, 0.0  # random populations only: no lattice
     else:
+        # Errors add at most linearly: the paths took theirs, colour and lattice share the rest.
         # The camera sees the map's noise averaged over its own pixel when that is wider.
-        n, predicted = _lattice_choice(max(pixel, camera.pixel_deg), tolerance - path_error,
-                                       probe.lattice_error, probe.orientations, probe.pixel_deg)
+        count, colour_error, n, predicted = _joint_choice(pixel, tolerance - path_error, probe,
+                                                          one_error if spectral else None,
+                                                          max(pixel, camera.pixel_deg))
     return AutoPlan(width, height, pixel, table_res, n, count, float(tolerance), predicted, colour_error,
                     path_filter, path_error, shares, probe_seconds)
 
