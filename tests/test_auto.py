@@ -23,6 +23,7 @@ from halo_addon.core import auto
 from halo_addon.core.auto import PATH_FRACTION, CameraView, choose_paths, plan, planned_scene, probe_view, view_weights
 from halo_addon.core.conventions import sun_direction
 from halo_addon.core.optics import critical_angle_rad, fresnel_reflectance, minimum_deviation_rad
+from halo_addon.core.projection import EquirectProjection
 from halo_addon.core.render_table import TableQuality, render_table
 from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
 from halo_addon.core.spectrum import spread_wavelengths_nm
@@ -40,9 +41,9 @@ RING_SHARE = 0.02
 #: The probe's share of a dropped class and the same share measured at another resolution and
 #: lattice: they agree to this (relative; different pixel grids, lattice noise at 2^14).
 SHARE_AGREEMENT = 0.2
-#: The probe's lattice-noise estimate against the noise measured on a 2^17-orientation render:
-#: within this factor either way (N^-1/2 scaling and a √2 from differencing two segments).
-NOISE_FACTOR = 3.0
+#: The probe's lattice noise (two segments' difference over √2) against the difference to a
+#: 2^17-orientation map, which keeps ~(1/8)^0.64 ≈ 26% of the noise: within this factor.
+NOISE_FACTOR = 1.5
 
 #: known_values.md quotes the wedge ranges to 0.001°–0.01°.
 KNOWN_VALUE_DEG = 0.01
@@ -162,13 +163,15 @@ def test_dropped_classes_error_measured_against_the_full_render(probes, shared_t
 
 
 def test_probe_lattice_noise_matches_the_noise_of_a_render(shared_table_cache):
-    """Plates' sundog view: the probe's noise at 2^14 against a 2^14 map minus a 2^17 one."""
+    """Plates' sundog view: the probe's noise at 2^14 against a 2^14 map minus a 2^17 one, as the camera sees them."""
     camera = _camera(60.0, 11.0, 640, 360)
-    probe = probe_view(PLATES, camera, TABLE_DEG, shared_table_cache)
-    view = auto.probe_projection(camera)
+    probe = probe_view(PLATES, camera, TABLE_DEG, shared_table_cache, map_width=720)
+    sphere = EquirectProjection(360, 180)  # the probe's half-size map
+    few, many = (render_table(PLATES, sphere, [N_ICE], TableQuality("t", TABLE_DEG, n), shared_table_cache).maps[0]
+                 for n in (probe.orientations, 1 << 17))
+    view = camera.projection(max_width=256)
+    few, many = view.resample(few), view.resample(many)
     omega = view_weights(view, SUN)
-    few = render_table(PLATES, view, [N_ICE], TableQuality("t", TABLE_DEG, probe.orientations), shared_table_cache).maps[0]
-    many = render_table(PLATES, view, [N_ICE], TableQuality("t", TABLE_DEG, 1 << 17), shared_table_cache).maps[0]
     measured = float(np.sum(np.abs(few - many) * omega) / np.sum(many * omega))
     assert probe.lattice_error / NOISE_FACTOR <= measured <= probe.lattice_error * NOISE_FACTOR
 

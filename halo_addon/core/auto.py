@@ -14,10 +14,13 @@ orientations
     linear size: ``N = N_REF · (E_REF / tol)² · (P_REF / pixel)²``. Without a scene the
     reference point is the S2 plates' whole sky at the standard metric (E_REF at N_REF
     orientations, 0.25° pixels). Given the scene, the noise is measured in the camera's view
-    instead (:func:`probe_view`: two disjoint lattice segments of the probe), since it varies
-    tenfold between views: faint light (e.g. plates' anthelic region, beams the renderer strides)
-    is far noisier than the sundogs. A camera pixel wider than the map pixel averages the noise
-    down by the ratio.
+    instead (:func:`lattice_noise`: two disjoint lattice segments on a half-size equirect map),
+    since it varies tenfold between views: faint light (e.g. plates' anthelic region, beams the
+    renderer strides) is far noisier than the sundogs; it is carried to N orientations as
+    N^−``LATTICE_EXPONENT`` (measured). A camera pixel wider than the map pixel averages the
+    noise down by the ratio; a spectral bake's RGB noise is :func:`spectral_noise_factor` times
+    one index's, each index getting its share of the lattice. Colour and lattice share the
+    tolerance the paths leave, in the cheapest split.
 wavelengths
     Dispersion spreads the 22° halo's edge over ~1° (400–700 nm); at a map pixel comparable to
     that, colour needs fewer bands. ``WAVELENGTH_ERROR`` holds the measured L1 colour error of a
@@ -57,6 +60,10 @@ from .scene import PATH_CLASSES
 E_REF = 0.0114
 N_REF = 1 << 17
 P_REF_DEG = 0.25
+#: Lattice noise falls as N^-LATTICE_EXPONENT (the R3 lattice beats random sampling's 1/2).
+#: Measured on the S2 plates: whole sky 1.14% at 2^17 → 0.47% at 2^19 (0.64); in camera views
+#: (wide, telephoto, anthelic) 2^14 → 2^19: 0.68–0.74. The smallest is taken.
+LATTICE_EXPONENT = 0.64
 #: Measured colour error (L1, relative) of a dispersive 22° halo edge against 64 wavelengths
 #: (halo_addon.core.spectrum.ring_edge_colour_error, 0.01° bins with the solar disk).
 WAVELENGTH_ERROR = {4: 0.072, 8: 0.024, 12: 0.0083, 16: 0.0045, 24: 0.0021, 32: 0.0010}
@@ -166,12 +173,12 @@ class ViewProbe:
         Each path class of :data:`scene.PATH_CLASSES` with its share of the light in the view
         (outside ``SUN_EXCLUDE_RAD`` of the sun); the shares sum to 1 (all 0 if the view is dark).
     lattice_error : float or None
-        Relative L1 lattice noise of one probe map in the view at ``orientations`` and
-        ``pixel_deg``; None when every population is ``random`` (no lattice).
+        Relative L1 lattice noise of an equirect map in the view at ``orientations`` and
+        ``pixel_deg`` (:func:`lattice_noise`); None when every population is ``random``.
     orientations : int
         Lattice orientations of the probe renders.
     pixel_deg : float
-        The probe's pixel (horizontal field of view over width), degrees.
+        The pixel ``lattice_error`` stands for (the wider of the noise map's and the camera's), degrees.
     colour_rate : tuple of (str, float)
         Per class, ``‖∂m_c/∂n‖₁ / ‖m‖₁``: the relative L1 rate of change of the class's map with
         the refractive index (per unit n), measured between the colour probe's two wavelengths;
@@ -239,7 +246,7 @@ def probe_projection(camera):
     return view if view is not None else EquirectProjection(*PROBE_SPHERE_SIZE)
 
 
-def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations=PROBE_ORIENTATIONS):
+def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations=PROBE_ORIENTATIONS, map_width=720):
     """Measure each path class's share of the light in ``camera``'s view, and its colour.
 
     Parameters
@@ -253,6 +260,8 @@ def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations
     cache : TableCache, optional
     orientations : int
         Lattice orientations per class render.
+    map_width : int
+        Width of the equirect map the bake will make (the lattice noise is measured at half).
 
     Returns
     -------
@@ -264,10 +273,7 @@ def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations
     per class, renders at the two wavelengths of ``COLOUR_PROBE_COUNT`` bands (each its own
     call, so both use the same lattice points and their difference is dispersion, not lattice
     noise); the share is their mean, and ``‖m_c(n_b) − m_c(n_a)‖ / (n_b − n_a)`` over the
-    view's total the class's colour rate. Lattice noise (oriented populations): one more render
-    of the scene at two equal indices, whose second map takes the next lattice segment
-    (:func:`render_table.render_table`); against the sum of the class maps (the first segment)
-    the difference is noise only: ``E = ‖m₂ − m₁‖ / (√2 ‖m₁‖)``.
+    view's total the class's colour rate. Lattice noise (oriented populations): :func:`lattice_noise`.
     """
     from .ice import refractive_index_Warren2008
     from .projection import EquirectProjection
@@ -296,21 +302,54 @@ def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations
         shares = tuple((name, float(np.mean(power[name] / np.where(total > 0, total, 1.0)))) for name in names)
     else:
         shares = tuple((name, 0.0) for name in names)
-    lattice_error = None
+    lattice_error, probe_pixel = None, 0.0
     if any(p.orientation.kind != "random" for p in scene.populations) and mean_total > 0.0:
-        first = sum(maps[name][0] for name in names)
-        second = np.asarray(render_table(scene, view, [n_values[0]] * 2, quality=quality, cache=cache).maps[1], dtype=np.float64)
-        lattice_error = float(np.sum(np.abs(second - first) * omega) / (math.sqrt(2.0) * np.sum(first * omega)))
-    if isinstance(view, EquirectProjection):
-        probe_pixel = 360.0 / view.width
-    else:
-        probe_pixel = math.degrees(camera.fov_rad) / view.width
+        lattice_error, probe_pixel = lattice_noise(scene, camera, map_width, n_values[0], quality, cache)
     rates = ()
     if len(n_values) == 2 and mean_total > 0.0:
         dn = n_values[0] - n_values[1]  # short wavelength first: larger n
         rates = tuple((name, float(np.sum(np.abs(maps[name][0] - maps[name][1]) * omega)) / (abs(dn) * mean_total))
                       for name in PATH_CLASSES)
     return ViewProbe(shares, lattice_error, int(orientations), probe_pixel, rates, time.perf_counter() - t0)
+
+
+def lattice_noise(scene, camera, map_width, n, quality, cache=None):
+    """Lattice noise of an equirect bake as the camera sees it, measured on a half-size map.
+
+    Two maps of ``scene`` at index ``n`` on disjoint lattice segments (one ``render_table`` call
+    with the index twice) on an equirect of half ``map_width`` (at least 180 wide), looked at
+    through the camera (:meth:`PinholeProjection.resample`, pixels no wider than half a map
+    pixel unless the camera's are) or over the whole sphere:
+    ``E = Σ |m₂ − m₁| Ω / (√2 Σ m₁ Ω)``, outside ``SUN_EXCLUDE_RAD`` of the sun. Equirect, like
+    the bake: the solar disk is convolved exactly (a pinhole render jitters the sun instead,
+    which adds noise the bake does not have).
+
+    Returns
+    -------
+    error : float
+        Relative L1 noise of one map at ``quality.orientations``.
+    pixel_deg : float
+        The pixel it stands for: the wider of the probe map's and the camera's.
+    """
+    from .projection import EquirectProjection
+    from .render_table import render_table
+
+    width = max(180, 4 * math.ceil(map_width / 8))
+    pixel = 360.0 / width
+    sphere = EquirectProjection(width, width // 2)
+    maps = np.asarray(render_table(scene, sphere, [n, n], quality=quality, cache=cache).maps, dtype=np.float64)
+    sun = sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
+    fov_deg = math.degrees(camera.fov_rad)
+    view = camera.projection(max_width=max(PROBE_MIN_WIDTH, math.ceil(fov_deg / (0.5 * pixel))))
+    if view is None:
+        first, second, omega = maps[0], maps[1], view_weights(sphere, sun)
+    else:
+        k = int(np.clip(math.ceil(fov_deg / view.width / pixel), 1, 8))
+        first, second = view.resample(maps[0], supersample=k), view.resample(maps[1], supersample=k)
+        omega = view_weights(view, sun)
+    total = float(np.sum(first * omega))
+    error = float(np.sum(np.abs(second - first) * omega)) / (math.sqrt(2.0) * total) if total > 0.0 else 0.0
+    return error, max(pixel, camera.pixel_deg)
 
 
 def choose_paths(probe, budget):
@@ -385,17 +424,17 @@ def _per_index(n, count):
     return max(n // count, min(n, MIN_ORIENTATIONS_PER_INDEX))
 
 
-def _lattice_choice(pixel, budget, e_ref=E_REF, n_ref=N_REF, p_ref=P_REF_DEG, count=1):
+def _lattice_choice(pixel, budget, e_ref=E_REF, n_ref=N_REF, p_ref=P_REF_DEG, count=1, exponent=0.5):
     """``(orientations, predicted error)``: fewest N (a power of 2) with predicted error ≤ budget.
 
-    ``E(N) = e_ref · sqrt(n_ref / N_index) · (p_ref / pixel) · spectral_noise_factor(count)``
+    ``E(N) = e_ref · (n_ref / N_index)^exponent · (p_ref / pixel) · spectral_noise_factor(count)``
     with ``N_index`` the orientations each of ``count`` indices gets (:func:`_per_index`);
     ``MAX_ORIENTATIONS`` when none is enough.
     """
     factor = spectral_noise_factor(count)
     n = MIN_ORIENTATIONS
     while True:
-        predicted = e_ref * math.sqrt(n_ref / _per_index(n, count)) * (p_ref / pixel) * factor
+        predicted = e_ref * (n_ref / _per_index(n, count)) ** exponent * (p_ref / pixel) * factor
         if predicted <= budget or n >= MAX_ORIENTATIONS:
             return n, float(predicted)
         n *= 2
@@ -422,7 +461,8 @@ def _joint_choice(pixel, budget, probe, one_wavelength_error, lattice_pixel):
             n, lattice = MIN_ORIENTATIONS, 0.0  # random populations only: no lattice
             cost = count
         else:
-            n, lattice = _lattice_choice(lattice_pixel, rest, probe.lattice_error, probe.orientations, probe.pixel_deg, count)
+            n, lattice = _lattice_choice(lattice_pixel, rest, probe.lattice_error, probe.orientations, probe.pixel_deg,
+                                         count, LATTICE_EXPONENT)
             if lattice > rest:
                 continue
             cost = max(n, count * MIN_ORIENTATIONS_PER_INDEX)
@@ -432,7 +472,8 @@ def _joint_choice(pixel, budget, probe, one_wavelength_error, lattice_pixel):
         count = max(errors)
         if probe.lattice_error is None:
             return count, errors[count], MIN_ORIENTATIONS, 0.0
-        n, lattice = _lattice_choice(lattice_pixel, 0.0, probe.lattice_error, probe.orientations, probe.pixel_deg, count)
+        n, lattice = _lattice_choice(lattice_pixel, 0.0, probe.lattice_error, probe.orientations, probe.pixel_deg,
+                                     count, LATTICE_EXPONENT)
         return count, errors[count], n, lattice
     return best[1], best[2], best[3], best[4]
 
@@ -486,7 +527,7 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
     if scene is not None:
         spectral = scene.optics.spectral
     if probe is None and scene is not None and worth_probing(scene):
-        probe = probe_view(scene, camera, table_res, cache=cache)
+        probe = probe_view(scene, camera, table_res, cache=cache, map_width=width)
     if probe is not None:
         path_filter, path_error = choose_paths(probe, PATH_FRACTION * tolerance)
         shares, probe_seconds = probe.class_shares, probe.seconds
