@@ -192,14 +192,16 @@ def test_reflection_colour_is_bounded_by_fresnel(shared_table_cache):
 
 
 def test_a_monochrome_scene_keeps_one_wavelength(shared_table_cache):
-    a = plan(_camera(100.0, 0.0), 0.01, spectral=True, scene=PLATES, cache=shared_table_cache)
+    a = plan(_camera(100.0, 0.0, 64, 64), 0.01, spectral=True, scene=PLATES, cache=shared_table_cache)
     assert a.wavelength_count == 1 and planned_scene(PLATES, a).optics == PLATES.optics
 
 
 def test_colour_follows_the_view_a_ring_needs_more_wavelengths_than_the_sky_beside_it(shared_table_cache):
     spectral = dataclasses.replace(RANDOM, optics=Optics(None, tuple(spread_wavelengths_nm(8))))
-    ring = plan(_camera(10.0, 22.0), 0.02, scene=spectral, cache=shared_table_cache)
-    beside = plan(_camera(50.0, 90.0), 0.02, scene=spectral, cache=shared_table_cache)
+    # Small images: map pixels over 0.5°, so the plans probe with the 2° tables used above.
+    ring = plan(_camera(10.0, 22.0, 16, 16), 0.02, scene=spectral, cache=shared_table_cache)
+    beside = plan(_camera(50.0, 90.0, 64, 64), 0.02, scene=spectral, cache=shared_table_cache)
+    assert ring.table_resolution_deg == beside.table_resolution_deg == TABLE_DEG
     assert ring.wavelength_count > beside.wavelength_count
     assert len(planned_scene(spectral, ring).optics.wavelengths_nm) == ring.wavelength_count
 
@@ -227,3 +229,15 @@ def test_bad_tolerance_is_refused():
     for bad in (0.0, 1.0, -0.1, float("nan"), "0.1"):
         with pytest.raises(ValueError, match="tolerance"):
             plan(_camera(50.0, 0.0), bad)
+
+
+def test_merged_plans_keep_every_class_any_view_keeps(probes):
+    """An animation's elevations are planned each; the bake must serve them all."""
+    camera = _camera(10.0, 22.0)
+    ring = plan(camera, 0.05, scene=RANDOM, probe=probes["random_tele22"])
+    away = plan(camera, 0.05, scene=RANDOM, probe=probes["random_140"])
+    assert ring.path_filter == ("reflection", "60", "internal") and away.path_filter == ("reflection", "internal")
+    merged = auto.merge_plans([away, ring])
+    assert merged.path_filter == ("reflection", "60", "internal")
+    assert merged.orientations == max(ring.orientations, away.orientations)
+    assert auto.merge_plans([ring, plan(camera, 0.05, scene=RANDOM, probe=probes["random_sky"])]).path_filter is None

@@ -4,11 +4,15 @@ Blender knows Blender, core knows halos: nothing below :mod:`halo_addon.core` ev
 PropertyGroup. The scene is gathered for sun azimuth 0 (sun at +Y); the shader turns it.
 """
 
+import dataclasses
 import math
 
-from ..core.auto import CameraView, plan
+import numpy as np
+
+from ..core.auto import CameraView, merge_plans, plan, planned_scene
+from ..core.conventions import rotation_z
 from ..core.render_table import TableQuality
-from ..core.scene import TILTED_KINDS, AxisLaw, Optics, Orientation, Population, Scene, Sun
+from ..core.scene import PATH_CLASSES, TILTED_KINDS, AxisLaw, Optics, Orientation, Population, Scene, Sun
 from ..core.spectrum import spread_wavelengths_nm
 
 #: Monochrome refractive index of ice in the visible (DESIGN §4 scenes).
@@ -87,12 +91,14 @@ def gather_scene(settings, sun, populations=None, wavelength_count=None):
     )
 
 
-def camera_view(scene):
+def camera_view(scene, sun_azimuth_rad=None):
     """What the scene camera sees, for the Auto quality: a core ``CameraView``.
 
     The horizontal field of view follows Blender's sensor fit (``AUTO`` fits the sensor width
     to the larger image side); a panoramic camera sees 360° (a fisheye its ``fisheye_fov``).
     The image size is the render resolution × ``resolution_percentage`` / 100, pixels.
+    Given the sun's azimuth, the view also carries the camera's direction (its −Z axis) and up
+    (+Y) in the bake's frame, where the sun is at azimuth 0: turned by ``Rz(azimuth)``.
 
     Raises
     ------
@@ -123,12 +129,52 @@ def camera_view(scene):
             sensor_mm = data.sensor_width if data.sensor_fit == "AUTO" else data.sensor_height
             half_tan = 0.5 * sensor_mm / data.lens * (width_px * render.pixel_aspect_x) / (height_px * render.pixel_aspect_y)
             fov_rad = 2.0 * math.atan(half_tan)
-    return CameraView(fov_rad=fov_rad, width_px=width_px, height_px=height_px)
+    if sun_azimuth_rad is None:
+        return CameraView(fov_rad=fov_rad, width_px=width_px, height_px=height_px)
+    to_bake = rotation_z(float(sun_azimuth_rad)) @ np.array(cam.matrix_world.to_3x3(), dtype=float)
+    look = to_bake @ np.array([0.0, 0.0, -1.0])
+    up = to_bake @ np.array([0.0, 1.0, 0.0])
+    return CameraView(fov_rad=fov_rad, width_px=width_px, height_px=height_px,
+                      look_dir=tuple(float(x) for x in look), up=tuple(float(x) for x in up))
 
 
 def auto_plan(settings, scene, sun):
     """The core Auto plan for the scene camera, the tolerance and the sun's disk (``AutoPlan``)."""
     return plan(camera_view(scene), tolerance=float(settings.tolerance), disk_diameter_deg=math.degrees(sun.disk_diameter_rad), spectral=bool(settings.spectral))
+
+
+def auto_bake_scene(settings, scene, sun, core_scene, elevations=None):
+    """The Auto plan for the scene camera *and* the gathered crystals, and the scene it bakes.
+
+    The camera's view is probed (:func:`halo_addon.core.auto.plan` with the scene): path classes
+    and wavelengths that change what the camera sees by less than the tolerance are dropped,
+    the lattice is sized by the noise in that view. An animation's several ``elevations``
+    (radians) are planned each and merged (:func:`~halo_addon.core.auto.merge_plans`), over the
+    whole sphere, since the shader then turns the sky under the camera.
+
+    Parameters
+    ----------
+    settings : HALO_PG_world_halo
+    scene : bpy.types.Scene
+        Its camera and render size.
+    sun : halo_addon.blender.sun.SunState
+    core_scene : halo_addon.core.scene.Scene
+        From :func:`gather_scene` (sun at azimuth 0).
+    elevations : sequence of float, optional
+        Sun elevations to bake, radians (default: the sun's).
+
+    Returns
+    -------
+    (Scene, AutoPlan)
+        The scene with the plan's path filter and wavelengths, and the plan.
+    """
+    elevations = list(elevations) if elevations else [sun.elevation_rad]
+    view = camera_view(scene, None if len(elevations) > 1 else sun.azimuth_rad)
+    disk_deg = math.degrees(sun.disk_diameter_rad)
+    plans = [plan(view, float(settings.tolerance), disk_deg, scene=dataclasses.replace(
+        core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=float(h)))) for h in elevations]
+    auto = merge_plans(plans)
+    return planned_scene(core_scene, auto), auto
 
 
 def quality_settings(quality, auto=None):
@@ -150,10 +196,20 @@ def quality_settings(quality, auto=None):
 
 
 def describe_plan(auto, spectral):
-    """One line for the user: ``auto: 1360×680 map, 1° table, 2^18 orientations, …``."""
+    """One line for the user: ``auto: 1360×680 map, 1° table, 2^18 orientations, …``.
+
+    A plan made with the scene (:func:`auto_bake_scene`) names the path classes it dropped and
+    predicts the sum of its errors (paths, colour, lattice add at most linearly).
+    """
     colours = f"{auto.wavelength_count} wavelengths" if spectral else "monochrome"
-    error = max(auto.predicted_lattice_error, auto.predicted_colour_error if spectral else 0.0)
+    if auto.path_filter is not None or auto.class_shares:
+        dropped = [name for name in PATH_CLASSES if name not in (auto.path_filter or PATH_CLASSES)]
+        paths = f", dropped paths: {', '.join(dropped)}" if dropped else ", all paths"
+        error = auto.predicted_lattice_error + auto.predicted_colour_error + auto.predicted_path_error
+    else:
+        paths = ""
+        error = max(auto.predicted_lattice_error, auto.predicted_colour_error if spectral else 0.0)
     return (
         f"auto: {auto.map_width}×{auto.map_height} map, {auto.table_resolution_deg:g}° table, "
-        f"2^{int(round(math.log2(auto.orientations)))} orientations, {colours}, predicted error {100.0 * error:.1f}%"
+        f"2^{int(round(math.log2(auto.orientations)))} orientations, {colours}{paths}, predicted error {100.0 * error:.1f}%"
     )

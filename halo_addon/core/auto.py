@@ -549,6 +549,31 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
                     path_filter, path_error, shares, probe_seconds)
 
 
+def merge_plans(plans):
+    """One plan that serves every plan of ``plans`` (the same camera, e.g. several sun elevations).
+
+    The union of the kept path classes, the most wavelengths and orientations, the largest
+    predicted errors; the probes' times add up.
+    """
+    plans = list(plans)
+    if not plans:
+        raise ValueError("merge_plans needs at least one plan")
+    kept = set()
+    for p in plans:
+        kept |= set(p.path_filter or PATH_CLASSES)
+    return replace(
+        plans[0],
+        path_filter=None if kept >= set(PATH_CLASSES) else tuple(n for n in PATH_CLASSES if n in kept),
+        orientations=max(p.orientations for p in plans),
+        wavelength_count=max(p.wavelength_count for p in plans),
+        predicted_lattice_error=max(p.predicted_lattice_error for p in plans),
+        predicted_colour_error=max(p.predicted_colour_error for p in plans),
+        predicted_path_error=max(p.predicted_path_error for p in plans),
+        class_shares=plans[0].class_shares if len(plans) == 1 else (),
+        probe_seconds=sum(p.probe_seconds for p in plans),
+    )
+
+
 def planned_scene(scene, auto):
     """``scene`` as the plan bakes it: its path filter and (spectral) its wavelength count.
 
