@@ -406,6 +406,25 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     return _Hits(beam=b, face=jk, cos=ck, area=area, full=full_pieces, part=part)
 
 
+def _internal_reflectance(cos_i, n):
+    """Unpolarised Fresnel reflectance inside ice of index ``n`` at incidence cosines ``cos_i``
+    in (0, 1]: :func:`~halo_addon.core.optics.fresnel_reflectance` with ``n_ratio = 1/n``
+    term by term, without its input checks (1 at total internal reflection)."""
+    m = 1.0 / n
+    ct2 = 1.0 - (1.0 - cos_i * cos_i) / (m * m)
+    tir = ct2 <= 0.0
+    ct = np.sqrt(np.maximum(ct2, 0.0))
+    mct = m * ct
+    rs = (cos_i - mct) / (cos_i + mct)
+    mci = m * cos_i
+    rp = (mci - ct) / (mci + ct)
+    r = rs * rs
+    r += rp * rp
+    r *= 0.5
+    r[tir] = 1.0
+    return r
+
+
 def _refract_jac(d, dd, normal, n_ratio):
     """Refract travel directions ``d`` (B, 3) and their derivatives ``dd`` (B, 2, 3)."""
     c = np.einsum("bk,bk->b", d, normal)
@@ -562,7 +581,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         # Numerical leaks of the tiling (|sum of hit fractions − 1| ~ 1e-15) go to `pruned`.
         lost = power - np.bincount(b, weights=sub_power, minlength=power.size)
         pruned += np.bincount(src, weights=lost, minlength=n_dir)
-        r_int = fresnel_reflectance(cj, 1.0 / n)  # 1 at total internal reflection
+        r_int = _internal_reflectance(cj, n)  # 1 at total internal reflection
         new_code = _append_face(code.take(b), j)
         new_path = np.concatenate([path[b], j[:, None].astype(np.int8)], axis=1) if keep_paths else None
         exit_pow = sub_power * (1.0 - r_int)
@@ -636,7 +655,12 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         order = np.concatenate(order) if order else np.zeros(0, dtype=np.int64)
         src = bsrc.take(order)
         bo = b.take(order)
-        t, dt = _reflect_jac(t.take(bo, axis=0), dt.take(bo, axis=0), normals.take(j.take(order), axis=0))
+        # Reflection in face j: t' = t − 2 (t·n_j) n_j, and t·n_j is the hit's cosine.
+        nj = normals.take(j.take(order), axis=0)
+        dt = dt.take(bo, axis=0)
+        dt -= (2.0 * np.einsum("bqk,bk->bq", dt, nj))[:, :, None] * nj[:, None, :]
+        t = t.take(bo, axis=0)
+        t -= (2.0 * cj.take(order))[:, None] * nj
         power = ref_pow.take(order)
         face = j.take(order)
         aperp = area.take(order) * cj.take(order)

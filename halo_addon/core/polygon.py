@@ -129,7 +129,7 @@ def _clip_straddling(x, y, cols, count, f):
     lx, ly = crossing(leave)
     width = int(n_in.max()) + 2
     src = enter[None, :] + np.arange(width)[:, None]
-    src -= np.where(src >= count[None, :], count[None, :], 0)
+    np.subtract(src, count, out=src, where=src >= count)
     np.minimum(src, m - 1, out=src)
     src *= p
     src += cols
