@@ -41,8 +41,9 @@ RING_SHARE = 0.02
 #: The probe's share of a dropped class and the same share measured at another resolution and
 #: lattice: they agree to this (relative; different pixel grids, lattice noise at 2^14).
 SHARE_AGREEMENT = 0.2
-#: The probe's lattice noise (two segments' difference over √2) against the difference to a
-#: 2^17-orientation map, which keeps ~(1/8)^0.64 ≈ 26% of the noise: within this factor.
+#: The probe's lattice noise at 2^15 (two segments' difference over √2) against the difference
+#: to a 2^17-orientation map that contains the same 2^15 points (≈ 0.87× the noise if it falls
+#: as N^-1/2): within this factor either way.
 NOISE_FACTOR = 1.5
 
 #: known_values.md quotes the wedge ranges to 0.001°–0.01°.
@@ -163,7 +164,7 @@ def test_dropped_classes_error_measured_against_the_full_render(probes, shared_t
 
 
 def test_probe_lattice_noise_matches_the_noise_of_a_render(shared_table_cache):
-    """Plates' sundog view: the probe's noise at 2^14 against a 2^14 map minus a 2^17 one, as the camera sees them."""
+    """Plates' sundog view: the probe's noise at 2^15 against a 2^15 map minus a 2^17 one, as the camera sees them."""
     camera = _camera(60.0, 11.0, 640, 360)
     probe = probe_view(PLATES, camera, TABLE_DEG, shared_table_cache, map_width=720)
     sphere = EquirectProjection(360, 180)  # the probe's half-size map

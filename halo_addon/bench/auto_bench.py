@@ -18,8 +18,9 @@ channels summed, excluding 2° around the sun (DESIGN §4's rule in the camera's
 - ``full_noise``: the full bake's own lattice noise in the view (against the same bake on the
   next, disjoint lattice segment, over √2), for scenes with oriented populations.
 
-Times are the median of ``--repeats`` runs (wall and process CPU) with the tables in memory (each
-setting is rendered once first, untimed, which bakes or loads its tables); ``auto`` is timed as
+Times are the median of ``--repeats`` runs (wall and process CPU) with the tables in memory (the full bake
+is rendered once first, untimed, which bakes or loads its tables; so is an auto plan that may
+need tables of its own: spectral, or ``random`` only at a 2° cell); ``auto`` is timed as
 plan (the view probe) + bake at its own map size. The 1-minute load average is recorded: the
 machine may be shared.
 
@@ -40,7 +41,7 @@ import numpy as np
 from ..core.auto import CameraView, SUN_EXCLUDE_RAD, plan, planned_quality, planned_scene
 from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices
-from ..core.render_table import QUALITY_PRESETS, render_table
+from ..core.render_table import QUALITY_PRESETS, TableQuality, render_table
 from .measure import _rgb_from_maps, bench_dir, scene_sun_dir, table_cache
 from .scenes import build_scenes
 
@@ -151,16 +152,19 @@ def full_bake(scene, cache, repeats):
 
 
 def full_bake_twin(scene, cache):
-    """The full bake on the next lattice segment (RGB), or None for ``random`` crystals only.
+    """The full bake on lattice points disjoint from its own (RGB), or None for ``random`` only.
 
-    ``render_table`` gives index l of a call the lattice segment l; rendering every index twice
-    puts the second copy on fresh points (at least 2^15 orientations per index either way).
+    ``render_table`` gives index l of a call the lattice segment l of ``N_index`` points
+    (``max(N / L, min(N, 2^15))``); every index twice with twice the orientations keeps
+    ``N_index`` and puts the second copy on the segments after the full bake's.
     """
     if all(p.orientation.kind == "random" for p in scene.populations):
         return None
     n_values, wavelengths = refractive_indices(scene.optics)
+    full = QUALITY_PRESETS[FULL_PRESET]
+    twice = TableQuality("twin", full.table_resolution_deg, 2 * full.orientations)
     result = render_table(scene, EquirectProjection(*FULL_SIZE), np.concatenate([n_values, n_values]),
-                          quality=QUALITY_PRESETS[FULL_PRESET], cache=cache)
+                          quality=twice, cache=cache)
     return _rgb_from_maps(result.maps[n_values.size:], wavelengths)
 
 
@@ -174,7 +178,8 @@ def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, twin_rgb=None)
         rgb = render_map(planned_scene(scene, auto), auto.map_width, auto.map_height, planned_quality(auto), cache)
         return auto, rgb, time.perf_counter() - t0, time.process_time() - c0
 
-    run()  # tables of the probe and the bake loaded or baked, untimed
+    if scene.optics.spectral or all(p.orientation.kind == "random" for p in scene.populations):
+        run()  # tables the full bake did not load (the plan's wavelengths, a 2° cell): untimed
     (auto, rgb, bake_s, bake_cpu_s), wall, cpu, all_wall = _timed(run, repeats)
     sun = scene_sun_dir(scene)
     same_grid = render_map(planned_scene(scene, auto), *FULL_SIZE, planned_quality(auto), cache)

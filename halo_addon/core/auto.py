@@ -60,10 +60,14 @@ from .scene import PATH_CLASSES
 E_REF = 0.0114
 N_REF = 1 << 17
 P_REF_DEG = 0.25
-#: Lattice noise falls as N^-LATTICE_EXPONENT (the R3 lattice beats random sampling's 1/2).
-#: Measured on the S2 plates: whole sky 1.14% at 2^17 → 0.47% at 2^19 (0.64); in camera views
-#: (wide, telephoto, anthelic) 2^14 → 2^19: 0.68–0.74. The smallest is taken.
-LATTICE_EXPONENT = 0.64
+#: Lattice noise falls as N^-LATTICE_EXPONENT. Measured: S2 plates 0.64 (whole sky, 2^17 → 2^19)
+#: to 0.74 (camera views, 2^14 → 2^19); S3 singly oriented columns 0.47 (telephoto on the 22°
+#: ring, 2^15 → 2^17 against 2^20). Random sampling's 1/2 is taken: the slowest within noise.
+LATTICE_EXPONENT = 0.5
+#: Orientations per lattice segment of the noise probe: render_table gives each index at least
+#: MIN_ORIENTATIONS_PER_INDEX (2^15), so two disjoint segments of that size in one call. (At
+#: 2^14 the two-segment difference under-reads S3's noise by half: too few samples per pixel.)
+NOISE_PROBE_ORIENTATIONS = 1 << 15
 #: Measured colour error (L1, relative) of a dispersive 22° halo edge against 64 wavelengths
 #: (halo_addon.core.spectrum.ring_edge_colour_error, 0.01° bins with the solar disk).
 WAVELENGTH_ERROR = {4: 0.072, 8: 0.024, 12: 0.0083, 16: 0.0045, 24: 0.0021, 32: 0.0010}
@@ -176,7 +180,7 @@ class ViewProbe:
         Relative L1 lattice noise of an equirect map in the view at ``orientations`` and
         ``pixel_deg`` (:func:`lattice_noise`); None when every population is ``random``.
     orientations : int
-        Lattice orientations of the probe renders.
+        Lattice orientations ``lattice_error`` stands for (``NOISE_PROBE_ORIENTATIONS``).
     pixel_deg : float
         The pixel ``lattice_error`` stands for (the wider of the noise map's and the camera's), degrees.
     colour_rate : tuple of (str, float)
@@ -304,20 +308,21 @@ def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations
         shares = tuple((name, 0.0) for name in names)
     lattice_error, probe_pixel = None, 0.0
     if any(p.orientation.kind != "random" for p in scene.populations) and mean_total > 0.0:
-        lattice_error, probe_pixel = lattice_noise(scene, camera, map_width, n_values[0], quality, cache)
+        noise_quality = TableQuality("probe", float(table_resolution_deg), 2 * NOISE_PROBE_ORIENTATIONS)
+        lattice_error, probe_pixel = lattice_noise(scene, camera, map_width, n_values[0], noise_quality, cache)
     rates = ()
     if len(n_values) == 2 and mean_total > 0.0:
         dn = n_values[0] - n_values[1]  # short wavelength first: larger n
         rates = tuple((name, float(np.sum(np.abs(maps[name][0] - maps[name][1]) * omega)) / (abs(dn) * mean_total))
                       for name in PATH_CLASSES)
-    return ViewProbe(shares, lattice_error, int(orientations), probe_pixel, rates, time.perf_counter() - t0)
+    return ViewProbe(shares, lattice_error, NOISE_PROBE_ORIENTATIONS, probe_pixel, rates, time.perf_counter() - t0)
 
 
 def lattice_noise(scene, camera, map_width, n, quality, cache=None):
     """Lattice noise of an equirect bake as the camera sees it, measured on a half-size map.
 
     Two maps of ``scene`` at index ``n`` on disjoint lattice segments (one ``render_table`` call
-    with the index twice) on an equirect of half ``map_width`` (at least 180 wide), looked at
+    with the index twice, ``quality.orientations / 2`` each; at least 2^16 in all) on an equirect of half ``map_width`` (at least 180 wide), looked at
     through the camera (:meth:`PinholeProjection.resample`, pixels no wider than half a map
     pixel unless the camera's are) or over the whole sphere:
     ``E = Σ |m₂ − m₁| Ω / (√2 Σ m₁ Ω)``, outside ``SUN_EXCLUDE_RAD`` of the sun. Equirect, like
@@ -327,7 +332,7 @@ def lattice_noise(scene, camera, map_width, n, quality, cache=None):
     Returns
     -------
     error : float
-        Relative L1 noise of one map at ``quality.orientations``.
+        Relative L1 noise of one map at ``quality.orientations / 2``.
     pixel_deg : float
         The pixel it stands for: the wider of the probe map's and the camera's.
     """
@@ -520,8 +525,12 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
     width = int(4 * math.ceil(90.0 / pixel - 1e-6))  # 1e-6: Blender's float32 angles
     height = width // 2
     pixel = 360.0 / width
-    # Tables: the first-order cell model is accurate to ~1e-4 rad at 1° cells; 2° at coarse maps.
+    # Tables: the first-order cell model is accurate to ~1e-4 rad at 1° cells; 2° at coarse maps,
+    # but not for oriented crystals of a known scene: S3's columns (σ 1°) in a 64-px thumbnail
+    # are 11% off at 2° cells (bench auto), and a tilt below the cell is warned about anyway.
     table_res = 1.0 if pixel < 0.5 else 2.0
+    if scene is not None and any(p.orientation.kind != "random" for p in scene.populations):
+        table_res = 1.0
     path_filter, path_error, shares, probe_seconds = None, 0.0, (), 0.0
     one_error = None
     if scene is not None:
