@@ -146,8 +146,9 @@ class _FaceFrames:
     polygons: tuple  # face polygons in face coordinates, (4 or 6, 2) each
     to_face_flat: np.ndarray  # (3, 16): columns p of faces 0..7, then q of faces 0..7
     coef_t: np.ndarray  # (9, 64): K (2×2), m, k, s for the pair ``8 i + j``
-    cand: np.ndarray  # (96, 4) candidate faces of the case ``(6 i + k)·2 + top``, see _candidate_faces
-    cand_const: np.ndarray  # (12, 96, 4): per case, the coef_t rows and half-widths of its candidates
+    cand: np.ndarray  # (4, 96) candidate faces of the case ``(6 i + k)·2 + top``, see _candidate_case
+    cand_const: np.ndarray  # (12, 4, 96): per case, the coef_t rows and half-widths of its candidates
+    normals_t: np.ndarray  # (3, 8) face normals as columns
 
 
 def _face_frames(crystal):
@@ -183,24 +184,25 @@ def _face_frames(crystal):
     coef_t = np.ascontiguousarray(coef.T)
     cases = np.arange(96)
     i, k, top = cases // 12, (cases // 2) % 6, cases % 2
-    cand = np.stack([(k + 5) % 6, k, (k + 1) % 6, np.where(top == 1, 6, 7)], axis=1)
-    cand_const = np.concatenate([coef_t[:, i[:, None] * 8 + cand], half[cand].transpose(2, 0, 1)], axis=0)
+    cand = np.stack([(k + 5) % 6, k, (k + 1) % 6, np.where(top == 1, 6, 7)])
+    cand_const = np.concatenate([coef_t[:, i[None, :] * 8 + cand], half[cand].transpose(2, 0, 1)], axis=0)
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
-                       to_face_flat=to_face_flat, coef_t=coef_t, cand=cand, cand_const=cand_const)
+                       to_face_flat=to_face_flat, coef_t=coef_t, cand=cand, cand_const=cand_const,
+                       normals_t=np.ascontiguousarray(normals.T))
 
 
 def _candidate_case(face, cos_t):
     """Which faces a travel direction can reach, as a case index ``(6·face + k)·2 + top`` into
     ``_FaceFrames.cand`` (G,): the prism face k most nearly facing it and its two neighbours
     (the other three face away: at least 90° from it), and the basal face on its side (top =
-    face 6). ``cos_t`` (G, 8) is t·n per face; faces k and k + 3 are antiparallel."""
-    a0, a1, a2 = np.abs(cos_t[:, 0]), np.abs(cos_t[:, 1]), np.abs(cos_t[:, 2])
+    face 6). ``cos_t`` (8, G) is t·n per face; faces k and k + 3 are antiparallel."""
+    a0, a1, a2 = np.abs(cos_t[0]), np.abs(cos_t[1]), np.abs(cos_t[2])
     k = np.where(a1 >= a2, 1, 2)
     k[(a0 >= a1) & (a0 >= a2)] = 0
-    k += 3 * (cos_t.ravel().take(k + 8 * np.arange(k.size)) < 0.0)
+    k += 3 * (cos_t.ravel().take(k * k.size + np.arange(k.size)) < 0.0)
     k += 6 * face
     k *= 2
-    k += cos_t[:, 6] > 0.0
+    k += cos_t[6] > 0.0
     return k
 
 
@@ -211,26 +213,28 @@ def _transfer_maps(frames, t, cand, const, cos_c):
     Parameters
     ----------
     frames : _FaceFrames
-    t : ndarray, shape (G, 3)
-        Travel directions.
-    cand : ndarray of int, shape (G, C)
+    t : ndarray, shape (3, G)
+        Travel directions (component-major).
+    cand : ndarray of int, shape (C, G)
         Candidate target faces.
-    const : ndarray, shape (12, G, C)
+    const : ndarray, shape (12, C, G)
         The candidates' map constants (``coef_t`` rows) and half-widths (``_FaceFrames``).
-    cos_c : ndarray, shape (G, C)
+    cos_c : ndarray, shape (C, G)
         ``t·n_j`` of the candidates; only pairs with ``cos_c > GRAZING_COS`` are meaningful.
 
     Returns
     -------
-    maps : ndarray, shape (6, G, C)
-        ``A00, A01, A10, A11, b0, b1`` per pair (components contiguous).
+    maps : ndarray, shape (6, C, G)
+        ``A00, A01, A10, A11, b0, b1`` per pair.
     """
+    g = t.shape[1]
     inv = 1.0 / np.where(cos_c > GRAZING_COS, cos_c, 1.0)
-    tf = (t @ frames.to_face_flat).ravel()  # (G·16): p components of faces 0..7, then q components
-    idx = cand + (16 * np.arange(cand.shape[0]))[:, None]
+    tf = (frames.to_face_flat.T @ t).ravel()  # (16·G): p components of faces 0..7, then q components
+    idx = cand * g
+    idx += np.arange(g)
     w0 = tf.take(idx)
     w0 *= inv
-    idx += 8
+    idx += 8 * g
     w1 = tf.take(idx)
     w1 *= inv
     c = const
@@ -287,24 +291,25 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     _Hits
     """
     nb = face.size
-    # Dense over (beam, candidate face) first: cheap elementwise work settles most pairs.
+    # Dense over (candidate face, beam) first: cheap elementwise work settles most pairs. All
+    # per-pair arrays are candidate-major (C, B): numpy broadcasts a per-beam (B,) array over
+    # them without buffering, which a short last axis would force.
     case = _candidate_case(face, cos_t)
-    cand = frames.cand.take(case, axis=0)  # (B, 4)
-    n_cand = cand.shape[1]
-    const = frames.cand_const.take(case, axis=1)  # (12, B, 4)
-    cg = cos_t.ravel().take(cand + (8 * np.arange(nb))[:, None])
+    cand = frames.cand.take(case, axis=1)  # (4, B)
+    const = frames.cand_const.take(case, axis=2)  # (12, 4, B)
+    cg = cos_t.ravel().take(cand * nb + np.arange(nb))
     maps = _transfer_maps(frames, t, cand, const, cg)
     a00, a01, a10, a11, b0, b1 = maps
     # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
-    cx, cy, ex, ey = np.empty((4, nb, 1))
+    cx, cy, ex, ey = np.empty((4, nb))
     for start, x, y in groups:
         sl = slice(start, start + x.shape[1])
         hi, lo = max_min_rows(x)
-        cx[sl, 0] = 0.5 * (hi + lo)
-        ex[sl, 0] = 0.5 * (hi - lo)
+        cx[sl] = 0.5 * (hi + lo)
+        ex[sl] = 0.5 * (hi - lo)
         hi, lo = max_min_rows(y)
-        cy[sl, 0] = 0.5 * (hi + lo)
-        ey[sl, 0] = 0.5 * (hi - lo)
+        cy[sl] = 0.5 * (hi + lo)
+        ey[sl] = 0.5 * (hi - lo)
     hp, hq, hr = const[9:]  # hr = inf for the prism candidates
     mc0 = a00 * cx
     mc0 += a01 * cy
@@ -315,11 +320,10 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     near = cg > GRAZING_COS
     near &= np.abs(mc0) - (np.abs(a00) * ex + np.abs(a01) * ey) <= hp
     near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
-    # q − p bounds only the basal candidate (column 3): prism faces have no such edges.
-    near[:, 3] &= (np.abs(mc1[:, 3] - mc0[:, 3]) - (np.abs(a10[:, 3] - a00[:, 3]) * ex[:, 0]
-                                                   + np.abs(a11[:, 3] - a01[:, 3]) * ey[:, 0]) <= hr[:, 3])
-    r, col = np.nonzero(near)  # r ascending: the pairs of each group are contiguous
-    flat = r * n_cand + col
+    # q − p bounds only the basal candidate (row 3): prism faces have no such edges.
+    near[3] &= np.abs(mc1[3] - mc0[3]) - (np.abs(a10[3] - a00[3]) * ex + np.abs(a11[3] - a01[3]) * ey) <= hr[3]
+    r, col = np.nonzero(near.T)  # r ascending: the pairs of each group are contiguous
+    flat = col * nb + r
     j = cand.ravel().take(flat)
     c = cg.ravel().take(flat)
     pm = maps.reshape(6, -1).take(flat, axis=1)
@@ -425,23 +429,38 @@ def _internal_reflectance(cos_i, n):
     return r
 
 
+def _dot3(a, b):
+    """Sum over the leading 3-vector axis of component-major arrays: ``a (3, …)·b (3, …)``."""
+    out = a[0] * b[0]
+    out += a[1] * b[1]
+    out += a[2] * b[2]
+    return out
+
+
 def _refract_jac(d, dd, normal, n_ratio):
-    """Refract travel directions ``d`` (B, 3) and their derivatives ``dd`` (B, 2, 3)."""
-    c = np.einsum("bk,bk->b", d, normal)
-    nrm = np.where((c < 0.0)[:, None], -normal, normal)
+    """Refract travel directions ``d`` (3, B) and their derivatives ``dd`` (2, 3, B) at
+    interfaces with unit normals ``normal`` (3, B) (component-major); returns the refracted
+    directions (3, B), their derivatives (2, 3, B) and the total-internal-reflection flags (B,)."""
+    c = _dot3(d, normal)
+    nrm = normal * np.where(c < 0.0, -1.0, 1.0)
     c = np.abs(c)
-    tang = d - c[:, None] * nrm
-    dc = np.einsum("bqk,bk->bq", dd, nrm)
-    dtang = dd - dc[:, :, None] * nrm[:, None, :]
+    tang = d - c * nrm
+    dc = dd[:, 0] * nrm[0]
+    dc += dd[:, 1] * nrm[1]
+    dc += dd[:, 2] * nrm[2]
+    dtang = dd - dc[:, None, :] * nrm
     m = n_ratio
-    sin2 = np.einsum("bk,bk->b", tang, tang) / (m * m)
+    sin2 = _dot3(tang, tang) / (m * m)
     tir = sin2 >= 1.0
     cos_t = np.sqrt(np.clip(1.0 - sin2, 0.0, 1.0))
-    out = tang / m + cos_t[:, None] * nrm
+    out = tang / m + cos_t * nrm
+    dcos = dtang[:, 0] * tang[0]
+    dcos += dtang[:, 1] * tang[1]
+    dcos += dtang[:, 2] * tang[2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        dcos = -np.einsum("bqk,bk->bq", dtang, tang) / (m * m * cos_t[:, None])
+        dcos /= -(m * m) * cos_t
     dcos = np.where(np.isfinite(dcos), dcos, 0.0)
-    dout = dtang / m + dcos[:, :, None] * nrm[:, None, :]
+    dout = dtang / m + dcos[:, None, :] * nrm
     return out, dout, tir
 
 
@@ -550,12 +569,15 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
 
     # Internal beams: polygon on the entry face, refracted travel direction; beams ordered by
     # the vertex count of their polygon so that each count is one contiguous group.
-    t, dt, _ = _refract_jac(incoming, d_incoming, nf, n)
+    # Directions inside are component-major: t (3, B), dt (2, 3, B).
+    t, dt, _ = _refract_jac(np.ascontiguousarray(incoming.T), np.ascontiguousarray(d_incoming.transpose(1, 2, 0)),
+                            np.ascontiguousarray(nf.T), n)
     power = frac * (1.0 - r_ext)
-    aperp = crystal.face_areas[face] * np.abs(np.einsum("bk,bk->b", t, nf))
+    aperp = crystal.face_areas[face] * np.abs(_dot3(t, nf.T))
     sizes = np.array([len(p) for p in frames.polygons])
     order = np.argsort(sizes[face], kind="stable")
-    src, face, t, dt, power, aperp, code = src[order], face[order], t[order], dt[order], power[order], aperp[order], code[order]
+    src, face, power, aperp, code = src[order], face[order], power[order], aperp[order], code[order]
+    t, dt = t.take(order, axis=1), dt.take(order, axis=2)
     groups = []  # (first beam, x (m, G), y (m, G)) in the coordinates of the beams' faces
     start = 0
     for m in np.unique(sizes[face]):
@@ -573,7 +595,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
     level = 0  # internal reflections undergone by the current internal beams
     while src.size:
         # Pair each internal beam with every face it travels towards (all faces in one batch).
-        cos_t = t @ normals.T
+        cos_t = normals @ t  # (8, B)
         hits = _hit_faces(frames, groups, face, t, aperp, cos_t)
         b, j, cj, area = hits.beam, hits.face, hits.cos, hits.area
         sub_power = power.take(b) * (area * cj / aperp.take(b))
@@ -591,14 +613,14 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         sel = np.nonzero(big)[0]
         # Refract only the beams that are kept.
         bs = b.take(sel)
-        exit_dir, exit_jac, tir = _refract_jac(t.take(bs, axis=0), dt.take(bs, axis=0), normals.take(j.take(sel), axis=0),
-                                               1.0 / n)
+        exit_dir, exit_jac, tir = _refract_jac(t.take(bs, axis=1), dt.take(bs, axis=2),
+                                               frames.normals_t.take(j.take(sel), axis=1), 1.0 / n)
         if tir.any():
             # Rounding at the critical angle (R < 1 in Fresnel, sin > 1 in Snell): the sliver
             # of power goes to `pruned`.
             small[sel[tir]] = True
             sel = sel[~tir]
-            bs, exit_dir, exit_jac = bs[~tir], exit_dir[~tir], exit_jac[~tir]
+            bs, exit_dir, exit_jac = bs[~tir], exit_dir[:, ~tir], exit_jac[:, :, ~tir]
         if small.any():
             pruned += np.bincount(bsrc[small], weights=exit_pow[small], minlength=n_dir)
         out["source"].append(bsrc.take(sel))
@@ -656,11 +678,15 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         src = bsrc.take(order)
         bo = b.take(order)
         # Reflection in face j: t' = t − 2 (t·n_j) n_j, and t·n_j is the hit's cosine.
-        nj = normals.take(j.take(order), axis=0)
-        dt = dt.take(bo, axis=0)
-        dt -= (2.0 * np.einsum("bqk,bk->bq", dt, nj))[:, :, None] * nj[:, None, :]
-        t = t.take(bo, axis=0)
-        t -= (2.0 * cj.take(order))[:, None] * nj
+        nj = frames.normals_t.take(j.take(order), axis=1)
+        dt = dt.take(bo, axis=2)
+        dn = dt[:, 0] * nj[0]
+        dn += dt[:, 1] * nj[1]
+        dn += dt[:, 2] * nj[2]
+        dn *= 2.0
+        dt -= dn[:, None, :] * nj
+        t = t.take(bo, axis=1)
+        t -= (2.0 * cj.take(order)) * nj
         power = ref_pow.take(order)
         face = j.take(order)
         aperp = area.take(order) * cj.take(order)
@@ -669,6 +695,9 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         if keep_paths:
             path = new_path[order]
 
+    # Internal exits were collected component-major: (3, k) and (2, 3, k).
+    out["direction"] = [out["direction"][0]] + [d.T for d in out["direction"][1:]]
+    out["jacobian"] = [out["jacobian"][0]] + [d.transpose(2, 0, 1) for d in out["jacobian"][1:]]
     cat = {k: np.concatenate(vals) for k, vals in out.items()}
     paths = None
     if keep_paths:
