@@ -1,0 +1,597 @@
+"""The ``cone`` integration: oriented halo maps without orientation sampling.
+
+For every law whose density depends only on the world c-axis ``c_w = R ẑ`` (the rotation about
+``c`` uniform: kinds ``plate``, ``column`` and ``random``), an orientation is parametrised by the
+crystal-frame sun direction ``ω = Rᵀ s`` (polar θ from the c-axis, azimuth φ: the table's
+coordinates) and the angle χ of a turn of the whole crystal about the sun direction ``s``,
+``R = Rot_s(χ)·R0(ω)``; the Haar measure is ``dω dχ / 8π²``. Turning about ``s`` turns every
+exit beam about ``s``, so in sun-centred polar coordinates (deviation D, position angle α from
+``e1``, the unit vector ⊥ ``s`` towards the zenith, towards ``e2 = s × e1``) beam b sits at
+
+    D_b(ω) = arccos(−e_b·ω),   α = β + α_b(ω),
+
+with β the position angle of ``c_w`` about ``s`` and ``α_b`` the angle about ``ω``, counter-
+clockwise, from the part of ``ẑ`` ⊥ ω to the part of ``−e_b`` ⊥ ω (a proper rotation keeps
+oriented angles about its axis). With ``f̃(θ, β)`` the law's density of ``c_w`` per steradian,
+written about ``s`` (θ = angle from ``s`` to ``c_w``, as ``ω·ẑ = s·c_w``), the phase function is
+
+    p(D, α) = Σ_b ∫ dω A(ω) w_b(ω) f̃(θ, α − α_b(ω)) δ(D − D_b(ω)) / sin D  /  ∫ dω A(ω) g(θ),
+
+``g(θ) = ∫ f̃ dβ``: for each ω the χ-integral is exact, a convolution along α.
+
+Symmetry images
+    ω runs over the whole sphere as the 24 D6h images ``g·ω_d`` of the table's domain; beams
+    follow (``e = g e_d``). The six turns about ``ẑ`` leave θ and α_b alone; the mirror ``y → −y``
+    flips α_b; ``z → −z`` composed with the mirror (a proper half-turn) sends θ → π − θ and
+    α_b → α_b + π. Every law here is mirror-symmetric about the sun's vertical
+    (``f̃(θ, β) = f̃(θ, −β)``), so the mirrored images give the mirror image of the map: two
+    classes are integrated (θ_d and π − θ_d), and the map is added to its mirror.
+Discretisation
+    The law's ``c_w`` is histogrammed (a deterministic R2 lattice through
+    :func:`orientation.rotations_from_unit_cube`, or exactly for ``random``) on bands of θ
+    (σ/4 wide for plates, as f̃ varies on the scale σ; table cells for columns, where the
+    narrow peaks of f̃ are shifted exactly) × bins of β: kernel ``K_j(β)`` = the law's mass
+    in the band and bin. Table cells are cut into those bands (and, per beam, into parts in φ);
+    on each part every beam is the table's first-order model: its deviation spread is an exact
+    trapezoid (the cell's two D-derivatives, as :func:`render_table.random_profile`), its α
+    the part's centre. Parts are splatted (D as second-derivative impulses, both axes as
+    tents) onto a polar (D, α) grid, one map per kernel basis function: the kernels, rolled
+    to their peaks (two halves each for columns, whose f̃ has two narrow peaks in β), are
+    compressed by an SVD and kernels it represents poorly get maps of their own; each map is
+    convolved with its kernel along α by FFT. Two cumulative sums along D give bin masses;
+    the map is resampled bilinearly onto the caller's projection.
+
+The result matches :func:`render_table._render_oriented`: a density in 1/sr on the given
+(fine) projection, normalised by the cross-section-weighted measure, without the solar disk
+(the caller convolves equirect maps), forward beams left out and returned as their fraction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from .beams import angle_tangents, direction_from_angles
+from .crystal import HexPrism
+from .render_table import MAX_CELL_SPREAD_RAD, _beam_mask, r3_lattice
+
+#: Laws the cone integration covers (density a function of the world c-axis, spin uniform).
+CONE_KINDS = ("random", "plate", "column")
+
+
+@dataclass(frozen=True)
+class ConeSettings:
+    """Discretisation of :func:`render_cone`.
+
+    Attributes
+    ----------
+    d_step_deg : float
+        Deviation step of the polar grid.
+    alpha_step_deg : float
+        Position-angle step of the polar grid (and of the kernels).
+    band_sigma_fraction : float
+        θ-band width as a fraction of the tilt σ where f̃ is not shifted (plates).
+    min_band_deg : float
+        Narrowest θ band (σ → 0 puts the whole law into one band this wide).
+    column_bands_per_cell : int
+        θ bands per table cell for columns (f̃'s peaks are followed by the shift ±β₀(θ)).
+    max_phi_parts : int
+        Most parts a table cell is cut into along φ, per beam: a beam whose position angle sweeps
+        an arc longer than ``arc_target_deg`` across the cell gets ``⌈arc / target⌉`` parts.
+    arc_target_deg : float
+        Longest sky arc (along α) one part of a cell may sweep.
+    kernel_samples : int
+        Lattice points for the c-axis histogram of plate and column laws.
+    kernel_tol : float
+        Neighbouring kernels share one map (one FFT) with their mean shape while each one's
+        L1 shape difference × its mass stays below this × the mean kernel mass: the map's
+        error from sharing is below this fraction.
+    """
+
+    d_step_deg: float = 0.1
+    alpha_step_deg: float = 0.25
+    band_sigma_fraction: float = 0.125
+    min_band_deg: float = 0.02
+    column_bands_per_cell: int = 2
+    max_phi_parts: int = 8
+    arc_target_deg: float = 0.1
+    kernel_samples: int = 1 << 20
+    kernel_tol: float = 0.01
+
+
+DEFAULT_SETTINGS = ConeSettings()
+
+
+def cone_supported(orientation):
+    """True when :func:`render_cone` can integrate the law of ``orientation`` (see CONE_KINDS)."""
+    return orientation.kind in CONE_KINDS
+
+
+# --- frames ---------------------------------------------------------------------------------
+
+def sun_frame(s_world):
+    """``(s, e1, e2)``: unit sun direction, e1 ⊥ s towards the zenith, e2 = s × e1 (world frame).
+
+    With the sun at the zenith e1 is world +X (every law here is symmetric about the vertical).
+    """
+    s = np.asarray(s_world, dtype=float)
+    s = s / np.linalg.norm(s)
+    z = np.array([0.0, 0.0, 1.0])
+    e1 = z - s[2] * s
+    n = np.linalg.norm(e1)
+    if n < 1e-9:
+        e1 = np.array([1.0, 0.0, 0.0]) - s[0] * s
+        n = np.linalg.norm(e1)
+    e1 = e1 / n
+    return s, e1, np.cross(s, e1)
+
+
+def position_angle(omega, v):
+    """Angle about ``omega`` (unit, (N, 3)), counter-clockwise, from ẑ's part ⊥ ω to v's part ⊥ ω."""
+    y = omega[:, 1] * v[:, 0] - omega[:, 0] * v[:, 1]  # ω·(ẑ × v)
+    x = v[:, 2] - omega[:, 2] * np.einsum("nk,nk->n", omega, v)
+    return np.arctan2(y, x)
+
+
+def _beam_geometry(table, keep):
+    """Deviation, position angle and their (θ, φ) derivatives of every kept beam at its node."""
+    node = table.node[keep]
+    s = table.node_directions()
+    tan = angle_tangents(s)
+    om = s[node]
+    tq = tan[node]
+    e = table.direction[keep].astype(np.float64)
+    jac = table.jacobian[keep].astype(np.float64)
+    cos_d = np.clip(-np.einsum("bk,bk->b", om, e), -1.0, 1.0)
+    dev = np.arccos(cos_d)
+    sin_d = np.sqrt(np.maximum(1.0 - cos_d * cos_d, 1e-30))
+    dcos = -(np.einsum("bqk,bk->bq", tq, e) + np.einsum("bk,bqk->bq", om, jac))
+    grad_d = -dcos / sin_d[:, None]
+    alpha = position_angle(om, -e)
+    grad_a = np.zeros_like(grad_d)
+    h = 1e-5
+    for q in range(2):
+        vals = []
+        for sg in (1.0, -1.0):
+            o = om + sg * h * tq[:, q]
+            o /= np.linalg.norm(o, axis=1, keepdims=True)
+            vals.append(position_angle(o, -(e + sg * h * jac[:, q])))
+        grad_a[:, q] = np.angle(np.exp(1j * (vals[0] - vals[1]))) / (2.0 * h)
+    # Near θ = 0 the position angle is singular; there the law's kernel is uniform in β
+    # (random) or the beams move by a full turn: keep the derivative bounded.
+    grad_a = np.clip(grad_a, -50.0, 50.0)
+    return node, dev, grad_d, alpha, grad_a
+
+
+# --- kernels -----------------------------------------------------------------------------------
+
+def column_peak_rad(theta_rad, s_world):
+    """Position angle β₀(θ) ∈ [0, π] of the horizontal c-axes at angle θ from the sun.
+
+    ``c_w(θ, β)·ẑ = cos θ·s_z + sin θ·cos β·(e1·ẑ) = 0`` gives ``cos β₀ = −cot θ·s_z / (e1·ẑ)``
+    (clipped: where no horizontal axis lies at θ the nearest position angle, 0 or π).
+    """
+    s, e1, _ = sun_frame(s_world)
+    t = np.asarray(theta_rad, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = -np.cos(t) * s[2] / (np.sin(t) * e1[2])
+    return np.arccos(np.clip(np.nan_to_num(c, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0))
+
+
+def kernel_split(orientation, s_world):
+    """True when f̃ has two peaks ±β₀(θ) to follow (columns; not with the sun at the zenith)."""
+    return orientation.kind == "column" and abs(sun_frame(s_world)[1][2]) > 1e-6
+
+
+def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
+    """Mass of the law's c-axis in bands of θ (from s) × bins of position angle about s.
+
+    Returns
+    -------
+    ndarray, shape (H, nbands, nα)
+        Band j covers θ ∈ [edges[j], edges[j+1]) (``edges_rad`` over [0, π]). With one half
+        (H = 1) bin a covers
+        β ∈ [a·Δα, (a+1)·Δα); split laws (:func:`kernel_split`, H = 2) measure β from the
+        peak of their half, ``y = β ∓ β₀(θ)`` (half 0: β ∈ [0, π), half 1: β ∈ [π, 2π)), so
+        every kernel is centred whatever θ. Sums to 1.
+    """
+    edges = np.asarray(edges_rad, dtype=float)
+    n_bands = edges.size - 1
+    n_alpha = int(round(2.0 * math.pi / alpha_step_rad))
+    s, e1, e2 = sun_frame(s_world)
+    if orientation.kind == "random":
+        band_mass = 0.5 * (np.cos(edges[:-1]) - np.cos(edges[1:]))
+        return np.repeat(band_mass[:, None] / n_alpha, n_alpha, axis=1)[None]
+    from .orientation import rotations_from_unit_cube
+
+    split = kernel_split(orientation, s_world)
+    halves = 2 if split else 1
+    size = n_bands * n_alpha
+    hist = np.zeros(halves * size)
+    chunk = 1 << 18
+    for start in range(0, samples, chunk):
+        m = min(chunk, samples - start)
+        u2 = r3_lattice(m, dims=2, start=start)
+        u = np.column_stack([u2, np.full(m, 0.5)])
+        c = rotations_from_unit_cube(orientation, u)[:, :, 2]
+        theta = np.arccos(np.clip(c @ s, -1.0, 1.0))
+        beta = np.mod(np.arctan2(c @ e2, c @ e1), 2.0 * math.pi)
+        half = np.zeros(m, dtype=np.int64)
+        if split:
+            b0 = column_peak_rad(theta, s_world)
+            half = (beta >= math.pi).astype(np.int64)
+            beta = np.mod(np.where(half == 0, beta - b0, beta + b0), 2.0 * math.pi)
+        # Bands: exact (a band is a box in θ already); bins: a tent, since a lattice's counts
+        # per narrow bin fluctuate by a few points and the tent smooths that aliasing away.
+        jj = np.clip(np.searchsorted(edges, theta, side="right") - 1, 0, n_bands - 1)
+        y = beta / alpha_step_rad - 0.5
+        a0 = np.floor(y).astype(np.int64)
+        fa = y - a0
+        a0 %= n_alpha
+        a1 = (a0 + 1) % n_alpha
+        base = half * size + jj * n_alpha
+        hist += np.bincount(base + a0, weights=1.0 - fa, minlength=halves * size)
+        hist += np.bincount(base + a1, weights=fa, minlength=halves * size)
+    return hist.reshape(halves, n_bands, n_alpha) / samples
+
+
+def _plan_kernels(kern, roll, tol):
+    """Roll the kernels and group similar neighbours (see module docstring).
+
+    Parameters
+    ----------
+    kern : ndarray (K, nα)
+        Kernel masses per bin; bin a at offset (a + ½)Δα.
+    roll : bool
+        Roll each kernel to the bin of its centroid (split kernels are centred already).
+    tol : float
+        ``ConeSettings.kernel_tol``.
+
+    Returns
+    -------
+    src : live kernels (indices into ``kern``); shift : their roll in bins; group : the map of
+    each; shapes (G, nα): each map's kernel (unit mass, centred at bin 0); mass (live,).
+    """
+    K, n_alpha = kern.shape
+    ang = (np.arange(n_alpha) + 0.5) * (2.0 * math.pi / n_alpha)
+    src = np.arange(K)
+    kk = kern
+    mass = kk.sum(axis=1)
+    live = mass > 1e-14 * max(mass.sum(), 1e-300)
+    src, kk, mass = src[live], kk[live], mass[live]
+    z = kk @ np.exp(1j * ang)
+    shift = np.where(np.abs(z) > 1e-12 * mass, np.round(np.angle(z) / (2.0 * math.pi / n_alpha) - 0.5), 0.0).astype(np.int64)
+    if not roll:
+        shift[:] = 0
+    rolled = np.stack([np.roll(kk[i], -shift[i]) for i in range(kk.shape[0])]) if kk.shape[0] else kk
+    norm = rolled / mass[:, None]
+    # Consecutive kernels (neighbouring bands of one class and half) whose shapes differ
+    # little from the group's first share one map and its mean shape.
+    group = np.zeros(src.size, dtype=np.int64)
+    g, first = 0, 0
+    # Kernel k's share of the map's L1 error is its shape error × its mass: bounded by
+    # tol × the mean mass, the whole map's error from grouping stays below tol.
+    allowed = tol * mass.mean() / mass if src.size else mass
+    for k in range(1, src.size):
+        if np.abs(norm[k] - norm[first]).sum() > allowed[k]:
+            g += 1
+            first = k
+        group[k] = g
+    n_groups = g + 1 if src.size else 0
+    shapes = np.zeros((n_groups, n_alpha))
+    np.add.at(shapes, group, rolled)
+    shapes /= np.maximum(shapes.sum(axis=1, keepdims=True), 1e-300)
+    return src, shift, group, shapes, mass
+
+
+# --- splatting ---------------------------------------------------------------------------------
+
+class _PolarAccumulator:
+    """Second-derivative (in D) impulse maps on the polar grid, convolved along α by FFT."""
+
+    def __init__(self, n_d, n_alpha, pad):
+        self.n_d, self.n_alpha, self.pad = n_d, n_alpha, pad
+        self.rows = n_d + 2 * pad
+        self.acc_hat = np.zeros((self.rows, n_alpha // 2 + 1), dtype=np.complex128)
+
+    def add_raw(self, m, kernel):
+        self.acc_hat += np.fft.rfft(m.reshape(self.rows, self.n_alpha), axis=1) * np.fft.rfft(kernel)[None, :]
+
+    def masses(self, d_step):
+        d2 = np.fft.irfft(self.acc_hat, n=self.n_alpha, axis=1)
+        slope = np.cumsum(d2, axis=0)
+        mass = (np.cumsum(slope, axis=0) - slope) * (d_step * d_step)
+        k, pad = self.n_d, self.pad
+        out = mass[pad:pad + k].copy()
+        # Mass the linear model puts below D = 0 or above π folds back (through the pole of
+        # the polar grid: α → α + π).
+        below = mass[:pad][::-1]
+        out[:below.shape[0]] += np.roll(below[:k], self.n_alpha // 2, axis=1)
+        above = mass[pad + k:]
+        out[k - above.shape[0]:] += np.roll(above[::-1], self.n_alpha // 2, axis=1)
+        return np.maximum(out, 0.0)
+
+
+def _impulses(centre, wa, wb, weight, x_alpha, d_step, n_alpha, pad, rows):
+    """Flat indices and weights of the trapezoid impulses (tent in D and in α)."""
+    a = np.maximum(wa, d_step)
+    b = np.maximum(wb, d_step)
+    amp = weight / (a * b)
+    pts = np.stack([centre - 0.5 * (a + b), centre - 0.5 * (a - b), centre + 0.5 * (a - b), centre + 0.5 * (a + b)])
+    sgn = np.stack([amp, -amp, -amp, amp])
+    x = pts / d_step - 0.5 + pad
+    x = np.clip(x, 0.0, rows - 2.000001)
+    i0 = np.floor(x).astype(np.int64)
+    f = x - i0
+    xa = np.broadcast_to(x_alpha, pts.shape)
+    a0 = np.floor(xa).astype(np.int64)
+    fa = xa - a0
+    a0 %= n_alpha
+    a1 = (a0 + 1) % n_alpha
+    # Item-major layout (n, 16): the impulses of one part are contiguous, so parts sorted by
+    # kernel give impulses sorted by kernel.
+    idx = np.concatenate([i0 * n_alpha + a0, i0 * n_alpha + a1, (i0 + 1) * n_alpha + a0, (i0 + 1) * n_alpha + a1]).T.ravel()
+    w = np.concatenate([sgn * (1 - f) * (1 - fa), sgn * (1 - f) * fa, sgn * f * (1 - fa), sgn * f * fa]).T.ravel()
+    return idx, w
+
+
+#: Cell parts splatted per batch (bounds memory: 16 impulses each).
+PARTS_PER_CHUNK = 1 << 18
+
+
+def _parts(table, geo, ks, src, shift, row_all, band_all, cls_all, sign_all, s_world, edges, p_lo, p_hi, crystal, norm,
+           d_step, a_step, n_alpha, pad, rows):
+    """Impulses of every part (beam of the band's θ row × its φ parts) of the live kernels ``ks``."""
+    node, dev, grad_d, alpha, grad_a, power, pgrad, order, row_start, n_parts = geo
+    n_phi = table.phi_rad.size
+    rows_k = row_all[src[ks]]
+    kcount = row_start[rows_k + 1] - row_start[rows_k]
+    kid = np.repeat(ks, kcount)
+    first = np.repeat(row_start[rows_k] - np.concatenate([[0], np.cumsum(kcount)[:-1]]), kcount)
+    bsel = order[first + np.arange(kid.size)]
+    n_item = n_parts[bsel]
+    starts = np.cumsum(n_item) - n_item
+    kid = np.repeat(kid, n_item)
+    bsel = np.repeat(bsel, n_item)
+    sub_k = np.arange(kid.size) - np.repeat(starts, n_item)
+    n_rep = np.repeat(n_item, n_item)
+    nb = node[bsel]
+    k_src = src[kid]
+    jb = band_all[k_src]
+    th_c = 0.5 * (edges[jb] + edges[jb + 1])
+    band = edges[jb + 1] - edges[jb]
+    dth = th_c - table.theta_rad[row_all[k_src]]
+    ph_w = (p_hi[nb] - p_lo[nb]) / n_rep
+    ph_c = p_lo[nb] + (sub_k + 0.5) * ph_w
+    dph = ph_c - table.phi_rad[nb % n_phi]
+    centre = dev[bsel] + grad_d[bsel, 0] * dth + grad_d[bsel, 1] * dph
+    wa = np.minimum(np.abs(grad_d[bsel, 0]) * band, MAX_CELL_SPREAD_RAD)
+    wb = np.minimum(np.abs(grad_d[bsel, 1]) * ph_w, MAX_CELL_SPREAD_RAD)
+    pw = np.maximum(power[bsel] + pgrad[bsel, 0] * dth + pgrad[bsel, 1] * dph, 0.0)
+    # the part's own cross-section (the lattice path evaluates it exactly per orientation)
+    base = crystal.cross_section(direction_from_angles(th_c, ph_c)) * ph_w * pw / norm
+    al = alpha[bsel] + grad_a[bsel, 0] * dth + grad_a[bsel, 1] * dph
+    flip = cls_all[k_src] == 1
+    al = np.where(flip, al + math.pi, al)
+    sign = sign_all[k_src]
+    if np.any(sign != 0.0):
+        # Split kernels are measured from their peak ±β₀(θ), θ = the part's own angle to s.
+        al = al + sign * column_peak_rad(np.where(flip, math.pi - th_c, th_c), s_world)
+    x_alpha = al / a_step + shift[kid]
+    idx, w16 = _impulses(centre, wa, wb, base, x_alpha, d_step, n_alpha, pad, rows)
+    return idx, w16, kid
+
+
+# --- the renderer --------------------------------------------------------------------------------
+
+def render_cone(table, population, s_world, disk_diameter_rad, projection, path_filter, settings=None):
+    """Phase-function map of one population by the cone integration (module docstring).
+
+    Parameters
+    ----------
+    table : IncidenceTable
+        Table of the population's crystal and refractive index.
+    population : Population
+        Its orientation must satisfy :func:`cone_supported`.
+    s_world : array_like, shape (3,)
+        Unit vector towards the sun, world frame.
+    disk_diameter_rad : float
+        Unused (the caller convolves the solar disk); kept for the renderer's signature.
+    projection : projection object
+        Where the map is wanted (render_table passes its 2× supersampled equirect).
+    path_filter : sequence of str or None
+        Path classes to keep (:data:`scene.PATH_CLASSES`).
+    settings : ConeSettings, optional
+
+    Returns
+    -------
+    density : ndarray, shape (H, W), float64
+        Phase function in 1/sr at the pixel centres of ``projection`` (solar disk not applied):
+        ``∫ p dΩ + forward_fraction`` = the stored beam power (≈ 1).
+    forward_fraction : float
+        Cross-section-weighted power of the forward beams.
+    """
+    q = settings or DEFAULT_SETTINGS
+    o = population.orientation
+    if not cone_supported(o):
+        raise ValueError(f"cone integration does not cover orientation kind {o.kind!r}")
+    polar, forward = cone_polar_map(table, o, s_world, path_filter, q)
+    return polar_to_projection(polar, s_world, projection, q), forward
+
+
+def _band_edges(table, orientation, q):
+    """Edges of the θ bands over [0, π/2] (nested in the table's cells, which are halves at the ends)."""
+    cell = table.d_theta_rad
+    n_cells = table.theta_rad.size - 1
+    if orientation.kind == "column":
+        k = max(1, int(q.column_bands_per_cell))
+    elif orientation.kind == "random":
+        k = 1
+    else:
+        want = max(q.band_sigma_fraction * float(orientation.tilt_sigma_rad), math.radians(q.min_band_deg))
+        k = max(2, 2 * int(math.ceil(cell / want / 2)))
+    if k % 2 == 0:
+        return np.linspace(0.0, 0.5 * math.pi, n_cells * k + 1)
+    # Odd: cut every whole cell into k and the end halves into (k + 1) / 2.
+    inner = (np.arange(n_cells - 1) + 0.5)[:, None] + np.arange(k)[None, :] / k
+    h = (k + 1) // 2
+    first = np.arange(h) * (0.5 / h)
+    last = n_cells - 0.5 + np.arange(h) * (0.5 / h)
+    return np.concatenate([first, inner.ravel(), last, [n_cells]]) * cell
+
+
+def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None):
+    """Phase function on the sun-centred polar grid.
+
+    Returns
+    -------
+    p : ndarray, shape (nD, nα)
+        Density in 1/sr at bin (i, a): D ∈ [i·ΔD, (i+1)·ΔD), α ∈ [a·Δα, (a+1)·Δα), α from e1
+        (towards the zenith) towards e2 = s × e1 (:func:`sun_frame`).
+    forward : float
+    """
+    q = settings or DEFAULT_SETTINGS
+    d_step = math.radians(q.d_step_deg)
+    n_d = int(round(math.pi / d_step))
+    d_step = math.pi / n_d
+    n_alpha = int(round(360.0 / q.alpha_step_deg))
+    a_step = 2.0 * math.pi / n_alpha
+    edges = _band_edges(table, orientation, q)
+    hist = law_kernels(orientation, s_world, np.concatenate([edges, math.pi - edges[::-1][1:]]), a_step,
+                       q.kernel_samples)
+    halves = hist.shape[0]
+    n_bands_dom = hist.shape[1] // 2
+    # Class 0: θ = θ_d (band j); class 1: θ = π − θ_d (band n − 1 − j); per half of f̃.
+    kern = np.concatenate([np.concatenate([h[:n_bands_dom], h[::-1][:n_bands_dom]]) for h in hist])
+    cls_all = np.tile(np.repeat([0, 1], n_bands_dom), halves)
+    band_all = np.tile(np.arange(n_bands_dom), 2 * halves)
+    sign_all = np.repeat([1.0, -1.0] if halves == 2 else [0.0], 2 * n_bands_dom)
+    band_centre = 0.5 * (edges[band_all] + edges[band_all + 1])
+    row_all = np.clip(np.rint(band_centre / table.d_theta_rad).astype(np.int64), 0, table.theta_rad.size - 1)
+
+    keep = _beam_mask(table, path_filter)
+    node, dev, grad_d, alpha, grad_a = _beam_geometry(table, keep)
+    power = table.power[keep].astype(np.float64)
+    pgrad = table.power_grad[keep].astype(np.float64)
+    n_phi = table.phi_rad.size
+    _, _, p_lo, p_hi = table.cell_bounds()
+    crystal = HexPrism(table.spec.aspect)
+    fwd_node = table.forward_power().reshape(-1, n_phi)
+    # Per band: Σ over its row's cells of A·Δφ, with the cross-section A at the band's θ (the
+    # measure of the band, up to the kernel's mass, which carries sin θ dθ).
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    dphi = (p_hi - p_lo)[:n_phi]
+    t, f = np.meshgrid(centres, table.phi_rad, indexing="ij")
+    a_band = crystal.cross_section(direction_from_angles(t.ravel(), f.ravel())).reshape(t.shape) * dphi
+    band_rows = np.clip(np.rint(centres / table.d_theta_rad).astype(np.int64), 0, table.theta_rad.size - 1)
+    band_weight = a_band.sum(axis=1)
+    band_fwd = (a_band * fwd_node[band_rows]).sum(axis=1)
+    kmass = kern.sum(axis=1)
+    norm = 2.0 * float(np.sum(band_weight[band_all] * kmass))
+    forward = 2.0 * float(np.sum(band_fwd[band_all] * kmass)) / norm if norm > 0 else 0.0
+
+    # Beams grouped by θ row (node order is row-major, beams sorted by node).
+    beam_row = node // n_phi
+    order = np.argsort(beam_row, kind="stable")
+    row_start = np.searchsorted(beam_row[order], np.arange(table.theta_rad.size + 1))
+    beams_in_row = np.diff(row_start)
+    arc = np.abs(grad_a[:, 1]) * (p_hi - p_lo)[node] * np.sin(dev)
+    n_parts = np.clip(np.ceil(arc / math.radians(q.arc_target_deg)), 1, q.max_phi_parts).astype(np.int64)
+    parts_in_row = np.bincount(beam_row, weights=n_parts, minlength=table.theta_rad.size)
+
+    src, shift, group, shapes, kmass_live = _plan_kernels(kern, halves == 1, q.kernel_tol)
+
+    # Rows beyond D = 0 and π wide enough for every part's trapezoid (folded back at the end).
+    spread = np.minimum(np.abs(grad_d[:, 0]) * table.d_theta_rad + np.abs(grad_d[:, 1]) * table.d_phi_rad,
+                        2.0 * MAX_CELL_SPREAD_RAD)
+    reach = max(0.0, float(np.max(spread - dev, initial=0.0)), float(np.max(dev + spread, initial=0.0)) - math.pi)
+    pad = int(math.ceil(reach / d_step)) + 4
+    accum = _PolarAccumulator(n_d, n_alpha, pad)
+    geo = (node, dev, grad_d, alpha, grad_a, power, pgrad, order, row_start, n_parts)
+    kcount = parts_in_row[row_all[src]]
+    chunk = (np.cumsum(kcount) - kcount) // PARTS_PER_CHUNK
+    pending = {}  # group → its impulse map so far (groups are runs of consecutive kernels)
+    size = accum.rows * n_alpha
+    for ks in np.split(np.arange(src.size), np.flatnonzero(np.diff(chunk)) + 1):
+        if ks.size == 0:
+            continue
+        idx, w16, kid = _parts(table, geo, ks, src, shift, row_all, band_all, cls_all, sign_all, s_world, edges,
+                               p_lo, p_hi, crystal, norm, d_step, a_step, n_alpha, pad, accum.rows)
+        if kid.size:
+            rep = idx.size // kid.size
+            gk = group[kid]  # non-decreasing: kernels and their groups are in order
+            w = w16 * np.repeat(kmass_live[kid], rep)
+            cuts = np.flatnonzero(np.diff(gk)) + 1
+            for lo, hi in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [kid.size]])):
+                g = int(gk[lo])
+                m = np.bincount(idx[lo * rep:hi * rep], weights=w[lo * rep:hi * rep], minlength=size)
+                pending[g] = pending[g] + m if g in pending else m
+        last = int(group[ks[-1]])
+        for g in [g for g in pending if g < last]:
+            accum.add_raw(pending.pop(g), shapes[g])
+    for g in sorted(pending):
+        accum.add_raw(pending.pop(g), shapes[g])
+    mass = accum.masses(d_step)
+    mass = mass + mass[:, ::-1]  # the mirrored images (f̃ is symmetric in β)
+    return mass / _polar_bin_solid_angles(n_d, n_alpha), forward
+
+
+def polar_to_projection(p, s_world, projection, settings=None):
+    """Pixel means of a polar (D, α) density on ``projection``, conserving its power.
+
+    Every polar bin's power is splatted bilinearly (``render_table._SplatBuffer``, the lattice
+    path's own splat) at points spread over the bin, as many along α as its arc needs to stay
+    within a pixel (a point sample of a narrow arc, or of the delta of a σ = 0 law, would
+    miss or double its power); the accumulated power over each pixel's solid angle is 1/sr.
+    """
+    from .render_table import _SplatBuffer
+
+    n_d, n_alpha = p.shape
+    d_step = math.pi / n_d
+    a_step = 2.0 * math.pi / n_alpha
+    s, e1, e2 = sun_frame(s_world)
+    omega = _polar_bin_solid_angles(n_d, n_alpha)
+    mass = p * omega
+    pixel = math.sqrt(float(np.median(projection.solid_angles())))
+    d_centre = (np.arange(n_d) + 0.5) * d_step
+    k_d = max(1, int(math.ceil(d_step / pixel)))
+    k_a = np.maximum(1, np.ceil(np.sin(d_centre) * a_step / pixel)).astype(np.int64)
+    buffer = _SplatBuffer(projection)
+    for k in np.unique(k_a):
+        rows = np.nonzero(k_a == k)[0]
+        sub = mass[rows]
+        i, a = np.nonzero(sub > 0.0)
+        if i.size == 0:
+            continue
+        w = sub[i, a] / (k * k_d)
+        ud = (np.arange(k_d) + 0.5) / k_d
+        ua = (np.arange(k) + 0.5) / k
+        dd = ((rows[i] [:, None, None] + ud[None, :, None]) * d_step + 0.0 * ua[None, None, :]).ravel()
+        aa = ((a[:, None, None] + 0.0 * ud[None, :, None] + ua[None, None, :]) * a_step).ravel()
+        sd = np.sin(dd)
+        d = (np.cos(dd)[:, None] * s + (sd * np.cos(aa))[:, None] * e1 + (sd * np.sin(aa))[:, None] * e2)
+        buffer.add(d, np.repeat(w, k * k_d))
+    return buffer.density()
+
+
+def polar_lookup(p, s_world, d):
+    """Bilinear point values of a polar (D, α) density at unit directions ``d`` (N, 3), 1/sr."""
+    n_d, n_alpha = p.shape
+    s, e1, e2 = sun_frame(s_world)
+    d = np.asarray(d, dtype=float)
+    x = np.clip(np.arccos(np.clip(d @ s, -1.0, 1.0)) / (math.pi / n_d) - 0.5, 0.0, n_d - 1.0)
+    i0 = np.minimum(np.floor(x).astype(np.int64), n_d - 2)
+    f = x - i0
+    y = np.mod(np.arctan2(d @ e2, d @ e1), 2.0 * math.pi) / (2.0 * math.pi / n_alpha) - 0.5
+    a0 = np.floor(y).astype(np.int64)
+    g = y - a0
+    a0 %= n_alpha
+    a1 = (a0 + 1) % n_alpha
+    return ((1 - f) * ((1 - g) * p[i0, a0] + g * p[i0, a1]) + f * ((1 - g) * p[i0 + 1, a0] + g * p[i0 + 1, a1]))
+
+
+def _polar_bin_solid_angles(n_d, n_alpha):
+    e = np.linspace(0.0, math.pi, n_d + 1)
+    return (np.cos(e[:-1]) - np.cos(e[1:]))[:, None] * (2.0 * math.pi / n_alpha)

@@ -1,0 +1,257 @@
+"""The cone integration (halo_addon.core.render_cone): frames, energy, symmetry, physics.
+
+Evidence: the rotation identities the method rests on (closed form, random rotations), the
+energy book-keeping of the tables, mirror symmetry (known_values.md), the Bravais sundog
+offset (known_values.md), the random law against the exact 1-D profile, and the seeded
+``montecarlo`` tracer at the coarse metric (DESIGN §4) with stated ray counts.
+Runtime: about 40 s on two shared cores (tables are baked once per session, ~10 s).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from halo_addon.core.conventions import sun_direction
+from halo_addon.core.crystal import HexPrism
+from halo_addon.core.maps import bin_equirect
+from halo_addon.core.metrics import relative_l1
+from halo_addon.core.montecarlo import render_montecarlo
+from halo_addon.core.orientation import sample_rotations
+from halo_addon.core.projection import EquirectProjection
+from halo_addon.core.render_cone import (ConeSettings, cone_polar_map, cone_supported, polar_lookup, position_angle,
+                                         render_cone, sun_frame)
+from halo_addon.core.render_table import random_profile
+from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
+from halo_addon.core.table3d import TableSpec, reduce_to_domain
+from render_cache import shared_table_cache  # noqa: F401  (autouse fixture)
+
+N_ICE = 1.31
+#: Sun azimuth +X: the equirect's centre column, so the mirror about the sun's vertical is a
+#: flip of the columns.
+SUN_AZ_RAD = math.radians(90.0)
+TABLE_DEG = 1.0
+#: A coarser polar grid than the default keeps the tests fast; the coarse metric (1° bins after
+#: a 0.5° blur) cannot see the difference.
+TEST_SETTINGS = ConeSettings(d_step_deg=0.2, alpha_step_deg=0.5, kernel_samples=1 << 18)
+COARSE = (720, 360)
+PLATE = Population(0.2, Orientation("plate", math.radians(1.0)))
+COLUMN = Population(2.0, Orientation("column", math.radians(1.0)))
+
+
+def _table(cache, pop, deg=TABLE_DEG):
+    return cache.get(TableSpec(pop.aspect, N_ICE, deg))[0]
+
+
+def _sun(h_deg):
+    return sun_direction(math.radians(h_deg), SUN_AZ_RAD)
+
+
+def _polar_solid_angles(shape):
+    n_d, n_a = shape
+    e = np.linspace(0.0, math.pi, n_d + 1)
+    return (np.cos(e[:-1]) - np.cos(e[1:]))[:, None] * (2.0 * math.pi / n_a)
+
+
+# --- frames -------------------------------------------------------------------------------
+
+#: The identities are exact: float64 round-off only.
+FRAME_TOL = 1e-9
+
+
+def _wrap(a):
+    return np.angle(np.exp(1j * a))
+
+
+def test_view_position_angle_is_c_axis_angle_plus_crystal_frame_angle():
+    """α(view) − β(c_w) about s equals α_b computed in the crystal frame alone (proper rotations)."""
+    rng = np.random.default_rng(1)
+    rot = sample_rotations(Orientation("random"), 500, rng)
+    s, e1, e2 = sun_frame(_sun(20.0))
+    e = rng.normal(size=(500, 3))
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    view = -np.einsum("nij,nj->ni", rot, e)
+    c_w = rot[:, :, 2]
+    omega = np.einsum("nji,j->ni", rot, s)
+    lhs = np.arctan2(view @ e2, view @ e1) - np.arctan2(c_w @ e2, c_w @ e1)
+    assert np.max(np.abs(_wrap(lhs - position_angle(omega, -e)))) < FRAME_TOL
+    # the deviation is a crystal-frame quantity too
+    dev = np.arccos(np.clip(view @ s, -1, 1))
+    assert np.max(np.abs(dev - np.arccos(np.clip(-np.einsum("nk,nk->n", e, omega), -1, 1)))) < FRAME_TOL
+
+
+def test_symmetry_images_map_theta_and_position_angle_as_stated():
+    """D6h images: turns about ẑ keep (θ, α_b); y → −y flips α_b; z → −z with the mirror gives (π − θ, α_b + π)."""
+    rng = np.random.default_rng(2)
+    v = rng.normal(size=(400, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    e = rng.normal(size=(400, 3))
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    theta, phi, g = reduce_to_domain(v)
+    omega_d = np.einsum("nji,nj->ni", g, v)  # g orthogonal: s_domain = gᵀ s
+    e_d = np.einsum("nji,nj->ni", g, e)
+    a_d = position_angle(omega_d, -e_d)
+    a = position_angle(v, -e)
+    det = np.linalg.det(g)
+    flip = g[:, 2, 2] < 0
+    expected = np.where(flip, np.where(det > 0, a_d + math.pi, math.pi - a_d), np.where(det > 0, a_d, -a_d))
+    assert np.max(np.abs(_wrap(a - expected))) < FRAME_TOL
+    assert np.max(np.abs(np.arccos(np.clip(v[:, 2], -1, 1)) - np.where(flip, math.pi - theta, theta))) < FRAME_TOL
+
+
+def test_supported_kinds():
+    assert cone_supported(Orientation("plate", 0.01)) and cone_supported(Orientation("column", 0.01))
+    assert cone_supported(Orientation("random"))
+    assert not cone_supported(Orientation("parry", 0.01)) and not cone_supported(Orientation("lowitz", 0.1))
+    with pytest.raises(ValueError):
+        render_cone(None, Population(2.0, Orientation("parry", 0.01)), _sun(10), 0.0, EquirectProjection(8, 4), None)
+
+
+# --- energy and symmetry ----------------------------------------------------------------------
+
+#: ∫ p dΩ + forward against the tables' own book-keeping (1 − truncated − pruned, averaged
+#: over the law with cross-section weights by 2·10⁵ Monte Carlo orientations, noise < 1e-4):
+#: the splat conserves the first-order cell power exactly; the power model's clip at 0 and
+#: the node cross-section (instead of the exact one inside a cell) leave below 1e-3.
+ENERGY_TOL = 1e-3
+
+
+def _bookkeeping(table, pop, sun_world, n_samples=200_000, seed=5):
+    loss = table.truncated + table.pruned
+    rot = sample_rotations(pop.orientation, n_samples, np.random.default_rng(seed))
+    s_c = np.einsum("nji,j->ni", rot, sun_world)
+    area = HexPrism(pop.aspect).cross_section(s_c)
+    theta, phi, _ = reduce_to_domain(s_c)
+    k, _, _ = table.nearest_node(theta, phi)
+    return 1.0 - float(np.sum(area * loss[k]) / np.sum(area))
+
+
+@pytest.mark.parametrize("pop, h_deg", [(PLATE, 20.0), (PLATE, 60.0), (COLUMN, 25.0), (COLUMN, 0.0)])
+def test_energy_polar_map_plus_forward_equals_bookkeeping(pop, h_deg, shared_table_cache):
+    table = _table(shared_table_cache, pop)
+    s = _sun(h_deg)
+    p, fwd = cone_polar_map(table, pop.orientation, s, None, TEST_SETTINGS)
+    assert np.all(np.isfinite(p)) and np.all(p >= 0.0)
+    total = float(np.sum(p * _polar_solid_angles(p.shape))) + fwd
+    assert abs(total - _bookkeeping(table, pop, s)) <= ENERGY_TOL, (total, fwd)
+
+
+#: The polar map is resampled bilinearly onto pixel centres: on 0.5° pixels its integral is
+#: within 1% of the polar grid's (narrow arcs are sampled, not averaged).
+RESAMPLE_ENERGY_TOL = 0.01
+
+
+def test_map_energy_and_mirror_symmetry(shared_table_cache):
+    table = _table(shared_table_cache, PLATE)
+    s = _sun(20.0)
+    proj = EquirectProjection(*COARSE)
+    m, fwd = render_cone(table, PLATE, s, 0.0, proj, None, TEST_SETTINGS)
+    p, _ = cone_polar_map(table, PLATE.orientation, s, None, TEST_SETTINGS)
+    polar_total = float(np.sum(p * _polar_solid_angles(p.shape)))
+    assert abs(float(np.sum(m * proj.solid_angles())) - polar_total) <= RESAMPLE_ENERGY_TOL * polar_total
+    # mirror about the sun's vertical (known_values.md): the sun sits on the centre column
+    assert np.max(np.abs(m - m[:, ::-1])) <= 1e-9 * m.max()
+    assert np.max(np.abs(m - np.roll(m, 2, axis=1)[:, ::-1])) > 1e-3 * m.max()  # a shifted mirror is seen
+
+
+# --- the random law against the exact 1-D profile --------------------------------------------
+
+#: Both integrate the same first-order cells exactly along D; the cone's bands are half cells
+#: and it leaves out random_profile's power-weighted centre shift: 1% of the profile (L1).
+RANDOM_PROFILE_TOL = 0.01
+
+
+def test_random_law_matches_random_profile(shared_table_cache):
+    pop = Population(1.0, Orientation("random"))
+    table = _table(shared_table_cache, pop, 2.0)
+    q = ConeSettings(d_step_deg=0.25, alpha_step_deg=2.0)
+    p, fwd = cone_polar_map(table, pop.orientation, _sun(30.0), None, q)
+    # uniform in α
+    assert np.max(np.abs(p - p.mean(axis=1, keepdims=True))) <= 1e-9 * p.max()
+    edges, mass, fwd_ref = random_profile(table)
+    k = int(round(math.radians(0.25) / (edges[1] - edges[0])))
+    ref_mass = mass[: (mass.size // k) * k].reshape(-1, k).sum(axis=1)
+    cone_mass = (p * _polar_solid_angles(p.shape)).sum(axis=1)
+    # the cone takes the cross-section at band centres, random_profile at the nodes
+    assert fwd == pytest.approx(fwd_ref, rel=1e-3)
+    n = min(ref_mass.size, cone_mass.size)
+    # compare on 1° bins (the profile's caustic peaks are resolved by both)
+    a = cone_mass[: n // 4 * 4].reshape(-1, 4).sum(axis=1)
+    b = ref_mass[: n // 4 * 4].reshape(-1, 4).sum(axis=1)
+    assert np.abs(a - b).sum() / b.sum() <= RANDOM_PROFILE_TOL
+
+
+# --- physics: sundogs, narrow tilts -----------------------------------------------------------
+
+#: The sundog's inner edge (Bravais): half-maximum of the rise along the almucantar within
+#: 0.3° for σ = 0.2° tilts (the edge is blurred by the tilt and the 0.1° polar grid).
+SUNDOG_EDGE_TOL_DEG = 0.3
+
+
+@pytest.mark.parametrize("h_deg, offset_deg", [(0.0, 21.84), (20.0, 24.58), (40.0, 36.32)])
+def test_sundog_inner_edge_at_the_bravais_offset(h_deg, offset_deg, shared_table_cache):
+    pop = Population(0.2, Orientation("plate", math.radians(0.2)))
+    table = _table(shared_table_cache, pop)
+    s = _sun(h_deg)
+    h = math.radians(h_deg)
+    az = np.radians(np.arange(offset_deg - 4.0, offset_deg + 4.0, 0.02))
+    # along the almucantar: azimuth offset from the sun, same elevation
+    d = np.stack([np.cos(h) * np.sin(SUN_AZ_RAD + az), np.cos(h) * np.cos(SUN_AZ_RAD + az), np.full(az.size, np.sin(h))], 1)
+
+    q = ConeSettings(d_step_deg=0.1, alpha_step_deg=0.25, kernel_samples=1 << 18)
+    # every path: in plates this thin the sundog light at high suns also meets a basal face
+    p, _ = cone_polar_map(table, pop.orientation, s, None, q)
+    line = polar_lookup(p, s, d)
+    peak = int(np.argmax(line))
+    edge = np.degrees(az[np.nonzero(line[:peak + 1] >= 0.5 * line[peak])[0][0]])
+    assert abs(edge - offset_deg) <= SUNDOG_EDGE_TOL_DEG, (edge, offset_deg)
+
+
+#: σ = 0.005° against σ = 0.01° at the coarse metric: both are far narrower than anything the
+#: metric resolves, so the maps must agree (1%); σ = 0.5° must not (the tilt is seen).
+NARROW_TILT_TOL = 0.01
+
+
+def test_tiny_and_zero_tilt_give_finite_converging_maps(shared_table_cache):
+    table = _table(shared_table_cache, PLATE)
+    s = _sun(20.0)
+    proj = EquirectProjection(*COARSE)
+    maps = {}
+    for sigma_deg in (0.0, 0.005, 0.01, 0.5):
+        pop = Population(0.2, Orientation("plate", math.radians(sigma_deg)))
+        m, fwd = render_cone(table, pop, s, 0.0, proj, None, TEST_SETTINGS)
+        assert np.all(np.isfinite(m)) and np.isfinite(fwd) and np.all(m >= 0.0)
+        maps[sigma_deg] = m
+    assert np.sum(maps[0.0] * proj.solid_angles()) == pytest.approx(np.sum(maps[0.01] * proj.solid_angles()), rel=1e-3)
+    near = relative_l1(maps[0.005], maps[0.01], s, metric="coarse", disk_diameter_rad=0.0)
+    far = relative_l1(maps[0.5], maps[0.01], s, metric="coarse", disk_diameter_rad=0.0)
+    assert near <= NARROW_TILT_TOL < far
+
+
+# --- against Monte Carlo ----------------------------------------------------------------------
+
+#: Rays per Monte Carlo map (~3 s at 0.7 M rays/s); the coarse-metric acceptance of issue 3
+#: (table vs Monte Carlo), whose MC noise after the mirror average is 0.7% (plates) to 1.5%
+#: (columns, refraction paths) at these rays (tests/test_render_table.py).
+MC_RAYS = 2_000_000
+CONE_VS_MC_TOL = 0.03
+#: The default polar grid (the coarse test grid blurs point-sun features by 0.5°).
+MC_SETTINGS = ConeSettings(kernel_samples=1 << 18)
+#: Columns: refraction paths only (reflections spread over the whole sky: too noisy for MC).
+MC_CASES = [(PLATE, 20.0, None), (PLATE, 60.0, None), (PLATE, 0.0, None), (COLUMN, 25.0, ("60", "90")),
+            (COLUMN, 60.0, ("60", "90"))]
+
+
+@pytest.mark.parametrize("pop, h_deg, paths", MC_CASES)
+def test_cone_matches_montecarlo(pop, h_deg, paths, shared_table_cache):
+    table = _table(shared_table_cache, pop)
+    s = _sun(h_deg)
+    fine = EquirectProjection(COARSE[0] * 2, COARSE[1] * 2)
+    m, _ = render_cone(table, pop, s, 0.0, fine, paths, MC_SETTINGS)
+    m = bin_equirect(m, 2)
+    scene = Scene(Sun(math.radians(h_deg), SUN_AZ_RAD, 0.0), (pop,), Optics(N_ICE), path_filter=paths)
+    mc = render_montecarlo(scene, EquirectProjection(*COARSE), [N_ICE], n_rays=MC_RAYS, seed=7).maps[0].astype(float)
+    mc = 0.5 * (mc + mc[:, ::-1])
+    err = relative_l1(m, mc, s, metric="coarse", disk_diameter_rad=0.0)
+    print(f"{pop.orientation.kind} h={h_deg}: cone vs Monte Carlo ({MC_RAYS} rays) coarse L1 {err:.4f}")
+    assert err <= CONE_VS_MC_TOL
