@@ -15,8 +15,10 @@ channels summed, excluding 2° around the sun (DESIGN §4's rule in the camera's
   looked up bilinearly; where a camera pixel is finer than a map pixel, sharp halo edges (plates'
   sundogs) differ between any two grids by several per cent — the full bake's own grid differs
   from a 2× finer one by as much — so this is reported, not held to the tolerance.
-- ``full_noise``: the full bake's own lattice noise in the view (against the same bake on the
-  next, disjoint lattice segment, over √2), for scenes with oriented populations.
+- ``full_noise``: the full bake's own lattice noise in the view (against the same bake on
+  disjoint lattice points, over √2), for scenes with oriented populations; the markdown's
+  ``net error`` is ``sqrt(error² − full_noise²)``, an estimate of auto's error against the
+  converged map (where the full bake is the noisier of the two, the raw error is mostly its).
 
 Times are the median of ``--repeats`` runs (wall and process CPU) with the tables in memory (the full bake
 is rendered once first, untimed, which bakes or loads its tables; so is an auto plan that may
@@ -241,8 +243,19 @@ def format_row(row):
     return (f"| {row['scene']} | {row['camera']} | {100 * row['tolerance']:g}% | {row['map'][0]}×{row['map'][1]} "
             f"{row['table_resolution_deg']:g}° 2^{int(round(math.log2(row['orientations'])))} | {row['wavelengths']} | "
             f"{_paths(row)} | {row['full_wall_s']:.2f} ({row['full_cpu_s']:.2f}) | {row['auto_wall_s']:.2f} ({row['auto_cpu_s']:.2f}) | "
-            f"{100 * row['saved_cpu']:.0f}% | {100 * row['error']:.2f}% | {_pct(row['full_noise'])} | {_pct(row['map_error'])} | "
-            f"{'yes' if row['within_tolerance'] else 'NO'} |")
+            f"{100 * row['saved_cpu']:.0f}% | {100 * row['error']:.2f}% | {_pct(row['full_noise'])} | {_pct(net_error(row))} | "
+            f"{'yes' if row['within_tolerance'] else 'NO'} | {_pct(row['map_error'])} |")
+
+
+def net_error(row):
+    """Auto's error with the full bake's own noise taken out: ``sqrt(max(0, E² − noise²))``.
+
+    An estimate: the L1 difference of two maps with independent noise of sizes a and b is
+    about ``sqrt(a² + b²)``. None when the full bake's noise was not measured.
+    """
+    if row.get("full_noise") is None:
+        return None
+    return math.sqrt(max(0.0, row["error"] ** 2 - row["full_noise"] ** 2))
 
 
 def _pct(x):
@@ -258,13 +271,14 @@ def markdown(doc):
         f"{doc['full_bake']['size'][0]}×{doc['full_bake']['size'][1]}, "
         f"{doc['full_bake']['table_resolution_deg']:g}° table, 2^{int(round(math.log2(doc['full_bake']['orientations'])))} orientations. "
         f"Error: {doc['metric']}: auto's choices on the full bake's grid against the full bake, whose own lattice "
-        f"noise in the view is beside it; map: auto's map size against that grid (reported, not held to the tolerance). "
+        f"noise in the view is beside it (net error: sqrt(error² − noise²), an estimate of auto's own); "
+        f"map: auto's map size against that grid (reported, not held to the tolerance). "
         f"Times: median of {doc['repeats']}, seconds wall (CPU), tables in memory; auto = plan (view probe) + bake.",
         f"Machine: {m['cpu']}, {m['cores']} cores, shared (load average {m['load_average_at_start']} at start, "
         f"{[round(x, 2) for x in doc['load_average_at_end']]} at end); run took {doc['total_seconds']:.0f} s.",
         "",
-        "| scene | camera | tolerance | auto map, table, orientations | λ | paths | full s (CPU) | auto s (CPU) | CPU saved | error | full bake's noise | map | error ≤ tol |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | camera | tolerance | auto map, table, orientations | λ | paths | full s (CPU) | auto s (CPU) | CPU saved | error | full bake's noise | net error | error ≤ tol | map |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [format_row(r) for r in doc["rows"]]
     lines += ["", "Cameras: " + "; ".join(f"{c.name} = {c.description}" for c in CAMERAS) + ".",

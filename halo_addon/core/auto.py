@@ -8,7 +8,11 @@ map resolution
     The halo is blurred by the solar disk (0.53°), so map pixels finer than half the disk add
     little (the shader interpolates between them); coarser than the camera's pixel would blur
     what it shows. The map pixel is the camera pixel, clamped to [disk/2, 1°], and the width a
-    multiple of 4 (the baked sun, at azimuth 0, then sits on a pixel edge).
+    multiple of 4 (the baked sun, at azimuth 0, then sits on a pixel edge). Measured limits
+    (``python -m halo_addon.bench auto``): a map looked up bilinearly blurs sharp oriented
+    halos by about a pixel, so S2's plates (σ 1°) in a 64-px 100° thumbnail differ by 28% on a
+    1° map and 7% on a 0.5° one from a 0.125° map, and by 8–10% on 0.25° in HD views; random
+    crystals by 3–10%. Sharp halos need map pixels finer than this rule gives.
 orientations
     The lattice noise of the ``table`` method falls as N^−½ and, per map pixel, as the pixel's
     linear size: ``N = N_REF · (E_REF / tol)² · (P_REF / pixel)²``. Without a scene the
@@ -81,7 +85,8 @@ DISPERSION_WIDTH_DEG = 0.95
 #: error take the rest; errors of the three add at most linearly).
 PATH_FRACTION = 0.25
 #: The view probe: lattice orientations per class and index (the shares are integrals over the
-#: whole view, so lattice noise averages out: ~0.1% of the view's light at 2^14, measured on S2).
+#: whole view, so lattice noise averages out: a share of 4.9% for columns in a 100° view agrees
+#: with a 384-px render at 2^15 to 10%, tests/test_auto.py).
 PROBE_ORIENTATIONS = 1 << 14
 #: Probe pixel (pinhole views), degrees: the map's own floor (half the solar disk), so the colour
 #: of a dispersive edge is seen as sharp as the bake will show it.
