@@ -23,6 +23,7 @@ from halo_addon.core import auto
 from halo_addon.core.auto import PATH_FRACTION, CameraView, choose_paths, plan, planned_scene, probe_view, view_weights
 from halo_addon.core.conventions import sun_direction
 from halo_addon.core.optics import critical_angle_rad, fresnel_reflectance, minimum_deviation_rad
+from halo_addon.core.projection import EquirectProjection
 from halo_addon.core.render_table import TableQuality, render_table
 from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
 from halo_addon.core.spectrum import spread_wavelengths_nm
@@ -40,9 +41,10 @@ RING_SHARE = 0.02
 #: The probe's share of a dropped class and the same share measured at another resolution and
 #: lattice: they agree to this (relative; different pixel grids, lattice noise at 2^14).
 SHARE_AGREEMENT = 0.2
-#: The probe's lattice-noise estimate against the noise measured on a 2^17-orientation render:
-#: within this factor either way (N^-1/2 scaling and a √2 from differencing two segments).
-NOISE_FACTOR = 3.0
+#: The probe's lattice noise at 2^15 (two segments' difference over √2) against the difference
+#: to a 2^17-orientation map that contains the same 2^15 points (≈ 0.87× the noise if it falls
+#: as N^-1/2): within this factor either way.
+NOISE_FACTOR = 1.5
 
 #: known_values.md quotes the wedge ranges to 0.001°–0.01°.
 KNOWN_VALUE_DEG = 0.01
@@ -162,13 +164,15 @@ def test_dropped_classes_error_measured_against_the_full_render(probes, shared_t
 
 
 def test_probe_lattice_noise_matches_the_noise_of_a_render(shared_table_cache):
-    """Plates' sundog view: the probe's noise at 2^14 against a 2^14 map minus a 2^17 one."""
+    """Plates' sundog view: the probe's noise at 2^15 against a 2^15 map minus a 2^17 one, as the camera sees them."""
     camera = _camera(60.0, 11.0, 640, 360)
-    probe = probe_view(PLATES, camera, TABLE_DEG, shared_table_cache)
-    view = auto.probe_projection(camera)
+    probe = probe_view(PLATES, camera, TABLE_DEG, shared_table_cache, map_width=720)
+    sphere = EquirectProjection(360, 180)  # the probe's half-size map
+    few, many = (render_table(PLATES, sphere, [N_ICE], TableQuality("t", TABLE_DEG, n), shared_table_cache).maps[0]
+                 for n in (probe.orientations, 1 << 17))
+    view = camera.projection(max_width=256)
+    few, many = view.resample(few), view.resample(many)
     omega = view_weights(view, SUN)
-    few = render_table(PLATES, view, [N_ICE], TableQuality("t", TABLE_DEG, probe.orientations), shared_table_cache).maps[0]
-    many = render_table(PLATES, view, [N_ICE], TableQuality("t", TABLE_DEG, 1 << 17), shared_table_cache).maps[0]
     measured = float(np.sum(np.abs(few - many) * omega) / np.sum(many * omega))
     assert probe.lattice_error / NOISE_FACTOR <= measured <= probe.lattice_error * NOISE_FACTOR
 
@@ -189,14 +193,16 @@ def test_reflection_colour_is_bounded_by_fresnel(shared_table_cache):
 
 
 def test_a_monochrome_scene_keeps_one_wavelength(shared_table_cache):
-    a = plan(_camera(100.0, 0.0), 0.01, spectral=True, scene=PLATES, cache=shared_table_cache)
+    a = plan(_camera(100.0, 0.0, 64, 64), 0.01, spectral=True, scene=PLATES, cache=shared_table_cache)
     assert a.wavelength_count == 1 and planned_scene(PLATES, a).optics == PLATES.optics
 
 
 def test_colour_follows_the_view_a_ring_needs_more_wavelengths_than_the_sky_beside_it(shared_table_cache):
     spectral = dataclasses.replace(RANDOM, optics=Optics(None, tuple(spread_wavelengths_nm(8))))
-    ring = plan(_camera(10.0, 22.0), 0.02, scene=spectral, cache=shared_table_cache)
-    beside = plan(_camera(50.0, 90.0), 0.02, scene=spectral, cache=shared_table_cache)
+    # Small images: map pixels over 0.5°, so the plans probe with the 2° tables used above.
+    ring = plan(_camera(10.0, 22.0, 16, 16), 0.02, scene=spectral, cache=shared_table_cache)
+    beside = plan(_camera(50.0, 90.0, 64, 64), 0.02, scene=spectral, cache=shared_table_cache)
+    assert ring.table_resolution_deg == beside.table_resolution_deg == TABLE_DEG
     assert ring.wavelength_count > beside.wavelength_count
     assert len(planned_scene(spectral, ring).optics.wavelengths_nm) == ring.wavelength_count
 
@@ -224,3 +230,15 @@ def test_bad_tolerance_is_refused():
     for bad in (0.0, 1.0, -0.1, float("nan"), "0.1"):
         with pytest.raises(ValueError, match="tolerance"):
             plan(_camera(50.0, 0.0), bad)
+
+
+def test_merged_plans_keep_every_class_any_view_keeps(probes):
+    """An animation's elevations are planned each; the bake must serve them all."""
+    camera = _camera(10.0, 22.0)
+    ring = plan(camera, 0.05, scene=RANDOM, probe=probes["random_tele22"])
+    away = plan(camera, 0.05, scene=RANDOM, probe=probes["random_140"])
+    assert ring.path_filter == ("reflection", "60", "internal") and away.path_filter == ("reflection", "internal")
+    merged = auto.merge_plans([away, ring])
+    assert merged.path_filter == ("reflection", "60", "internal")
+    assert merged.orientations == max(ring.orientations, away.orientations)
+    assert auto.merge_plans([ring, plan(camera, 0.05, scene=RANDOM, probe=probes["random_sky"])]).path_filter is None

@@ -15,11 +15,14 @@ channels summed, excluding 2° around the sun (DESIGN §4's rule in the camera's
   looked up bilinearly; where a camera pixel is finer than a map pixel, sharp halo edges (plates'
   sundogs) differ between any two grids by several per cent — the full bake's own grid differs
   from a 2× finer one by as much — so this is reported, not held to the tolerance.
-- ``full_noise``: the full bake's own lattice noise in the view (against the same bake on the
-  next, disjoint lattice segment, over √2), for scenes with oriented populations.
+- ``full_noise``: the full bake's own lattice noise in the view (against the same bake on
+  disjoint lattice points, over √2), for scenes with oriented populations; the markdown's
+  ``net error`` is ``sqrt(error² − full_noise²)``, an estimate of auto's error against the
+  converged map (where the full bake is the noisier of the two, the raw error is mostly its).
 
-Times are the median of ``--repeats`` runs (wall and process CPU) with the tables in memory (each
-setting is rendered once first, untimed, which bakes or loads its tables); ``auto`` is timed as
+Times are the median of ``--repeats`` runs (wall and process CPU) with the tables in memory (the full bake
+is rendered once first, untimed, which bakes or loads its tables; so is an auto plan that may
+need tables of its own: spectral, or ``random`` only at a 2° cell); ``auto`` is timed as
 plan (the view probe) + bake at its own map size. The 1-minute load average is recorded: the
 machine may be shared.
 
@@ -40,7 +43,7 @@ import numpy as np
 from ..core.auto import CameraView, SUN_EXCLUDE_RAD, plan, planned_quality, planned_scene
 from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices
-from ..core.render_table import QUALITY_PRESETS, render_table
+from ..core.render_table import QUALITY_PRESETS, TableQuality, render_table
 from .measure import _rgb_from_maps, bench_dir, scene_sun_dir, table_cache
 from .scenes import build_scenes
 
@@ -151,16 +154,19 @@ def full_bake(scene, cache, repeats):
 
 
 def full_bake_twin(scene, cache):
-    """The full bake on the next lattice segment (RGB), or None for ``random`` crystals only.
+    """The full bake on lattice points disjoint from its own (RGB), or None for ``random`` only.
 
-    ``render_table`` gives index l of a call the lattice segment l; rendering every index twice
-    puts the second copy on fresh points (at least 2^15 orientations per index either way).
+    ``render_table`` gives index l of a call the lattice segment l of ``N_index`` points
+    (``max(N / L, min(N, 2^15))``); every index twice with twice the orientations keeps
+    ``N_index`` and puts the second copy on the segments after the full bake's.
     """
     if all(p.orientation.kind == "random" for p in scene.populations):
         return None
     n_values, wavelengths = refractive_indices(scene.optics)
+    full = QUALITY_PRESETS[FULL_PRESET]
+    twice = TableQuality("twin", full.table_resolution_deg, 2 * full.orientations)
     result = render_table(scene, EquirectProjection(*FULL_SIZE), np.concatenate([n_values, n_values]),
-                          quality=QUALITY_PRESETS[FULL_PRESET], cache=cache)
+                          quality=twice, cache=cache)
     return _rgb_from_maps(result.maps[n_values.size:], wavelengths)
 
 
@@ -174,7 +180,8 @@ def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, twin_rgb=None)
         rgb = render_map(planned_scene(scene, auto), auto.map_width, auto.map_height, planned_quality(auto), cache)
         return auto, rgb, time.perf_counter() - t0, time.process_time() - c0
 
-    run()  # tables of the probe and the bake loaded or baked, untimed
+    if scene.optics.spectral or all(p.orientation.kind == "random" for p in scene.populations):
+        run()  # tables the full bake did not load (the plan's wavelengths, a 2° cell): untimed
     (auto, rgb, bake_s, bake_cpu_s), wall, cpu, all_wall = _timed(run, repeats)
     sun = scene_sun_dir(scene)
     same_grid = render_map(planned_scene(scene, auto), *FULL_SIZE, planned_quality(auto), cache)
@@ -236,8 +243,19 @@ def format_row(row):
     return (f"| {row['scene']} | {row['camera']} | {100 * row['tolerance']:g}% | {row['map'][0]}×{row['map'][1]} "
             f"{row['table_resolution_deg']:g}° 2^{int(round(math.log2(row['orientations'])))} | {row['wavelengths']} | "
             f"{_paths(row)} | {row['full_wall_s']:.2f} ({row['full_cpu_s']:.2f}) | {row['auto_wall_s']:.2f} ({row['auto_cpu_s']:.2f}) | "
-            f"{100 * row['saved_cpu']:.0f}% | {100 * row['error']:.2f}% | {_pct(row['full_noise'])} | {_pct(row['map_error'])} | "
-            f"{'yes' if row['within_tolerance'] else 'NO'} |")
+            f"{100 * row['saved_cpu']:.0f}% | {100 * row['error']:.2f}% | {_pct(row['full_noise'])} | {_pct(net_error(row))} | "
+            f"{'yes' if row['within_tolerance'] else 'NO'} | {_pct(row['map_error'])} |")
+
+
+def net_error(row):
+    """Auto's error with the full bake's own noise taken out: ``sqrt(max(0, E² − noise²))``.
+
+    An estimate: the L1 difference of two maps with independent noise of sizes a and b is
+    about ``sqrt(a² + b²)``. None when the full bake's noise was not measured.
+    """
+    if row.get("full_noise") is None:
+        return None
+    return math.sqrt(max(0.0, row["error"] ** 2 - row["full_noise"] ** 2))
 
 
 def _pct(x):
@@ -253,13 +271,14 @@ def markdown(doc):
         f"{doc['full_bake']['size'][0]}×{doc['full_bake']['size'][1]}, "
         f"{doc['full_bake']['table_resolution_deg']:g}° table, 2^{int(round(math.log2(doc['full_bake']['orientations'])))} orientations. "
         f"Error: {doc['metric']}: auto's choices on the full bake's grid against the full bake, whose own lattice "
-        f"noise in the view is beside it; map: auto's map size against that grid (reported, not held to the tolerance). "
+        f"noise in the view is beside it (net error: sqrt(error² − noise²), an estimate of auto's own); "
+        f"map: auto's map size against that grid (reported, not held to the tolerance). "
         f"Times: median of {doc['repeats']}, seconds wall (CPU), tables in memory; auto = plan (view probe) + bake.",
         f"Machine: {m['cpu']}, {m['cores']} cores, shared (load average {m['load_average_at_start']} at start, "
         f"{[round(x, 2) for x in doc['load_average_at_end']]} at end); run took {doc['total_seconds']:.0f} s.",
         "",
-        "| scene | camera | tolerance | auto map, table, orientations | λ | paths | full s (CPU) | auto s (CPU) | CPU saved | error | full bake's noise | map | error ≤ tol |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | camera | tolerance | auto map, table, orientations | λ | paths | full s (CPU) | auto s (CPU) | CPU saved | error | full bake's noise | net error | error ≤ tol | map |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [format_row(r) for r in doc["rows"]]
     lines += ["", "Cameras: " + "; ".join(f"{c.name} = {c.description}" for c in CAMERAS) + ".",
