@@ -67,8 +67,8 @@ def _sutherland_hodgman(x, y, count, f):
 def _clip_straddling(x, y, cols, count, f):
     """Sutherland–Hodgman for convex polygons that straddle ``f = 0`` (some ``f <= 0``, some
     ``f > 0``): the kept part is the run of inside vertices between the edge where the boundary
-    enters (out → in) and the one where it leaves (in → out), plus the two crossing points,
-    starting at the entering crossing point (a cyclic rotation of Sutherland–Hodgman's output).
+    enters (out → in) and the one where it leaves (in → out), plus the two crossing points (a
+    cyclic rotation of Sutherland–Hodgman's output).
 
     ``x, y`` (M, P) are the whole batch; the polygons clipped are its columns ``cols`` (S,),
     with ``count`` (S,) vertices and ``f`` (M, S) at their slots. Returns the clipped polygons
@@ -127,22 +127,24 @@ def _clip_straddling(x, y, cols, count, f):
 
     fx, fy = crossing(enter)
     lx, ly = crossing(leave)
+    # Output: the inside run from vertex enter + 1, then the leaving and entering crossing
+    # points; padding slots repeat the first inside vertex, so one take fills them too.
     width = int(n_in.max()) + 2
-    src = enter[None, :] + np.arange(width)[:, None]
+    k = np.arange(width)[:, None]
+    src = np.where(k < n_in, k, 0)
+    src += enter + 1
     np.subtract(src, count, out=src, where=src >= count)
-    np.minimum(src, m - 1, out=src)
     src *= p
     src += cols
     ox = xf.take(src)
     oy = yf.take(src)
-    ox[0] = fx
-    oy[0] = fy
-    last = (n_in + 1) * s + local
-    ox.ravel()[last] = lx
-    oy.ravel()[last] = ly
-    pad = np.arange(width)[:, None] > (n_in + 1)[None, :]
-    np.copyto(ox, fx, where=pad)
-    np.copyto(oy, fy, where=pad)
+    at = n_in * s + local
+    oxf, oyf = ox.ravel(), oy.ravel()
+    oxf[at] = lx
+    oyf[at] = ly
+    at += s
+    oxf[at] = fx
+    oyf[at] = fy
     return ox, oy, n_in + 2
 
 
@@ -194,9 +196,8 @@ def clip_columns(x, y, count, cols, f):
         x, y, m = pad_rows(x, width), pad_rows(y, width), width
     elif width < m:
         ox, oy = pad_rows(ox, m), pad_rows(oy, m)
-    idx = (np.arange(m) * p)[:, None] + cols
-    x.put(idx, ox)
-    y.put(idx, oy)
+    x[:, cols] = ox
+    y[:, cols] = oy
     count[cols] = oc
     return x, y
 
