@@ -43,8 +43,12 @@ from .polygon import clip_columns, max_min_rows, pad_rows, polygon_area_2d
 DEFAULT_REMAINDER_TOL = 1e-3
 #: Default: drop beams carrying less than this fraction of the intercepted power.
 DEFAULT_PRUNE_TOL = 1e-6
-#: Safety cap on internal reflections in the adaptive (default) mode.
-ADAPTIVE_MAX_INTERNAL = 60
+#: Safety cap on internal reflections in the adaptive (default) mode. Light that total
+#: internal reflection keeps circulating near the hexagon's periodic orbits leaves slowly: on
+#: the 0.25° table grids (n = 1.31, prune 1e-5) the remainder falls below 0.1% by 268 (aspect
+#: 0.2) and 257 (aspect 1) reflections, at 2° by 206 (aspect 0.01) and 211 (aspect 100); a cap
+#: of 60 left up to 0.74% untraced.
+ADAPTIVE_MAX_INTERNAL = 400
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
 
