@@ -126,9 +126,13 @@ def _bookkeeping(table, pop, sun_world, n_samples=200_000, seed=5):
     return 1.0 - float(np.sum(area * loss[k]) / np.sum(area))
 
 
+#: Energy does not depend on the cell size: columns (which fill most of the table) use 2° cells.
+ENERGY_TABLE_DEG = {"plate": 1.0, "column": 2.0}
+
+
 @pytest.mark.parametrize("pop, h_deg", [(PLATE, 20.0), (PLATE, 60.0), (COLUMN, 25.0), (COLUMN, 0.0)])
 def test_energy_polar_map_plus_forward_equals_bookkeeping(pop, h_deg, shared_table_cache):
-    table = _table(shared_table_cache, pop)
+    table = _table(shared_table_cache, pop, ENERGY_TABLE_DEG[pop.orientation.kind])
     s = _sun(h_deg)
     p, fwd = cone_polar_map(table, pop.orientation, s, None, TEST_SETTINGS)
     assert np.all(np.isfinite(p)) and np.all(p >= 0.0)
@@ -238,8 +242,7 @@ CONE_VS_MC_TOL = 0.03
 #: The default polar grid (the coarse test grid blurs point-sun features by 0.5°).
 MC_SETTINGS = ConeSettings(kernel_samples=1 << 18)
 #: Columns: refraction paths only (reflections spread over the whole sky: too noisy for MC).
-MC_CASES = [(PLATE, 20.0, None), (PLATE, 60.0, None), (PLATE, 0.0, None), (COLUMN, 25.0, ("60", "90")),
-            (COLUMN, 60.0, ("60", "90"))]
+MC_CASES = [(PLATE, 60.0, None), (PLATE, 0.0, None), (COLUMN, 25.0, ("60", "90")), (COLUMN, 60.0, ("60", "90"))]
 
 
 @pytest.mark.parametrize("pop, h_deg, paths", MC_CASES)

@@ -85,9 +85,9 @@ class ConeSettings:
     kernel_samples : int
         Lattice points for the c-axis histogram of plate and column laws.
     kernel_tol : float
-        Neighbouring kernels share one map (one FFT) with their mean shape while each one's
-        L1 shape difference × its mass stays below this × the mean kernel mass: the map's
-        error from sharing is below this fraction.
+        Kernels between two anchor kernels are blended from them (each anchor is one map, one
+        FFT) while each one's L1 shape error × its mass stays below this × the mean kernel
+        mass: the map's error from blending is below this fraction.
     """
 
     d_step_deg: float = 0.1
@@ -204,9 +204,12 @@ def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
     if orientation.kind == "random":
         band_mass = 0.5 * (np.cos(edges[:-1]) - np.cos(edges[1:]))
         return np.repeat(band_mass[:, None] / n_alpha, n_alpha, axis=1)[None]
+    split = kernel_split(orientation, s_world)
+    sigma = float(orientation.tilt_sigma_rad)
+    if split and sigma >= alpha_step_rad:
+        return _column_kernels(sigma, s_world, edges, n_alpha)
     from .orientation import rotations_from_unit_cube
 
-    split = kernel_split(orientation, s_world)
     halves = 2 if split else 1
     size = n_bands * n_alpha
     hist = np.zeros(halves * size)
@@ -237,8 +240,41 @@ def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
     return hist.reshape(halves, n_bands, n_alpha) / samples
 
 
+#: Gauss–Legendre nodes and weights on [−½, ½] (two points: exact for cubics).
+_GL2 = (np.array([-0.5 / math.sqrt(3.0), 0.5 / math.sqrt(3.0)]), np.array([0.5, 0.5]))
+
+
+def _column_kernels(sigma_rad, s_world, edges, n_alpha):
+    """Column kernels by quadrature (the lattice histogram is too noisy for ~500 narrow kernels).
+
+    ``f̃(θ, β) = φ_σ(ε) / (2π cos ε)`` with the c-axis elevation
+    ``sin ε = cos θ·s_z + sin θ·cos β·(e1·ẑ)`` (elevation normal N(0, σ), azimuth uniform: the
+    density per steradian of ``column``, :func:`orientation._column`). Half 0 is measured from
+    its peak, ``β = β₀(θ) + y`` over β ∈ [0, π); half 1 is its mirror image (f̃ is even in β).
+    Two Gauss points per band and per bin (kernels are at least σ wide, σ ≥ one bin).
+    """
+    s, e1, _ = sun_frame(s_world)
+    a_step = 2.0 * math.pi / n_alpha
+    x, w = _GL2
+    width = np.diff(edges)
+    theta = (0.5 * (edges[:-1] + edges[1:]))[:, None] + width[:, None] * x[None, :]  # (nb, 2)
+    tw = width[:, None] * w[None, :] * np.sin(theta)
+    b0 = column_peak_rad(theta, s_world)
+    y = ((np.arange(n_alpha) + 0.5)[:, None] + x[None, :]) * a_step  # (nα, 2), in [0, 2π)
+    y = np.where(y >= math.pi, y - 2.0 * math.pi, y)
+    beta = b0[:, :, None, None] + y[None, None, :, :]  # (nb, 2, nα, 2)
+    inside = (beta >= 0.0) & (beta < math.pi)
+    z = np.cos(theta)[:, :, None, None] * s[2] + np.sin(theta)[:, :, None, None] * np.cos(beta) * e1[2]
+    z = np.clip(z, -1.0, 1.0)
+    eps = np.arcsin(z)
+    dens = np.exp(-0.5 * (eps / sigma_rad) ** 2) / (math.sqrt(2.0 * math.pi) * sigma_rad * 2.0 * math.pi
+                                                     * np.maximum(np.sqrt(1.0 - z * z), 1e-12))
+    mass = np.einsum("jt,jtau,u->ja", tw, np.where(inside, dens, 0.0), w * a_step)
+    return np.stack([mass, mass[:, ::-1]])
+
+
 def _plan_kernels(kern, roll, tol):
-    """Roll the kernels and group similar neighbours (see module docstring).
+    """Roll the kernels and pick anchors to blend them from (see module docstring).
 
     Parameters
     ----------
@@ -251,8 +287,9 @@ def _plan_kernels(kern, roll, tol):
 
     Returns
     -------
-    src : live kernels (indices into ``kern``); shift : their roll in bins; group : the map of
-    each; shapes (G, nα): each map's kernel (unit mass, centred at bin 0); mass (live,).
+    src : live kernels (indices into ``kern``); shift : their roll in bins; lo, hi : the two
+    maps (anchors) each kernel blends, weights 1 − lam and lam; shapes (G, nα): each map's
+    kernel (unit mass, centred at bin 0); mass (live,).
     """
     K, n_alpha = kern.shape
     ang = (np.arange(n_alpha) + 0.5) * (2.0 * math.pi / n_alpha)
@@ -267,23 +304,40 @@ def _plan_kernels(kern, roll, tol):
         shift[:] = 0
     rolled = np.stack([np.roll(kk[i], -shift[i]) for i in range(kk.shape[0])]) if kk.shape[0] else kk
     norm = rolled / mass[:, None]
-    # Consecutive kernels (neighbouring bands of one class and half) whose shapes differ
-    # little from the group's first share one map and its mean shape.
-    group = np.zeros(src.size, dtype=np.int64)
-    g, first = 0, 0
-    # Kernel k's share of the map's L1 error is its shape error × its mass: bounded by
-    # tol × the mean mass, the whole map's error from grouping stays below tol.
-    allowed = tol * mass.mean() / mass if src.size else mass
-    for k in range(1, src.size):
-        if np.abs(norm[k] - norm[first]).sum() > allowed[k]:
-            g += 1
-            first = k
-        group[k] = g
-    n_groups = g + 1 if src.size else 0
-    shapes = np.zeros((n_groups, n_alpha))
-    np.add.at(shapes, group, rolled)
-    shapes /= np.maximum(shapes.sum(axis=1, keepdims=True), 1e-300)
-    return src, shift, group, shapes, mass
+    # Anchors along the kernel sequence (neighbouring bands of one class and half): every
+    # kernel between two anchors is their linear blend (least-squares weight), accepted while
+    # each one's L1 shape error × its mass stays below tol × the mean mass, so the map's error
+    # from the blends stays below tol. Each anchor is one map (one FFT); a part feeds two.
+    n = src.size
+    allowed = tol * mass.mean() / mass if n else mass
+    lo = np.arange(n)
+    hi = np.arange(n)
+    lam = np.zeros(n)
+    anchors = [0] if n else []
+    k0 = 0
+    while k0 < n - 1:
+        k1 = k0 + 1
+        best = None
+        while k1 + 1 < n:
+            c = k1 + 1
+            d = norm[c] - norm[k0]
+            inner = norm[k0 + 1:c]
+            w = np.clip(((inner - norm[k0]) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
+            err = np.abs(inner - norm[k0] - w[:, None] * d[None, :]).sum(axis=1)
+            if not np.all(err <= allowed[k0 + 1:c]):
+                break
+            k1, best = c, w
+        if best is not None:
+            lo[k0 + 1:k1] = len(anchors) - 1
+            hi[k0 + 1:k1] = len(anchors)
+            lam[k0 + 1:k1] = best
+        anchors.append(k1)
+        k0 = k1
+    index = {k: i for i, k in enumerate(anchors)}
+    for k in anchors:
+        lo[k] = hi[k] = index[k]
+    shapes = norm[np.asarray(anchors, dtype=np.int64)] if n else np.zeros((0, n_alpha))
+    return src, shift, lo, hi, lam, shapes, mass
 
 
 # --- splatting ---------------------------------------------------------------------------------
@@ -314,74 +368,70 @@ class _PolarAccumulator:
         return np.maximum(out, 0.0)
 
 
-def _impulses(centre, wa, wb, weight, x_alpha, d_step, n_alpha, pad, rows):
-    """Flat indices and weights of the trapezoid impulses (tent in D and in α)."""
-    a = np.maximum(wa, d_step)
-    b = np.maximum(wb, d_step)
-    amp = weight / (a * b)
-    pts = np.stack([centre - 0.5 * (a + b), centre - 0.5 * (a - b), centre + 0.5 * (a - b), centre + 0.5 * (a + b)])
-    sgn = np.stack([amp, -amp, -amp, amp])
-    x = pts / d_step - 0.5 + pad
-    x = np.clip(x, 0.0, rows - 2.000001)
-    i0 = np.floor(x).astype(np.int64)
-    f = x - i0
-    xa = np.broadcast_to(x_alpha, pts.shape)
-    a0 = np.floor(xa).astype(np.int64)
-    fa = xa - a0
-    a0 %= n_alpha
-    a1 = (a0 + 1) % n_alpha
-    # Item-major layout (n, 16): the impulses of one part are contiguous, so parts sorted by
-    # kernel give impulses sorted by kernel.
-    idx = np.concatenate([i0 * n_alpha + a0, i0 * n_alpha + a1, (i0 + 1) * n_alpha + a0, (i0 + 1) * n_alpha + a1]).T.ravel()
-    w = np.concatenate([sgn * (1 - f) * (1 - fa), sgn * (1 - f) * fa, sgn * f * (1 - fa), sgn * f * fa]).T.ravel()
-    return idx, w
-
-
 #: Cell parts splatted per batch (bounds memory: 16 impulses each).
 PARTS_PER_CHUNK = 1 << 18
 
 
-def _parts(table, geo, ks, src, shift, row_all, band_all, cls_all, sign_all, s_world, edges, p_lo, p_hi, crystal, norm,
-           d_step, a_step, n_alpha, pad, rows):
-    """Impulses of every part (beam of the band's θ row × its φ parts) of the live kernels ``ks``."""
+def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, norm, d_step, pad, rows):
+    """Every part (beam of a band's θ row × its φ parts) of ``bands``: geometry shared by the
+    kernels of a band (classes and halves differ only in α and in their kernel).
+
+    Returns
+    -------
+    jb : band of each part; al : its position angle α_b at the part's centre; th_c : its θ_d;
+    i0, f, amp : (n, 4) D-impulses (bins, tent fractions, signed amplitudes incl. the weight).
+    """
     node, dev, grad_d, alpha, grad_a, power, pgrad, order, row_start, n_parts = geo
     n_phi = table.phi_rad.size
-    rows_k = row_all[src[ks]]
-    kcount = row_start[rows_k + 1] - row_start[rows_k]
-    kid = np.repeat(ks, kcount)
-    first = np.repeat(row_start[rows_k] - np.concatenate([[0], np.cumsum(kcount)[:-1]]), kcount)
-    bsel = order[first + np.arange(kid.size)]
+    rows_b = row_all_band[bands]
+    count = row_start[rows_b + 1] - row_start[rows_b]
+    jb = np.repeat(bands, count)
+    first = np.repeat(row_start[rows_b] - np.concatenate([[0], np.cumsum(count)[:-1]]), count)
+    bsel = order[first + np.arange(jb.size)]
     n_item = n_parts[bsel]
     starts = np.cumsum(n_item) - n_item
-    kid = np.repeat(kid, n_item)
+    jb = np.repeat(jb, n_item)
     bsel = np.repeat(bsel, n_item)
-    sub_k = np.arange(kid.size) - np.repeat(starts, n_item)
+    sub_k = np.arange(jb.size) - np.repeat(starts, n_item)
     n_rep = np.repeat(n_item, n_item)
     nb = node[bsel]
-    k_src = src[kid]
-    jb = band_all[k_src]
     th_c = 0.5 * (edges[jb] + edges[jb + 1])
     band = edges[jb + 1] - edges[jb]
-    dth = th_c - table.theta_rad[row_all[k_src]]
+    dth = th_c - table.theta_rad[row_all_band[jb]]
     ph_w = (p_hi[nb] - p_lo[nb]) / n_rep
     ph_c = p_lo[nb] + (sub_k + 0.5) * ph_w
     dph = ph_c - table.phi_rad[nb % n_phi]
     centre = dev[bsel] + grad_d[bsel, 0] * dth + grad_d[bsel, 1] * dph
-    wa = np.minimum(np.abs(grad_d[bsel, 0]) * band, MAX_CELL_SPREAD_RAD)
-    wb = np.minimum(np.abs(grad_d[bsel, 1]) * ph_w, MAX_CELL_SPREAD_RAD)
+    wa = np.maximum(np.minimum(np.abs(grad_d[bsel, 0]) * band, MAX_CELL_SPREAD_RAD), d_step)
+    wb = np.maximum(np.minimum(np.abs(grad_d[bsel, 1]) * ph_w, MAX_CELL_SPREAD_RAD), d_step)
     pw = np.maximum(power[bsel] + pgrad[bsel, 0] * dth + pgrad[bsel, 1] * dph, 0.0)
     # the part's own cross-section (the lattice path evaluates it exactly per orientation)
-    base = crystal.cross_section(direction_from_angles(th_c, ph_c)) * ph_w * pw / norm
+    weight = crystal.cross_section(direction_from_angles(th_c, ph_c)) * ph_w * pw / norm
     al = alpha[bsel] + grad_a[bsel, 0] * dth + grad_a[bsel, 1] * dph
-    flip = cls_all[k_src] == 1
-    al = np.where(flip, al + math.pi, al)
-    sign = sign_all[k_src]
-    if np.any(sign != 0.0):
-        # Split kernels are measured from their peak ±β₀(θ), θ = the part's own angle to s.
-        al = al + sign * column_peak_rad(np.where(flip, math.pi - th_c, th_c), s_world)
-    x_alpha = al / a_step + shift[kid]
-    idx, w16 = _impulses(centre, wa, wb, base, x_alpha, d_step, n_alpha, pad, rows)
-    return idx, w16, kid
+    # The trapezoid U(wa) ⊗ U(wb) as four impulses of its second derivative, tents in D.
+    amp = weight / (wa * wb)
+    pts = np.stack([centre - 0.5 * (wa + wb), centre - 0.5 * np.abs(wa - wb), centre + 0.5 * np.abs(wa - wb),
+                    centre + 0.5 * (wa + wb)], axis=1)
+    x = np.clip(pts / d_step - 0.5 + pad, 0.0, rows - 2.000001)
+    i0 = np.floor(x).astype(np.int64)
+    f = x - i0
+    amp4 = amp[:, None] * np.array([1.0, -1.0, -1.0, 1.0])[None, :]
+    return jb, al, th_c, i0, f, amp4
+
+
+def _alpha_impulses(i0, f, amp4, x_alpha, n_alpha):
+    """Flat indices and weights (n·16, part-major) of D-impulses with a tent in α at ``x_alpha``."""
+    a0 = np.floor(x_alpha).astype(np.int64)
+    fa = (x_alpha - a0)[:, None]
+    a0 = (a0 % n_alpha)[:, None]
+    a1 = (a0 + 1) % n_alpha
+    r0 = i0 * n_alpha
+    r1 = r0 + n_alpha
+    idx = np.concatenate([r0 + a0, r0 + a1, r1 + a0, r1 + a1], axis=1).ravel()
+    g0 = amp4 * (1.0 - f)
+    g1 = amp4 * f
+    w = np.concatenate([g0 * (1.0 - fa), g0 * fa, g1 * (1.0 - fa), g1 * fa], axis=1).ravel()
+    return idx, w
 
 
 # --- the renderer --------------------------------------------------------------------------------
@@ -501,7 +551,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     n_parts = np.clip(np.ceil(arc / math.radians(q.arc_target_deg)), 1, q.max_phi_parts).astype(np.int64)
     parts_in_row = np.bincount(beam_row, weights=n_parts, minlength=table.theta_rad.size)
 
-    src, shift, group, shapes, kmass_live = _plan_kernels(kern, halves == 1, q.kernel_tol)
+    src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(kern, halves == 1, q.kernel_tol)
 
     # Rows beyond D = 0 and π wide enough for every part's trapezoid (folded back at the end).
     spread = np.minimum(np.abs(grad_d[:, 0]) * table.d_theta_rad + np.abs(grad_d[:, 1]) * table.d_phi_rad,
@@ -510,26 +560,53 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     pad = int(math.ceil(reach / d_step)) + 4
     accum = _PolarAccumulator(n_d, n_alpha, pad)
     geo = (node, dev, grad_d, alpha, grad_a, power, pgrad, order, row_start, n_parts)
-    kcount = parts_in_row[row_all[src]]
-    chunk = (np.cumsum(kcount) - kcount) // PARTS_PER_CHUNK
-    pending = {}  # group → its impulse map so far (groups are runs of consecutive kernels)
+    # Kernels by (band, slot): slot = class + 2·half. Parts are made per band and shared.
+    n_slots = 2 * halves
+    half_index = np.where(sign_all < 0.0, 1, 0)
+    slot_all = cls_all + 2 * half_index
+    kmap = np.full((n_bands_dom, n_slots), -1, dtype=np.int64)
+    kmap[band_all[src], slot_all[src]] = np.arange(src.size)
+    row_all_band = np.clip(np.rint(0.5 * (edges[:-1] + edges[1:]) / table.d_theta_rad).astype(np.int64), 0,
+                           table.theta_rad.size - 1)
+    live_bands = np.unique(band_all[src])
+    # The last band that feeds each anchor's map: after it the map is convolved and dropped.
+    last_use = np.full(shapes.shape[0], -1, dtype=np.int64)
+    np.maximum.at(last_use, lo_map, band_all[src])
+    np.maximum.at(last_use, hi_map, band_all[src])
+    bcount = parts_in_row[row_all_band[live_bands]]
+    chunk = (np.cumsum(bcount) - bcount) // PARTS_PER_CHUNK
+    pending = {}  # anchor → its impulse map so far
     size = accum.rows * n_alpha
-    for ks in np.split(np.arange(src.size), np.flatnonzero(np.diff(chunk)) + 1):
-        if ks.size == 0:
+    for bands in np.split(live_bands, np.flatnonzero(np.diff(chunk)) + 1):
+        if bands.size == 0:
             continue
-        idx, w16, kid = _parts(table, geo, ks, src, shift, row_all, band_all, cls_all, sign_all, s_world, edges,
-                               p_lo, p_hi, crystal, norm, d_step, a_step, n_alpha, pad, accum.rows)
-        if kid.size:
-            rep = idx.size // kid.size
-            gk = group[kid]  # non-decreasing: kernels and their groups are in order
-            w = w16 * np.repeat(kmass_live[kid], rep)
-            cuts = np.flatnonzero(np.diff(gk)) + 1
-            for lo, hi in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [kid.size]])):
-                g = int(gk[lo])
-                m = np.bincount(idx[lo * rep:hi * rep], weights=w[lo * rep:hi * rep], minlength=size)
-                pending[g] = pending[g] + m if g in pending else m
-        last = int(group[ks[-1]])
-        for g in [g for g in pending if g < last]:
+        jb, al, th_c, i0, f, amp4 = _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal,
+                                                norm, d_step, pad, accum.rows)
+        for v in range(n_slots):
+            k = kmap[jb, v]
+            sel = np.nonzero(k >= 0)[0]
+            if sel.size == 0:
+                continue
+            kk = k[sel]
+            cls, sign = v % 2, (0.0 if halves == 1 else (1.0 if v < 2 else -1.0))
+            a_v = al[sel] + cls * math.pi
+            if sign != 0.0:
+                # split kernels are measured from their peak ±β₀(θ), θ = the band's angle to s
+                a_v = a_v + sign * column_peak_rad(math.pi - th_c[sel] if cls else th_c[sel], s_world)
+            idx, w = _alpha_impulses(i0[sel], f[sel], amp4[sel], a_v / a_step + shift[kk], n_alpha)
+            w *= np.repeat(kmass_live[kk], 16)
+            for maps, share in ((lo_map, 1.0 - lam), (hi_map, lam)):
+                gk = maps[kk]  # non-decreasing: bands in order, anchors in band order per slot
+                cuts = np.flatnonzero(np.diff(gk)) + 1
+                for a0, a1 in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [kk.size]])):
+                    sh = np.repeat(share[kk[a0:a1]], 16)
+                    if not np.any(sh):
+                        continue
+                    g = int(gk[a0])
+                    m = np.bincount(idx[16 * a0:16 * a1], weights=w[16 * a0:16 * a1] * sh, minlength=size)
+                    pending[g] = pending[g] + m if g in pending else m
+        done = int(bands[-1])
+        for g in [g for g in pending if last_use[g] <= done]:
             accum.add_raw(pending.pop(g), shapes[g])
     for g in sorted(pending):
         accum.add_raw(pending.pop(g), shapes[g])
