@@ -151,7 +151,8 @@ class _FaceFrames:
     to_face_flat: np.ndarray  # (3, 16): columns p of faces 0..7, then q of faces 0..7
     coef_t: np.ndarray  # (9, 64): K (2×2), m, k, s for the pair ``8 i + j``
     cand: np.ndarray  # (4, 96) candidate faces of the case ``(6 i + k)·2 + top``, see _candidate_case
-    cand_const: np.ndarray  # (12, 4, 96): per case, the coef_t rows and half-widths of its candidates
+    cand_const: np.ndarray  # (9, 4, 96): per case, the coef_t rows of its candidates
+    cand_half: np.ndarray  # (3, 4, 1): the candidates' largest half-widths over the cases (for the cull)
     normals_t: np.ndarray  # (3, 8) face normals as columns
 
 
@@ -189,9 +190,12 @@ def _face_frames(crystal):
     cases = np.arange(96)
     i, k, top = cases // 12, (cases // 2) % 6, cases % 2
     cand = np.stack([(k + 5) % 6, k, (k + 1) % 6, np.where(top == 1, 6, 7)])
-    cand_const = np.concatenate([coef_t[:, i[None, :] * 8 + cand], half[cand].transpose(2, 0, 1)], axis=0)
+    cand_const = coef_t[:, i[None, :] * 8 + cand]
+    # All prism faces have one size and so do both basal faces (to rounding): the bounding-box
+    # cull takes the largest half-width of each candidate row over the cases (conservative).
+    cand_half = half[cand].max(axis=1).T[:, :, None].copy()
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
-                       to_face_flat=to_face_flat, coef_t=coef_t, cand=cand, cand_const=cand_const,
+                       to_face_flat=to_face_flat, coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
                        normals_t=np.ascontiguousarray(normals.T))
 
 
@@ -221,8 +225,8 @@ def _transfer_maps(frames, t, cand, const, cos_c):
         Travel directions (component-major).
     cand : ndarray of int, shape (C, G)
         Candidate target faces.
-    const : ndarray, shape (12, C, G)
-        The candidates' map constants (``coef_t`` rows) and half-widths (``_FaceFrames``).
+    const : ndarray, shape (9, C, G)
+        The candidates' map constants (``coef_t`` rows, ``_FaceFrames``).
     cos_c : ndarray, shape (C, G)
         ``t·n_j`` of the candidates; only pairs with ``cos_c > GRAZING_COS`` are meaningful.
 
@@ -300,7 +304,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     # them without buffering, which a short last axis would force.
     case = _candidate_case(face, cos_t)
     cand = frames.cand.take(case, axis=1)  # (4, B)
-    const = frames.cand_const.take(case, axis=2)  # (12, 4, B)
+    const = frames.cand_const.take(case, axis=2)  # (9, 4, B)
     cg = cos_t.ravel().take(cand * nb + np.arange(nb))
     maps = _transfer_maps(frames, t, cand, const, cg)
     a00, a01, a10, a11, b0, b1 = maps
@@ -314,7 +318,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         hi, lo = max_min_rows(y)
         cy[sl] = 0.5 * (hi + lo)
         ey[sl] = 0.5 * (hi - lo)
-    hp, hq, hr = const[9:]  # hr = inf for the prism candidates
+    hp, hq, hr = frames.cand_half  # (4, 1) each; hr = inf for the prism candidates
     mc0 = a00 * cx
     mc0 += a01 * cy
     mc0 += b0
