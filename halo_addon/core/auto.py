@@ -21,8 +21,10 @@ orientations
     instead (:func:`lattice_noise`: two disjoint lattice segments on a half-size equirect map),
     since it varies tenfold between views: faint light (e.g. plates' anthelic region, beams the
     renderer strides) is far noisier than the sundogs; it is carried to N orientations as
-    N^−``LATTICE_EXPONENT`` (measured). A camera pixel wider than the map pixel averages the
-    noise down by the ratio; a spectral bake's RGB noise is :func:`spectral_noise_factor` times
+    N^−``LATTICE_EXPONENT`` (measured), and from the probe's pixel to the map's as the pixel's
+    linear size. (A camera pixel wider than the map's averages the noise down, but a wide
+    pinhole's pixels shrink off-axis as cos² — a 100° thumbnail's by 2.4× at the corners — so no
+    credit is taken: S3 in a 64-px thumbnail was 2× noisier than predicted with it.) A spectral bake's RGB noise is :func:`spectral_noise_factor` times
     one index's, each index getting its share of the lattice. Colour and lattice share the
     tolerance the paths leave, in the cheapest split.
 wavelengths
@@ -187,7 +189,7 @@ class ViewProbe:
     orientations : int
         Lattice orientations ``lattice_error`` stands for (``NOISE_PROBE_ORIENTATIONS``).
     pixel_deg : float
-        The pixel ``lattice_error`` stands for (the wider of the noise map's and the camera's), degrees.
+        The pixel ``lattice_error`` stands for (the noise map's), degrees.
     colour_rate : tuple of (str, float)
         Per class, ``‖∂m_c/∂n‖₁ / ‖m‖₁``: the relative L1 rate of change of the class's map with
         the refractive index (per unit n), measured between the colour probe's two wavelengths;
@@ -339,7 +341,7 @@ def lattice_noise(scene, camera, map_width, n, quality, cache=None):
     error : float
         Relative L1 noise of one map at ``quality.orientations / 2``.
     pixel_deg : float
-        The pixel it stands for: the wider of the probe map's and the camera's.
+        The pixel it stands for: the probe map's, degrees.
     """
     from .projection import EquirectProjection
     from .render_table import render_table
@@ -359,7 +361,7 @@ def lattice_noise(scene, camera, map_width, n, quality, cache=None):
         omega = view_weights(view, sun)
     total = float(np.sum(first * omega))
     error = float(np.sum(np.abs(second - first) * omega)) / (math.sqrt(2.0) * total) if total > 0.0 else 0.0
-    return error, max(pixel, camera.pixel_deg)
+    return error, pixel
 
 
 def choose_paths(probe, budget):
@@ -555,10 +557,8 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
         n, predicted = _lattice_choice(pixel, tolerance - path_error)
     else:
         # Errors add at most linearly: the paths took theirs, colour and lattice share the rest.
-        # The camera sees the map's noise averaged over its own pixel when that is wider.
         count, colour_error, n, predicted = _joint_choice(pixel, tolerance - path_error, probe,
-                                                          one_error if spectral else None,
-                                                          max(pixel, camera.pixel_deg))
+                                                          one_error if spectral else None, pixel)
     return AutoPlan(width, height, pixel, table_res, n, count, float(tolerance), predicted, colour_error,
                     path_filter, path_error, shares, probe_seconds)
 
