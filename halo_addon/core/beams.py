@@ -17,6 +17,12 @@ all candidate faces go in one batch (the three prism faces around the one the be
 faces, plus one basal face); the mapped bounding box settles most misses before any vertex is
 mapped. Outgoing beams are returned sorted by (incident direction, path code).
 
+Layout, for numpy's sake: polygons are vertex-major (M, B) and the beams of a level are ordered
+so that each vertex count is one contiguous group; directions are component-major (3, B) and
+(beam, candidate) arrays candidate-major (4, B). Every operation then runs along a long
+contiguous last axis: per-beam factors broadcast without numpy's buffered iteration, and
+reductions over the few vertices are elementwise over rows.
+
 Bookkeeping per incident direction (fractions of the intercepted power)::
 
     sum(outgoing beam powers) + truncated + pruned = 1     (to rounding, ~1e-12)
@@ -46,8 +52,8 @@ DEFAULT_PRUNE_TOL = 1e-6
 #: Safety cap on internal reflections in the adaptive (default) mode. Light that total
 #: internal reflection keeps circulating near the hexagon's periodic orbits leaves slowly: on
 #: the 0.25° table grids (n = 1.31, prune 1e-5) the remainder falls below 0.1% by 268 (aspect
-#: 0.2) and 257 (aspect 1) reflections, at 2° by 206 (aspect 0.01) and 211 (aspect 100); a cap
-#: of 60 left up to 0.74% untraced.
+#: 0.2), 289 (aspect 1) and 275 (aspect 3) reflections, at 2° by 206 (aspect 0.01) and 211
+#: (aspect 100); a cap of 60 left up to 0.74% untraced.
 ADAPTIVE_MAX_INTERNAL = 400
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
