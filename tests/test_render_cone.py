@@ -99,6 +99,17 @@ def test_symmetry_images_map_theta_and_position_angle_as_stated():
     assert np.max(np.abs(np.arccos(np.clip(v[:, 2], -1, 1)) - np.where(flip, math.pi - theta, theta))) < FRAME_TOL
 
 
+def test_closed_form_c_axes_are_the_laws_own():
+    """The kernels' c-axes are the third column of orientation.rotations_from_unit_cube."""
+    from halo_addon.core.orientation import rotations_from_unit_cube
+    from halo_addon.core.render_cone import c_axes_from_unit_square
+
+    u = np.random.default_rng(3).random((300, 3))
+    for o in (PLATE.orientation, COLUMN.orientation, Orientation("plate", 0.0)):
+        expected = rotations_from_unit_cube(o, u)[:, :, 2]
+        assert np.max(np.abs(c_axes_from_unit_square(o, u[:, :2]) - expected)) < FRAME_TOL
+
+
 def test_supported_kinds():
     assert cone_supported(Orientation("plate", 0.01)) and cone_supported(Orientation("column", 0.01))
     assert cone_supported(Orientation("random"))
@@ -240,8 +251,9 @@ def test_tiny_and_zero_tilt_give_finite_converging_maps(shared_table_cache):
 #: (columns, refraction paths) at these rays (tests/test_render_table.py).
 MC_RAYS = 2_000_000
 CONE_VS_MC_TOL = 0.03
-#: The default polar grid (the coarse test grid blurs point-sun features by 0.5°).
-MC_SETTINGS = ConeSettings(kernel_samples=1 << 18)
+#: The default polar grid (the coarse test grid blurs point-sun features by 0.5°), splatted at
+#: one-pixel spacing: these maps have no solar disk to smooth a sparser splat.
+MC_SETTINGS = ConeSettings(kernel_samples=1 << 18, splat_spacing_px=1.0)
 #: Columns: refraction paths only (reflections spread over the whole sky: too noisy for MC).
 MC_CASES = [(PLATE, 60.0, None), (PLATE, 0.0, None), (COLUMN, 25.0, ("60", "90")), (COLUMN, 60.0, ("60", "90"))]
 

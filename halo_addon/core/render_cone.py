@@ -27,19 +27,24 @@ Symmetry images
     (``f̃(θ, β) = f̃(θ, −β)``), so the mirrored images give the mirror image of the map: two
     classes are integrated (θ_d and π − θ_d), and the map is added to its mirror.
 Discretisation
-    The law's ``c_w`` is histogrammed (a deterministic R2 lattice through
-    :func:`orientation.rotations_from_unit_cube`, or exactly for ``random``) on bands of θ
-    (σ/4 wide for plates, as f̃ varies on the scale σ; table cells for columns, where the
-    narrow peaks of f̃ are shifted exactly) × bins of β: kernel ``K_j(β)`` = the law's mass
-    in the band and bin. Table cells are cut into those bands (and, per beam, into parts in φ);
-    on each part every beam is the table's first-order model: its deviation spread is an exact
-    trapezoid (the cell's two D-derivatives, as :func:`render_table.random_profile`), its α
-    the part's centre. Parts are splatted (D as second-derivative impulses, both axes as
-    tents) onto a polar (D, α) grid, one map per kernel basis function: the kernels, rolled
-    to their peaks (two halves each for columns, whose f̃ has two narrow peaks in β), are
-    compressed by an SVD and kernels it represents poorly get maps of their own; each map is
-    convolved with its kernel along α by FFT. Two cumulative sums along D give bin masses;
-    the map is resampled bilinearly onto the caller's projection.
+    Kernels ``K_j(β)`` = the law's mass in θ band j × β bin: for plates a histogram of the
+    c-axes of a deterministic R2 lattice (:func:`c_axes_from_unit_square`, the law's own
+    inverse CDFs), bands σ/8 wide (f̃ varies on the scale σ in θ); for columns, whose f̃ has
+    two narrow peaks ±β₀(θ) in β, each half measured from its own peak (so every kernel is
+    centred) by Gauss quadrature of the closed-form density, two bands per table cell;
+    ``random`` exactly (uniform). Table cells are cut into those bands and, per beam, into
+    parts along φ (as many as keep the part's sweep in α under ``arc_target_deg``); on each
+    part every beam is the table's first-order model: its deviation spread an exact trapezoid
+    (the part's two D-derivatives, as :func:`render_table.random_profile`), its α the part's
+    centre. The kernels are blended linearly from a few anchor kernels along their θ sequence
+    (each anchor one map); parts are splatted into the two maps of their kernel's anchors (D
+    as second-derivative impulses, tents in D and α) on a polar (D, α) grid; each map is
+    convolved with its anchor along α by FFT; two cumulative sums along D give bin masses;
+    the bins' power is splatted onto the caller's projection (:func:`polar_to_projection`).
+Cost
+    Parts × 16 impulses × 2 maps, plus one FFT convolution per anchor map, plus the final
+    splat: at the standard benchmark size about 6 CPU s for S2 plates and 16 CPU s for S3
+    columns at 1° tables (measured at load 5 on two cores; ``scripts/compare_cone.py``).
 
 The result matches :func:`render_table._render_oriented`: a density in 1/sr on the given
 (fine) projection, normalised by the cross-section-weighted measure, without the solar disk
@@ -88,6 +93,11 @@ class ConeSettings:
         Kernels between two anchor kernels are blended from them (each anchor is one map, one
         FFT) while each one's L1 shape error × its mass stays below this × the mean kernel
         mass: the map's error from blending is below this fraction.
+    splat_spacing_px : float
+        Largest spacing, in pixels, of the points a polar bin's power is splatted from. Two
+        suits maps the caller convolves with the solar disk (0.53° = 4 fine pixels smooths
+        it; S2: 1.72% against the lattice at 2^21 instead of 1.90% at one pixel, and cheaper);
+        use one for a point sun.
     """
 
     d_step_deg: float = 0.1
@@ -99,6 +109,7 @@ class ConeSettings:
     arc_target_deg: float = 0.1
     kernel_samples: int = 1 << 20
     kernel_tol: float = 0.01
+    splat_spacing_px: float = 2.0
 
 
 DEFAULT_SETTINGS = ConeSettings()
@@ -185,6 +196,28 @@ def kernel_split(orientation, s_world):
     return orientation.kind == "column" and abs(sun_frame(s_world)[1][2]) > 1e-6
 
 
+def c_axes_from_unit_square(orientation, u):
+    """World c-axes of the law at points ``u`` (N, 2) of the unit square, shape (N, 3).
+
+    The third column of :func:`orientation.rotations_from_unit_cube` (its ``u₂``, the spin
+    about the c-axis, does not move the axis), in closed form: plates
+    ``Rz(ψ)·Ry(τ)·ẑ = (sin τ cos ψ, sin τ sin ψ, cos τ)``, columns
+    ``(cos ε cos φ, cos ε sin φ, sin ε)``.
+    """
+    from .orientation import _half_normal, _normal
+
+    u = np.asarray(u, dtype=float)
+    sigma = float(orientation.tilt_sigma_rad)
+    az = 2.0 * math.pi * u[:, 1]
+    if orientation.kind == "plate":
+        tilt = _half_normal(u[:, 0], sigma)
+        return np.stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)], axis=1)
+    if orientation.kind == "column":
+        el = _normal(u[:, 0], 0.0, sigma)
+        return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    raise ValueError(f"no closed-form c-axis for orientation kind {orientation.kind!r}")
+
+
 def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
     """Mass of the law's c-axis in bands of θ (from s) × bins of position angle about s.
 
@@ -208,7 +241,6 @@ def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
     sigma = float(orientation.tilt_sigma_rad)
     if split and sigma >= alpha_step_rad:
         return _column_kernels(sigma, s_world, edges, n_alpha)
-    from .orientation import rotations_from_unit_cube
 
     halves = 2 if split else 1
     size = n_bands * n_alpha
@@ -216,9 +248,7 @@ def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
     chunk = 1 << 18
     for start in range(0, samples, chunk):
         m = min(chunk, samples - start)
-        u2 = r3_lattice(m, dims=2, start=start)
-        u = np.column_stack([u2, np.full(m, 0.5)])
-        c = rotations_from_unit_cube(orientation, u)[:, :, 2]
+        c = c_axes_from_unit_square(orientation, r3_lattice(m, dims=2, start=start))
         theta = np.arccos(np.clip(c @ s, -1.0, 1.0))
         beta = np.mod(np.arctan2(c @ e2, c @ e1), 2.0 * math.pi)
         half = np.zeros(m, dtype=np.int64)
@@ -631,7 +661,8 @@ def polar_to_projection(p, s_world, projection, settings=None):
     s, e1, e2 = sun_frame(s_world)
     omega = _polar_bin_solid_angles(n_d, n_alpha)
     mass = p * omega
-    pixel = math.sqrt(float(np.median(projection.solid_angles())))
+    q = settings or DEFAULT_SETTINGS
+    pixel = math.sqrt(float(np.median(projection.solid_angles()))) * q.splat_spacing_px
     d_centre = (np.arange(n_d) + 0.5) * d_step
     k_d = max(1, int(math.ceil(d_step / pixel)))
     k_a = np.maximum(1, np.ceil(np.sin(d_centre) * a_step / pixel)).astype(np.int64)
