@@ -42,7 +42,7 @@ import numpy as np
 
 from .crystal import HexPrism
 from .ice import check_refractive_index
-from .optics import fresnel_reflectance, reflect, refract
+from .optics import fresnel_reflectance, reflect
 from .polygon import clip_columns, max_min_rows, pad_rows, polygon_area_2d
 
 #: Default: trace until the untraced internal power is below this fraction (DESIGN §1).
