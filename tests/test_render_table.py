@@ -300,6 +300,28 @@ def test_table_matches_montecarlo_oriented_columns(kind):
     assert err <= TABLE_VS_MC_TOL
 
 
+@pytest.mark.parametrize("kind", ["plate", "column"])
+def test_cone_integrator_through_render_table_matches_montecarlo(kind):
+    """``integrator="cone"`` routes plates and columns to render_cone: same physics as MC."""
+    h_deg, paths = (20.0, None) if kind == "plate" else MC_SCENES["column"]
+    scene = _scene(h_deg, [POPULATIONS[kind]], path_filter=paths)
+    proj = EquirectProjection(*COARSE)
+    res = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", TABLE_DEG, 1, "cone"))
+    assert res.info.get("integrators") == ["cone"]
+    mc = render_montecarlo(scene, proj, [N_ICE], n_rays=MC_RAYS, seed=6).maps[0].astype(float)
+    err = relative_l1(res.maps[0].astype(float), _mirror_mean(mc), _sun(scene), metric="coarse")
+    print(f"{kind}: cone vs Monte Carlo ({MC_RAYS} rays) coarse L1 {err:.4f}")
+    assert err <= TABLE_VS_MC_TOL
+
+
+def test_integrator_choice_is_checked():
+    with pytest.raises(ValueError, match="integrator"):
+        TableQuality("test", 1.0, 1, "magic")
+    scene = _scene(10.0, [POPULATIONS["parry"]])
+    with pytest.raises(ValueError, match="cone"):
+        render_table.render_table(scene, EquirectProjection(*COARSE), [N_ICE], quality=TableQuality("test", 2.0, 1, "cone"))
+
+
 def _paint_profile(edges_deg, p_per_sr, sun_dir, size=COARSE, supersample=4):
     """Pixel means (1/sr) of a radial profile around the sun, by 4×4 sub-pixel sampling."""
     w, h = size

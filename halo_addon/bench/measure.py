@@ -45,11 +45,14 @@ class Setting:
     table_resolution_deg: float | None = None
     orientations: int | None = None
     rays: int | None = None
+    integrator: str | None = None  # table: render_table.INTEGRATORS (None = "lattice")
 
     def label(self, random_only=False):
         if self.method == "table":
             if random_only:
                 return f"table {self.table_resolution_deg:g}°"
+            if self.integrator == "cone":
+                return f"table cone {self.table_resolution_deg:g}°"
             return f"table {self.table_resolution_deg:g}° 2^{int(round(np.log2(self.orientations)))}"
         if self.method == "montecarlo":
             return f"MC 2^{int(round(np.log2(self.rays)))} rays"
@@ -57,14 +60,15 @@ class Setting:
 
     def as_dict(self):
         d = {"method": self.method}
-        for key in ("table_resolution_deg", "orientations", "rays"):
+        for key in ("table_resolution_deg", "orientations", "rays", "integrator"):
             value = getattr(self, key)
             if value is not None:
                 d[key] = value
         return d
 
     def quality(self):
-        return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations))
+        return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
+                            self.integrator or "lattice")
 
 
 def _rgb_from_maps(maps, wavelengths):

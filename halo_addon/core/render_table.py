@@ -53,6 +53,15 @@ MIN_ORIENTATIONS_PER_INDEX = 1 << 15
 ORIENTATION_CHUNK = 1 << 15
 
 
+#: How oriented populations are integrated: ``lattice`` (the orientation lattice, every law and
+#: projection; the default) or ``cone`` (:mod:`render_cone`: exact along the turn about the
+#: sun, for laws set by the c-axis alone — plates, columns — on equirect maps). Measured on S2
+#: against 2^24 Monte Carlo rays (notes in README): the cone converges in the table cell
+#: (0.67 % at 1°, 0.20 % at 0.5° against its own 0.25°) but its polar grid blurs sharp
+#: features (subsun peak 3 % low), so it is opt-in.
+INTEGRATORS = ("lattice", "cone")
+
+
 @dataclass(frozen=True)
 class TableQuality:
     """Settings of the ``table`` method.
@@ -63,11 +72,18 @@ class TableQuality:
         Cell size of the incidence table.
     orientations : int
         Lattice orientations per oriented population and refractive index.
+    integrator : str
+        One of :data:`INTEGRATORS`.
     """
 
     name: str = "final"
     table_resolution_deg: float = 1.0
     orientations: int = 1 << 19
+    integrator: str = "lattice"
+
+    def __post_init__(self):
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
 
 
 QUALITY_PRESETS = {
@@ -206,7 +222,13 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             t_tables += t1 - t0
             info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
             _warn_narrow_tilt(pop, q, info)
-            if pop.orientation.kind == "random":
+            if pop.orientation.kind != "random" and _use_cone(pop, q, is_equirect):
+                from .render_cone import render_cone
+
+                m, fwd = render_cone(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter)
+                oriented += w * m
+                info.setdefault("integrators", []).append("cone")
+            elif pop.orientation.kind == "random":
                 if rings is None:
                     rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
                 m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter, rings)
@@ -232,6 +254,18 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
         maps[li] = acc + oriented
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info)
+
+
+def _use_cone(population, quality, is_equirect):
+    """Whether ``population`` is integrated by :mod:`render_cone` at ``quality``."""
+    if quality.integrator != "cone":
+        return False
+    from .render_cone import cone_supported
+
+    if not (is_equirect and cone_supported(population.orientation)):
+        raise ValueError(f"the cone integrator covers plate and column laws on equirect maps, "
+                         f"not {population.orientation.kind!r} on this projection")
+    return True
 
 
 #: Measured (stability suite): plates with σ = 0.01° and σ = 0 differ by 4.9% (coarse L1) when

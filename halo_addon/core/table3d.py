@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from .beams import DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_beams
+from .beams import ADAPTIVE_MAX_INTERNAL, DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_beams
 from .crystal import check_aspect
 from .ice import check_refractive_index
 
@@ -86,8 +86,12 @@ class TableSpec:
         return max(1, int(round(30.0 / self.resolution_deg))) + 1
 
     def key(self):
-        """Hex digest of the inputs and the table format version."""
-        payload = json.dumps({**asdict(self), "format": TABLE_FORMAT_VERSION}, sort_keys=True)
+        """Hex digest of the inputs, the table format version and the tracer's adaptive cap."""
+        payload = {**asdict(self), "format": TABLE_FORMAT_VERSION}
+        if self.max_internal is None:
+            # The adaptive rule stops at this many internal reflections: part of the input.
+            payload["adaptive_cap"] = ADAPTIVE_MAX_INTERNAL
+        payload = json.dumps(payload, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:24]
 
 
