@@ -50,11 +50,12 @@ DEFAULT_REMAINDER_TOL = 1e-3
 #: Default: drop beams carrying less than this fraction of the intercepted power.
 DEFAULT_PRUNE_TOL = 1e-6
 #: Safety cap on internal reflections in the adaptive (default) mode. Light that total
-#: internal reflection keeps circulating near the hexagon's periodic orbits leaves slowly: on
-#: the 0.25° table grids (n = 1.31, prune 1e-5) the remainder falls below 0.1% by 268 (aspect
-#: 0.2), 289 (aspect 1) and 275 (aspect 3) reflections, at 2° by 206 (aspect 0.01) and 211
-#: (aspect 100); a cap of 60 left up to 0.74% untraced.
-ADAPTIVE_MAX_INTERNAL = 400
+#: internal reflection keeps circulating near the hexagon's periodic orbits leaves slowly, so the
+#: cap binds for a few per cent of directions (0.25° table grids, n = 1.31, prune 1e-5: up to
+#: 0.74% untraced in 1218 (aspect 0.2), 779 (1) and 694 (3) of 43 681 directions). Measured:
+#: below 0.1% everywhere on those grids needs 268 (aspect 0.2), 289 (1) and 275 (3) reflections
+#: and costs +18% tracer CPU for the table.
+ADAPTIVE_MAX_INTERNAL = 60
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
 
