@@ -98,6 +98,10 @@ class ConeSettings:
         suits maps the caller convolves with the solar disk (0.53° = 4 fine pixels smooths
         it; S2: 1.72% against the lattice at 2^21 instead of 1.90% at one pixel, and cheaper);
         use one for a point sun.
+    faint_power, faint_arc_factor : float
+        Beams carrying less than ``faint_power`` of the intercepted power at their node (at
+        1° cells: 70% of the beams, 2–3% of the power, and the fastest-moving ones) may sweep
+        ``faint_arc_factor`` times the arc per part.
     """
 
     d_step_deg: float = 0.1
@@ -110,6 +114,8 @@ class ConeSettings:
     kernel_samples: int = 1 << 20
     kernel_tol: float = 0.01
     splat_spacing_px: float = 2.0
+    faint_power: float = 1e-3
+    faint_arc_factor: float = 4.0
 
 
 DEFAULT_SETTINGS = ConeSettings()
@@ -578,7 +584,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     row_start = np.searchsorted(beam_row[order], np.arange(table.theta_rad.size + 1))
     beams_in_row = np.diff(row_start)
     arc = np.abs(grad_a[:, 1]) * (p_hi - p_lo)[node] * np.sin(dev)
-    n_parts = np.clip(np.ceil(arc / math.radians(q.arc_target_deg)), 1, q.max_phi_parts).astype(np.int64)
+    target = math.radians(q.arc_target_deg) * np.where(power < q.faint_power, q.faint_arc_factor, 1.0)
+    n_parts = np.clip(np.ceil(arc / target), 1, q.max_phi_parts).astype(np.int64)
     parts_in_row = np.bincount(beam_row, weights=n_parts, minlength=table.theta_rad.size)
 
     src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(kern, halves == 1, q.kernel_tol)
