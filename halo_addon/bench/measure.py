@@ -73,7 +73,7 @@ class Setting:
 
 def _rgb_from_maps(maps, wavelengths):
     if wavelengths is None:
-        return np.repeat(np.asarray(maps[0], dtype=np.float64)[..., None], 3, axis=-1)
+        return np.repeat(np.asarray(maps[0], dtype=np.float32)[..., None], 3, axis=-1)
     from ..core.spectrum import spectral_rgb_weights
 
     w = np.asarray(spectral_rgb_weights(wavelengths), dtype=float)
@@ -94,8 +94,8 @@ def render_rgb(scene, setting, width, height, cache=None, seed=0):
     if setting.method == "table":
         n_values, wavelengths = refractive_indices(scene.optics)
         result = render_table(scene, projection, n_values, quality=setting.quality(), cache=cache or table_cache())
-        rgb = _rgb_from_maps(result.maps, wavelengths)
-        return np.nan_to_num(rgb, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32), dict(result.info)
+        rgb = np.asarray(_rgb_from_maps(result.maps, wavelengths), dtype=np.float32)
+        return np.nan_to_num(rgb, copy=False, nan=0.0, posinf=0.0, neginf=0.0), dict(result.info)
     result = render_scene(scene, method=setting.method, projection=projection, rays=setting.rays, seed=seed)
     return result.rgb, dict(result.info)
 

@@ -48,7 +48,7 @@ def full_plan(name, scene):
     wavelengths fewer rays per index.
     """
     if is_random_only(scene):
-        table = [Setting("table", r, 1) for r in (4.0, 2.0, 1.0, 0.75, 0.6, 0.5)]
+        table = [Setting("table", r, 1) for r in (4.0, 2.0, 1.0, 0.75, 0.65, 0.5)]
     elif scene.optics.spectral:
         # Orientations are split over the 16 wavelengths, at least 2^15 each (render_table).
         table = [Setting("table", 4.0, 1 << 19), Setting("table", 2.0, 1 << 19), Setting("table", 2.0, 1 << 20)]

@@ -309,16 +309,22 @@ def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
         Forward-beam fraction.
     """
     cell_w = _cell_weights(table)
-    fwd_mask = table.forward_mask()
     node_all = table.node
+    s = table.node_directions()
+    e_all = table.direction.astype(np.float64)
+    sb_all = s[node_all]
+    es = np.einsum("bk,bk->b", sb_all, e_all)
+    # Forward beams (table3d.forward_mask): |e + s| < FORWARD_ANGLE_RAD, with |e + s|² from
+    # the dot products exactly (|e|² taken from the stored, not unit-rounded, direction).
+    chord2 = np.einsum("bk,bk->b", e_all, e_all) + 1.0 + 2.0 * es
+    fwd_mask = chord2 < FORWARD_ANGLE_RAD**2
     forward = float(np.sum(cell_w[node_all[fwd_mask]] * table.power[fwd_mask]))
     keep = np.nonzero(_beam_mask(table, path_filter, fwd_mask))[0]
     nk = node_all[keep]
     from .beams import angle_tangents
 
-    # Per node: direction, tangents, cell extent h and the offset of the cell's centre from
-    # the node (cells are cut in half at the domain's edges); gathered per beam below.
-    s = table.node_directions()
+    # Per node: tangents, cell extent h and the offset of the cell's centre from the node
+    # (cells are cut in half at the domain's edges); gathered per beam below.
     tan = angle_tangents(s)  # (N, 2, 3)
     t_lo, t_hi, p_lo, p_hi = table.cell_bounds()
     node_t = np.repeat(table.theta_rad, table.phi_rad.size)
@@ -326,14 +332,16 @@ def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
     h_node = np.stack([t_hi - t_lo, p_hi - p_lo], axis=1)
     off_node = np.stack([0.5 * (t_lo + t_hi) - node_t, 0.5 * (p_lo + p_hi) - node_p], axis=1)
 
-    e = table.direction[keep].astype(np.float64)
-    jac = table.jacobian[keep].astype(np.float64)
-    sb = s[nk]
-    cos_d = np.clip(-np.einsum("bk,bk->b", sb, e), -1.0, 1.0)
+    e = e_all[keep]
+    sb = sb_all[keep]
+    cos_d = np.clip(-es[keep], -1.0, 1.0)
     dev = np.arccos(cos_d)
     inv_sin_d = 1.0 / np.sqrt(np.maximum(1.0 - cos_d * cos_d, 1e-30))
-    # dD = -d(cos D)/sin D with d(cos D) = -(ds·e + s·de)
-    grad_d = (np.einsum("bqk,bk->bq", tan[nk], e) + np.einsum("bk,bqk->bq", sb, jac)) * inv_sin_d[:, None]
+    # dD = -d(cos D)/sin D with d(cos D) = -(ds·e + s·de), per angle q = θ, φ.
+    grad_d = np.empty((keep.size, 2))
+    for q in range(2):
+        jq = table.jacobian[keep, q].astype(np.float64)
+        grad_d[:, q] = (np.einsum("bk,bk->b", tan[nk, q], e) + np.einsum("bk,bk->b", sb, jq)) * inv_sin_d
     pw = table.power[keep].astype(np.float64)
     weight = cell_w[nk] * pw
     pg = table.power_grad[keep].astype(np.float64)

@@ -175,9 +175,12 @@ class IncidenceTable:
         t, p = np.meshgrid(self.theta_rad, self.phi_rad, indexing="ij")
         return direction_from_angles(t.ravel(), p.ravel())
 
-    def forward_mask(self):
-        """True for the forward beams (deviation < FORWARD_ANGLE_RAD), shape (B,)."""
-        s = self.node_directions()[self.node]
+    def forward_mask(self, node=None):
+        """True for the forward beams (deviation < FORWARD_ANGLE_RAD), shape (B,).
+
+        ``node`` may pass :attr:`node` when the caller already has it.
+        """
+        s = self.node_directions()[self.node if node is None else node]
         chord = np.linalg.norm(self.direction.astype(np.float64) + s, axis=1)
         return chord < FORWARD_ANGLE_RAD
 
