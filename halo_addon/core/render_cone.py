@@ -98,6 +98,9 @@ class ConeSettings:
         suits maps the caller convolves with the solar disk (0.53° = 4 fine pixels smooths
         it; S2: 1.72% against the lattice at 2^21 instead of 1.90% at one pixel, and cheaper);
         use one for a point sun.
+    alpha_tent : bool
+        Splat parts with a tent in α (else at the nearest bin: half the impulses; the kernels,
+        a degree or more wide, smooth the quarter-degree rounding).
     faint_power, faint_arc_factor : float
         Beams carrying less than ``faint_power`` of the intercepted power at their node (at
         1° cells: 70% of the beams, 2–3% of the power, and the fastest-moving ones) may sweep
@@ -115,6 +118,7 @@ class ConeSettings:
     kernel_tol: float = 0.01
     splat_spacing_px: float = 2.0
     faint_power: float = 1e-3
+    alpha_tent: bool = True
     faint_arc_factor: float = 4.0
 
 
@@ -455,14 +459,19 @@ def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, nor
     return jb, al, th_c, i0, f, amp4
 
 
-def _alpha_impulses(i0, f, amp4, x_alpha, n_alpha):
-    """Flat indices and weights (n·16, part-major) of D-impulses with a tent in α at ``x_alpha``."""
+def _alpha_impulses(i0, f, amp4, x_alpha, n_alpha, tent=True):
+    """Flat indices and weights (n·16 with a tent in α at ``x_alpha``, else n·8 at the nearest
+    bin; part-major) of the D-impulses."""
+    r0 = i0 * n_alpha
+    r1 = r0 + n_alpha
+    if not tent:
+        a = (np.rint(x_alpha).astype(np.int64) % n_alpha)[:, None]
+        return (np.concatenate([r0 + a, r1 + a], axis=1).ravel(),
+                np.concatenate([amp4 * (1.0 - f), amp4 * f], axis=1).ravel())
     a0 = np.floor(x_alpha).astype(np.int64)
     fa = (x_alpha - a0)[:, None]
     a0 = (a0 % n_alpha)[:, None]
     a1 = (a0 + 1) % n_alpha
-    r0 = i0 * n_alpha
-    r1 = r0 + n_alpha
     idx = np.concatenate([r0 + a0, r0 + a1, r1 + a0, r1 + a1], axis=1).ravel()
     g0 = amp4 * (1.0 - f)
     g1 = amp4 * f
@@ -630,17 +639,18 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
             if sign != 0.0:
                 # split kernels are measured from their peak ±β₀(θ), θ = the band's angle to s
                 a_v = a_v + sign * column_peak_rad(math.pi - th_c[sel] if cls else th_c[sel], s_world)
-            idx, w = _alpha_impulses(i0[sel], f[sel], amp4[sel], a_v / a_step + shift[kk], n_alpha)
-            w *= np.repeat(kmass_live[kk], 16)
+            idx, w = _alpha_impulses(i0[sel], f[sel], amp4[sel], a_v / a_step + shift[kk], n_alpha, q.alpha_tent)
+            per = idx.size // kk.size
+            w *= np.repeat(kmass_live[kk], per)
             for maps, share in ((lo_map, 1.0 - lam), (hi_map, lam)):
                 gk = maps[kk]  # non-decreasing: bands in order, anchors in band order per slot
                 cuts = np.flatnonzero(np.diff(gk)) + 1
                 for a0, a1 in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [kk.size]])):
-                    sh = np.repeat(share[kk[a0:a1]], 16)
+                    sh = np.repeat(share[kk[a0:a1]], per)
                     if not np.any(sh):
                         continue
                     g = int(gk[a0])
-                    m = np.bincount(idx[16 * a0:16 * a1], weights=w[16 * a0:16 * a1] * sh, minlength=size)
+                    m = np.bincount(idx[per * a0:per * a1], weights=w[per * a0:per * a1] * sh, minlength=size)
                     pending[g] = pending[g] + m if g in pending else m
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
