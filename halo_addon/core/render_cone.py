@@ -53,7 +53,7 @@ The result matches :func:`render_table._render_oriented`: a density in 1/sr on t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 
 import numpy as np
@@ -493,7 +493,8 @@ def render_cone(table, population, s_world, disk_diameter_rad, projection, path_
     s_world : array_like, shape (3,)
         Unit vector towards the sun, world frame.
     disk_diameter_rad : float
-        Unused (the caller convolves the solar disk); kept for the renderer's signature.
+        The solar disk the caller convolves the map with (not applied here); with none, the
+        polar bins are splatted at one-pixel spacing whatever ``settings.splat_spacing_px``.
     projection : projection object
         Where the map is wanted (render_table passes its 2× supersampled equirect).
     path_filter : sequence of str or None
@@ -509,6 +510,9 @@ def render_cone(table, population, s_world, disk_diameter_rad, projection, path_
         Cross-section-weighted power of the forward beams.
     """
     q = settings or DEFAULT_SETTINGS
+    if disk_diameter_rad <= 0.0 and q.splat_spacing_px > 1.0:
+        # no solar disk will smooth a sparse splat (ConeSettings.splat_spacing_px)
+        q = replace(q, splat_spacing_px=1.0)
     o = population.orientation
     if not cone_supported(o):
         raise ValueError(f"cone integration does not cover orientation kind {o.kind!r}")
