@@ -247,11 +247,18 @@ def _trace_rows(args):
                       remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol, keep_paths=False,
                       tangents=angle_tangents(s))
     b = res.beams
-    order = np.argsort(b.source, kind="stable")
     resid = res.energy_residual()
+    # The tracer returns beams grouped by direction (and by path code within one); sort only
+    # if a future tracer does not. Stored as float32 anyway: convert here, halving the data
+    # sent back to the parent.
+    if b.source.size and np.any(np.diff(b.source) < 0):
+        order = np.argsort(b.source, kind="stable")
+    else:
+        order = slice(None)
     return {
-        "source": b.source[order], "power": b.power[order], "direction": b.direction[order],
-        "jacobian": b.jacobian[order], "code": b.code[order], "length": b.length[order],
+        "source": b.source[order], "power": b.power[order].astype(np.float32),
+        "direction": b.direction[order].astype(np.float32), "jacobian": b.jacobian[order].astype(np.float32),
+        "code": b.code[order], "length": b.length[order],
         "entry": b.entry_face[order], "exit": b.exit_face[order], "cross": res.cross_section,
         "truncated": res.truncated, "pruned": res.pruned, "resid": float(np.abs(resid).max()),
         "levels": res.internal_reflections,
@@ -282,7 +289,9 @@ def bake_table(spec, workers=None):
     n_t, n_p = spec.n_theta, spec.n_phi
     theta, phi = _grid(n_t, n_p)
     workers = default_workers() if workers is None else max(1, int(workers))
-    n_chunks = min(n_t, max(1, 4 * workers)) if workers > 1 else 1
+    # One chunk per worker: every trace call pays a fixed cost per reflection level, in full
+    # even for its long tail, and interleaved rows keep the chunks balanced.
+    n_chunks = min(n_t, workers) if workers > 1 else 1
     # Interleave rows so that every chunk gets a similar mix of cheap and costly directions.
     row_sets = [np.arange(k, n_t, n_chunks) for k in range(n_chunks)]
     jobs = [(spec, theta[rows], phi) for rows in row_sets]
@@ -307,9 +316,16 @@ def bake_table(spec, workers=None):
         res["node"] = nodes[res["source"]]
         pieces.append(res)
     node = np.concatenate([r["node"] for r in pieces])
-    # Sorted by (node, path code): _power_gradient looks neighbours up by binary search.
-    order = np.lexsort((np.concatenate([r["code"] for r in pieces]), node))
+    # Sorted by (node, path code): _power_gradient looks neighbours up by binary search. Each
+    # node's beams come from one chunk, already in path-code order, so a stable sort by node
+    # suffices; check it, and fall back to the two-key sort if the tracer's order changes.
+    order = np.argsort(node, kind="stable")
     node = node[order]
+    code_sorted = np.concatenate([r["code"] for r in pieces])[order]
+    same = node[1:] == node[:-1]
+    if np.any(same & (code_sorted[1:] < code_sorted[:-1])):
+        order = np.lexsort((np.concatenate([r["code"] for r in pieces]), np.concatenate([r["node"] for r in pieces])))
+        node = np.concatenate([r["node"] for r in pieces])[order]
 
     def cat(key):
         return np.concatenate([r[key] for r in pieces])[order]
