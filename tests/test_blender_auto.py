@@ -61,8 +61,12 @@ def test_auto_spectral_bake_uses_the_plans_wavelength_count_not_the_property():
     # At 1° map pixels the 0.95° dispersion band is barely resolved; tolerance 20 % → 4 bands.
     assert auto.wavelength_count == 4
     _, _, core_scenes, quality, planned = ops.prepare_bake(scene)
-    assert len(core_scenes[0].optics.wavelengths_nm) == auto.wavelength_count
-    assert quality["table_quality"].orientations == auto.orientations and planned == auto
+    # The bake follows the plan probed with the crystals in the camera's view: never the
+    # property's 64 bands, never more than the camera-only plan (probing only drops), and
+    # its lattice; the map size is the camera's.
+    assert len(core_scenes[0].optics.wavelengths_nm) == planned.wavelength_count <= auto.wavelength_count
+    assert quality["table_quality"].orientations == planned.orientations
+    assert (planned.map_width, planned.map_height) == (auto.map_width, auto.map_height)
 
 
 def test_a_1920x1080_render_gives_a_larger_map_than_64x64():

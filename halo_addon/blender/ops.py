@@ -14,7 +14,7 @@ import bpy
 from bpy.props import EnumProperty
 
 from . import nodes
-from .gather import GatherError, auto_plan, describe_plan, gather_scene, quality_settings
+from .gather import GatherError, auto_bake_scene, auto_plan, describe_plan, gather_scene, quality_settings
 from .sun import SunError, find_sun, scene_sun_lamp
 
 #: The untouched defaults: random columns, aspect 1 (22° and 46° halos; DESIGN §4 scene S1).
@@ -151,12 +151,17 @@ def prepare_bake(scene):
     settings = world.halo
     try:
         sun = find_sun(world, scene)
-        auto = auto_plan(settings, scene, sun) if settings.quality == "AUTO" else None
-        core_scene = gather_scene(settings, sun, wavelength_count=None if auto is None else auto.wavelength_count)
-        quality = quality_settings(settings.quality, auto)
         elevations = [sun.elevation_rad]
         if settings.bake_animation and sun.source != "MANUAL":
             elevations = animation_elevations(scene, world, settings.elevation_step)
+        auto = None
+        if settings.quality == "AUTO":
+            # The camera's view is probed: path classes and wavelengths it would not show
+            # within the tolerance are dropped, the lattice sized by the noise it would see.
+            core_scene, auto = auto_bake_scene(settings, scene, sun, gather_scene(settings, sun), elevations)
+        else:
+            core_scene = gather_scene(settings, sun)
+        quality = quality_settings(settings.quality, auto)
     except (SunError, GatherError) as exc:
         raise BakeError(str(exc)) from None
     return world, sun, [dataclasses.replace(core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=h)) for h in elevations], quality, auto
