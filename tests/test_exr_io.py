@@ -1,6 +1,5 @@
 """EXR round trips: bit-exact float32, string headers, many channels, both back ends."""
 
-import importlib.util
 import os
 import sys
 import time
@@ -10,34 +9,10 @@ import pytest
 
 from halo_addon.core import exr_io
 from halo_addon.core.exr_io import read_exr, read_rgb_exr, write_exr, write_rgb_exr
+from oiio_helpers import have_oiio
 
 
-def _blender_site_packages():
-    """Blender's bundled site-packages inside the bpy wheel (found without importing bpy)."""
-    spec = importlib.util.find_spec("bpy")
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    root = list(spec.submodule_search_locations)[0]
-    for version in sorted(os.listdir(root)):
-        cand = os.path.join(root, version, "python", "lib", "python3.11", "site-packages")
-        if os.path.isdir(os.path.join(cand, "OpenImageIO")):
-            return cand
-    return None
-
-
-def _have_oiio():
-    site = _blender_site_packages()
-    if site and site not in sys.path:
-        sys.path.append(site)  # appended: the venv's numpy stays first
-    try:
-        import OpenImageIO  # noqa: F401
-
-        return True
-    except ImportError:
-        return False
-
-
-HAVE_OIIO = _have_oiio()
+HAVE_OIIO = have_oiio()
 BACKENDS = ["openexr"] + (["openimageio"] if HAVE_OIIO else [])
 
 

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from halo_addon.core.conventions import sun_direction
-from halo_addon.core.crystal import HexPrism
 from halo_addon.core.maps import bin_equirect
 from halo_addon.core.metrics import relative_l1
 from halo_addon.core.montecarlo import render_montecarlo
@@ -24,7 +23,7 @@ from halo_addon.core.render_cone import (ConeSettings, cone_polar_map, cone_supp
 from halo_addon.core.render_table import random_profile
 from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
 from halo_addon.core.table3d import TableSpec, reduce_to_domain
-from render_cache import shared_table_cache  # noqa: F401  (autouse fixture)
+from render_cache import bookkeeping, shared_table_cache  # noqa: F401  (autouse fixture)
 
 N_ICE = 1.31
 #: Sun azimuth +X: the equirect's centre column, so the mirror about the sun's vertical is a
@@ -127,28 +126,18 @@ def test_supported_kinds():
 ENERGY_TOL = 1e-3
 
 
-def _bookkeeping(table, pop, sun_world, n_samples=200_000, seed=5):
-    loss = table.truncated + table.pruned
-    rot = sample_rotations(pop.orientation, n_samples, np.random.default_rng(seed))
-    s_c = np.einsum("nji,j->ni", rot, sun_world)
-    area = HexPrism(pop.aspect).cross_section(s_c)
-    theta, phi, _ = reduce_to_domain(s_c)
-    k, _, _ = table.nearest_node(theta, phi)
-    return 1.0 - float(np.sum(area * loss[k]) / np.sum(area))
-
-
 #: Energy does not depend on the cell size: columns (which fill most of the table) use 2° cells.
 ENERGY_TABLE_DEG = {"plate": 1.0, "column": 2.0}
 
 
 @pytest.mark.parametrize("pop, h_deg", [(PLATE, 20.0), (PLATE, 60.0), (COLUMN, 25.0), (COLUMN, 0.0)])
-def test_energy_polar_map_plus_forward_equals_bookkeeping(pop, h_deg, shared_table_cache):
+def test_energy_polar_map_plus_forward_equalsbookkeeping(pop, h_deg, shared_table_cache):
     table = _table(shared_table_cache, pop, ENERGY_TABLE_DEG[pop.orientation.kind])
     s = _sun(h_deg)
     p, fwd = cone_polar_map(table, pop.orientation, s, None, TEST_SETTINGS)
     assert np.all(np.isfinite(p)) and np.all(p >= 0.0)
     total = float(np.sum(p * _polar_solid_angles(p.shape))) + fwd
-    assert abs(total - _bookkeeping(table, pop, s)) <= ENERGY_TOL, (total, fwd)
+    assert abs(total - bookkeeping(table, pop, s)) <= ENERGY_TOL, (total, fwd)
 
 
 #: The polar map is resampled bilinearly onto pixel centres: on 0.5° pixels its integral is

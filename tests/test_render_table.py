@@ -11,26 +11,23 @@ shared temporary cache.
 import pathlib
 import json
 import math
-import os
 
 import numpy as np
 import pytest
 
 from halo_addon.core import render_table
 from halo_addon.core.conventions import equirect_pixel_directions, sun_direction
-from halo_addon.core.crystal import HexPrism
 from halo_addon.core.ice import refractive_index_Warren2008
 from halo_addon.core.maps import bin_equirect
 from halo_addon.core.metrics import relative_l1
 from halo_addon.core.montecarlo import render_montecarlo, trace_population
-from halo_addon.core.orientation import sample_rotations
 from halo_addon.core.projection import EquirectProjection
 from halo_addon.core.render import render_scene
 from halo_addon.core.render_table import TableQuality, random_profile
 from halo_addon.core.scene import AxisLaw, Optics, Orientation, Population, Scene, Sun
 from halo_addon.core.scene_json import scene_from_dict
-from halo_addon.core.table3d import TableCache, TableSpec, reduce_to_domain
-from render_cache import shared_table_cache  # noqa: F401  (autouse fixture)
+from halo_addon.core.table3d import TableSpec
+from render_cache import bookkeeping, shared_table_cache  # noqa: F401  (autouse fixture)
 
 REFERENCE = str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "reference" / "independent_mc")
 N_ICE = 1.31
@@ -85,34 +82,17 @@ def _sun(scene):
     return sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
 
 
-def _bookkeeping(table, pop, sun_world, n_samples=200_000, seed=5):
-    """1 − truncated − pruned, averaged over the law with cross-section weights (the core's own
-    per-direction book-keeping; oriented laws by Monte Carlo over orientations, whose noise
-    on a quantity below 1% is far under the tolerance)."""
-    loss = table.truncated + table.pruned
-    if pop.orientation.kind == "random":
-        t_lo, t_hi, p_lo, p_hi = table.cell_bounds()
-        w = (np.cos(t_lo) - np.cos(t_hi)) * (p_hi - p_lo) * table.cross_section
-        return 1.0 - float(np.sum(w * loss) / np.sum(w))
-    rot = sample_rotations(pop.orientation, n_samples, np.random.default_rng(seed))
-    s_c = np.einsum("nji,j->ni", rot, sun_world)
-    area = HexPrism(pop.aspect).cross_section(s_c)
-    theta, phi, _ = reduce_to_domain(s_c)
-    k, _, _ = table.nearest_node(theta, phi)
-    return 1.0 - float(np.sum(area * loss[k]) / np.sum(area))
-
-
 # --- energy --------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("kind", ["random", "plate", "column", "parry"])
-def test_energy_map_plus_forward_equals_bookkeeping(kind, shared_table_cache):
+def test_energy_map_plus_forward_equalsbookkeeping(kind, shared_table_cache):
     pop = POPULATIONS[kind]
     scene = _scene(25.0, [pop], disk_deg=0.53)
     proj, res = _render(scene)
     total = _integral(proj, res.maps[0]) + float(res.forward_fraction[0])
     table, _ = shared_table_cache.get(TableSpec(pop.aspect, N_ICE, _table_deg(pop)))
-    expected = _bookkeeping(table, pop, _sun(scene))
+    expected = bookkeeping(table, pop, _sun(scene))
     print(f"{kind}: ∫p dΩ + forward {total:.5f}, book-keeping {expected:.5f}")
     assert 0.99 < expected <= 1.0  # the loss is a small, stated remainder
     assert abs(total - expected) <= ENERGY_TOL, (kind, total, expected)
@@ -190,7 +170,7 @@ def test_sigma_zero_and_tiny_give_finite_maps_with_energy_preserved(kind, aspect
         assert np.isfinite(res.forward_fraction[0])
         total = _integral(proj, m) + float(res.forward_fraction[0])
         table, _ = shared_table_cache.get(TableSpec(aspect, N_ICE, TABLE_DEG))
-        assert abs(total - _bookkeeping(table, pop, _sun(scene), n_samples=20_000)) <= ENERGY_TOL
+        assert abs(total - bookkeeping(table, pop, _sun(scene), n_samples=20_000)) <= ENERGY_TOL
         maps.append(m)
     step = relative_l1(maps[1], maps[0], _sun(scene), metric="coarse")
     print(f"{kind}: σ 0 vs 1e-4° coarse L1 {step:.2e}")

@@ -6,7 +6,6 @@ reload-time target itself is a benchmark figure (``python -m halo_addon.bench ta
 """
 
 import dataclasses
-import importlib.util
 import json
 import math
 import os
@@ -21,6 +20,7 @@ from halo_addon.core.projection import EquirectProjection
 from halo_addon.core.render_table import TableQuality
 from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
 from halo_addon.core.table3d import TABLE_FORMAT_VERSION, TableCache, TableSpec, bake_table, load_table, save_table
+from oiio_helpers import have_oiio
 
 N_ICE = 1.31
 #: IEEE binary16 round-to-nearest: relative error ≤ 2⁻¹¹ (unit roundoff, 10 stored mantissa
@@ -224,26 +224,7 @@ def test_render_from_reloaded_table_matches_in_memory(tmp_path, population):
     np.testing.assert_array_equal(mem.forward_fraction, disk.forward_fraction)
 
 
-def _blender_site_packages():
-    spec = importlib.util.find_spec("bpy")
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    root = list(spec.submodule_search_locations)[0]
-    for version in sorted(os.listdir(root)):
-        cand = os.path.join(root, version, "python", "lib", "python3.11", "site-packages")
-        if os.path.isdir(os.path.join(cand, "OpenImageIO")):
-            return cand
-    return None
-
-
-def _have_oiio():
-    site = _blender_site_packages()
-    if site and site not in sys.path:
-        sys.path.append(site)
-    return importlib.util.find_spec("OpenImageIO") is not None
-
-
-@pytest.mark.skipif(not _have_oiio(), reason="Blender's bundled OpenImageIO not found")
+@pytest.mark.skipif(not have_oiio(), reason="Blender's bundled OpenImageIO not found")
 def test_openimageio_fallback_writes_and_reads_the_same_table(table, reloaded, tmp_path, monkeypatch):
     """Inside Blender there is no OpenEXR module: tables go through OpenImageIO."""
     path, back = reloaded
