@@ -30,7 +30,7 @@ The forward beam (through parallel faces, deviation 0) is left out of the maps a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 import math
 import time
 
@@ -39,7 +39,7 @@ import numpy as np
 from .conventions import sun_direction
 from .crystal import HexPrism
 from .scene import PATH_CLASSES
-from .table3d import FORWARD_ANGLE_RAD, TableCache, TableSpec, reduce_to_domain
+from .table3d import TableCache, TableSpec, forward_from_dots, reduce_to_domain
 
 #: Deviation grid step of the ``random`` profile, radians (0.005°: 50× finer than a map pixel).
 PROFILE_STEP_RAD = math.radians(0.005)
@@ -314,10 +314,8 @@ def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
     e_all = table.direction.astype(np.float64)
     sb_all = s[node_all]
     es = np.einsum("bk,bk->b", sb_all, e_all)
-    # Forward beams (table3d.forward_mask): |e + s| < FORWARD_ANGLE_RAD, with |e + s|² from
-    # the dot products exactly (|e|² taken from the stored, not unit-rounded, direction).
-    chord2 = np.einsum("bk,bk->b", e_all, e_all) + 1.0 + 2.0 * es
-    fwd_mask = chord2 < FORWARD_ANGLE_RAD**2
+    # Forward beams from the dot products already at hand (table3d.forward_from_dots).
+    fwd_mask = forward_from_dots(np.einsum("bk,bk->b", e_all, e_all), es)
     forward = float(np.sum(cell_w[node_all[fwd_mask]] * table.power[fwd_mask]))
     keep = np.nonzero(_beam_mask(table, path_filter, fwd_mask))[0]
     nk = node_all[keep]
@@ -518,31 +516,22 @@ def _mirror_half_columns(mirror):
 
 def _pixel_deviation_steps(projection, s_world, columns=None):
     """Angle from the sun at each pixel centre, its change across the pixel's columns and rows,
-    and the pixel solid angles; for the given ``columns`` only (default all).
+    and the pixel solid angles; equirect maps may ask for some ``columns`` only (their mirror
+    half, :class:`_PixelRings`).
 
     From the pixel's corners: ``|mean(right) − mean(left)|`` and ``|mean(bottom) − mean(top)|``.
     """
-    H, W = projection.height, projection.width
     omega = projection.solid_angles()
     if type(projection).__name__ == "EquirectProjection":
         return _equirect_deviation_steps(projection, s_world, columns, omega)
-    if columns is None:
-        xc = np.arange(W + 1, dtype=float)
-        yc = np.arange(H + 1, dtype=float)
-        corners, _ = projection.pixel_to_direction(xc[None, :], yc[:, None])
-        dc = np.arccos(np.clip(corners @ s_world, -1.0, 1.0))
-        left, right = dc[:, :-1], dc[:, 1:]
-        centre = np.arccos(np.clip(projection.pixel_directions() @ s_world, -1.0, 1.0))
-    else:
-        cols = np.asarray(columns, dtype=float)
-        yc = np.arange(H + 1, dtype=float)
-        xs = np.concatenate([cols, cols + 1.0])
-        corners, _ = projection.pixel_to_direction(xs[None, :], yc[:, None])
-        dc = np.arccos(np.clip(corners @ s_world, -1.0, 1.0))
-        left, right = dc[:, :cols.size], dc[:, cols.size:]
-        mid, _ = projection.pixel_to_direction(cols[None, :] + 0.5, yc[:-1, None] + 0.5)
-        centre = np.arccos(np.clip(mid @ s_world, -1.0, 1.0))
-        omega = omega[:, columns]
+    if columns is not None:
+        raise ValueError("a column subset is only defined for equirect maps")
+    xc = np.arange(projection.width + 1, dtype=float)
+    yc = np.arange(projection.height + 1, dtype=float)
+    corners, _ = projection.pixel_to_direction(xc[None, :], yc[:, None])
+    dc = np.arccos(np.clip(corners @ s_world, -1.0, 1.0))
+    left, right = dc[:, :-1], dc[:, 1:]
+    centre = np.arccos(np.clip(projection.pixel_directions() @ s_world, -1.0, 1.0))
     across_cols = np.abs(0.5 * (right[:-1] + right[1:]) - 0.5 * (left[:-1] + left[1:]))
     across_rows = np.abs(0.5 * (left[1:] + right[1:]) - 0.5 * (left[:-1] + right[:-1]))
     return centre, across_cols, across_rows, omega

@@ -95,6 +95,16 @@ class TableSpec:
         return hashlib.sha256(payload.encode()).hexdigest()[:24]
 
 
+def forward_from_dots(e_dot_e, e_dot_s):
+    """Forward beams, ``|e + s| < FORWARD_ANGLE_RAD``, from ``e·e`` and ``e·s`` per beam.
+
+    ``|e + s|² = e·e + 1 + 2 e·s`` holds to float64 rounding (~1e-16) for the stored, not
+    unit-rounded, direction e and the unit vector s towards the light: far below the
+    threshold's square (1e-10).
+    """
+    return np.asarray(e_dot_e) + 1.0 + 2.0 * np.asarray(e_dot_s) < FORWARD_ANGLE_RAD**2
+
+
 @dataclass(frozen=True)
 class IncidenceTable:
     """A baked table (see module docstring). Beam arrays are sorted by node.
@@ -175,14 +185,11 @@ class IncidenceTable:
         t, p = np.meshgrid(self.theta_rad, self.phi_rad, indexing="ij")
         return direction_from_angles(t.ravel(), p.ravel())
 
-    def forward_mask(self, node=None):
-        """True for the forward beams (deviation < FORWARD_ANGLE_RAD), shape (B,).
-
-        ``node`` may pass :attr:`node` when the caller already has it.
-        """
-        s = self.node_directions()[self.node if node is None else node]
-        chord = np.linalg.norm(self.direction.astype(np.float64) + s, axis=1)
-        return chord < FORWARD_ANGLE_RAD
+    def forward_mask(self):
+        """True for the forward beams (deviation < FORWARD_ANGLE_RAD), shape (B,)."""
+        s = self.node_directions()[self.node]
+        e = self.direction.astype(np.float64)
+        return forward_from_dots(np.einsum("bk,bk->b", e, e), np.einsum("bk,bk->b", s, e))
 
     def forward_power(self):
         """Power of the forward beams per node, shape (nθ·nφ,)."""
@@ -315,23 +322,22 @@ def bake_table(spec, workers=None):
         pruned[nodes] = res["pruned"]
         res["node"] = nodes[res["source"]]
         pieces.append(res)
-    node = np.concatenate([r["node"] for r in pieces])
+    node_all = np.concatenate([r["node"] for r in pieces])
+    code_all = np.concatenate([r["code"] for r in pieces])
     # Sorted by (node, path code): _power_gradient looks neighbours up by binary search. Each
     # node's beams come from one chunk, already in path-code order, so a stable sort by node
     # suffices; check it, and fall back to the two-key sort if the tracer's order changes.
-    order = np.argsort(node, kind="stable")
-    node = node[order]
-    code_sorted = np.concatenate([r["code"] for r in pieces])[order]
-    same = node[1:] == node[:-1]
-    if np.any(same & (code_sorted[1:] < code_sorted[:-1])):
-        order = np.lexsort((np.concatenate([r["code"] for r in pieces]), np.concatenate([r["node"] for r in pieces])))
-        node = np.concatenate([r["node"] for r in pieces])[order]
+    order = np.argsort(node_all, kind="stable")
+    node, code = node_all[order], code_all[order]
+    if np.any((node[1:] == node[:-1]) & (code[1:] < code[:-1])):
+        order = np.lexsort((code_all, node_all))
+        node, code = node_all[order], code_all[order]
+    del node_all, code_all
 
     def cat(key):
         return np.concatenate([r[key] for r in pieces])[order]
 
     power = cat("power")
-    code = cat("code")
     direction = cat("direction")
     jacobian = cat("jacobian")
     path_codes, path_id = np.unique(code, return_inverse=True)
