@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -151,28 +150,23 @@ def main(argv=None):
             mc = np.asarray(res.maps[0], dtype=np.float64)
             print(f"{name}: montecarlo {args.mc_rays} rays, {time.process_time() - c0:.1f} CPU s; "
                   f"coarse vs reference {100 * error(_mono(mc), ref, scene, 'coarse'):.2f}%")
+        def report(method, table_deg, m, fwd, cpu, wall):
+            row = {"scene": name, "method": method, "table_deg": table_deg, "cpu_s": cpu, "wall_s": wall,
+                   "load": os.getloadavg()[0], "forward": fwd,
+                   "standard_vs_reference": error(_mono(m), ref, scene, "standard"),
+                   "coarse_vs_reference": error(_mono(m), ref, scene, "coarse")}
+            if mc is not None:
+                row["coarse_vs_mc"] = error(_mono(m), _mono(mc), scene, "coarse")
+            rows.append(row)
+            print(json.dumps(row))
+
         for res_deg in args.resolutions:
             for _ in range(args.repeats):
                 m, fwd, cpu, wall = render_scene_cone(scene, res_deg, cache, settings)
             maps[res_deg] = m
-            row = {"scene": name, "method": "cone", "table_deg": res_deg, "cpu_s": cpu, "wall_s": wall,
-                   "load": os.getloadavg()[0], "forward": fwd,
-                   "standard_vs_reference": error(_mono(m), ref, scene, "standard"),
-                   "coarse_vs_reference": error(_mono(m), ref, scene, "coarse")}
-            if mc is not None:
-                row["coarse_vs_mc"] = error(_mono(m), _mono(mc), scene, "coarse")
-            rows.append(row)
-            print(json.dumps(row))
+            report("cone", res_deg, m, fwd, cpu, wall)
         if args.lattice:
-            m, fwd, cpu, wall = render_scene_lattice(scene, 1.0, 1 << 19, cache)
-            row = {"scene": name, "method": "lattice (1°, 2^19)", "table_deg": 1.0, "cpu_s": cpu, "wall_s": wall,
-                   "load": os.getloadavg()[0], "forward": fwd,
-                   "standard_vs_reference": error(_mono(m), ref, scene, "standard"),
-                   "coarse_vs_reference": error(_mono(m), ref, scene, "coarse")}
-            if mc is not None:
-                row["coarse_vs_mc"] = error(_mono(m), _mono(mc), scene, "coarse")
-            rows.append(row)
-            print(json.dumps(row))
+            report("lattice (1°, 2^19)", 1.0, *render_scene_lattice(scene, 1.0, 1 << 19, cache))
         if args.self_check:
             fine_map = render_scene_cone(scene, 0.25, cache, settings)[0]
             for res_deg, m in maps.items():

@@ -37,8 +37,8 @@ INDEPENDENT_DIR = os.environ.get(
 #: Version of the reference maps, part of every reference's key. Bump it when a change moves
 #: reference maps by more than 0.01 % (standard metric); storage-only changes of the table
 #: format (format 4: half-precision Jacobians, beams move by at most 0.03 of a cell) do not.
-#: 4: power gradients by (node, path) neighbours (table format 3), exact random-profile pixel
-#: means (b863315), the cone integration for plates and columns.
+#: 4: power gradients by (node, path) neighbours (table format 3) and exact random-profile
+#: pixel means (b863315).
 REFERENCE_MAP_VERSION = 4
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
 CROSSCHECK_RAYS = 1 << 22

@@ -292,6 +292,14 @@ class _Hits:
     part: tuple | None
 
 
+def _affine(a, b, c, x, y):
+    """``a·x + b·y + c`` (broadcast), built in place: one temporary, not three."""
+    out = a * x
+    out += b * y
+    out += c
+    return out
+
+
 def _hit_faces(frames, groups, face, t, aperp, cos_t):
     """Every (beam, face) pair where an internal beam reaches a face it travels towards.
 
@@ -326,12 +334,8 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         cy[sl] = 0.5 * (hi + lo)
         ey[sl] = 0.5 * (hi - lo)
     hp, hq, hr = frames.cand_half  # (4, 1) each; hr = inf for the prism candidates
-    mc0 = a00 * cx
-    mc0 += a01 * cy
-    mc0 += b0
-    mc1 = a10 * cx
-    mc1 += a11 * cy
-    mc1 += b1
+    mc0 = _affine(a00, a01, b0, cx, cy)
+    mc1 = _affine(a10, a11, b1, cx, cy)
     near = cg > GRAZING_COS
     near &= np.abs(mc0) - (np.abs(a00) * ex + np.abs(a01) * ey) <= hp
     near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
@@ -354,12 +358,8 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         gx = x.take(rows, axis=1)
         gy = y.take(rows, axis=1)
         m0, m1, m2, m3, m4, m5 = pm[:, lo_pair:hi_pair]
-        u = gx * m0
-        u += gy * m1
-        u += m4
-        v = gx * m2
-        v += gy * m3
-        v += m5
+        u = _affine(m0, m1, m4, gx, gy)
+        v = _affine(m2, m3, m5, gx, gy)
         w = v - u
         sl = slice(lo_pair, hi_pair)
         ext[0, sl], ext[1, sl] = max_min_rows(u)
