@@ -40,6 +40,7 @@ import time
 
 import numpy as np
 
+from .blas import limit_blas_threads
 from .beams import ADAPTIVE_MAX_INTERNAL, DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_beams
 from .crystal import check_aspect
 from .ice import check_refractive_index
@@ -84,6 +85,10 @@ class TableSpec:
     def n_phi(self):
         """Nodes along φ (0° and 30° included)."""
         return max(1, int(round(30.0 / self.resolution_deg))) + 1
+
+    def node_steps_rad(self):
+        """Node spacing (dθ, dφ) in radians."""
+        return math.radians(90.0) / max(self.n_theta - 1, 1), math.radians(30.0) / max(self.n_phi - 1, 1)
 
     def key(self):
         """Hex digest of the inputs, the table format version and the tracer's adaptive cap."""
@@ -247,6 +252,7 @@ _ARRAY_FIELDS = ("theta_rad", "phi_rad", "node_start", "cross_section", "truncat
 
 
 def _trace_rows(args):
+    """Trace the nodes of a block of θ rows; beams in node order, by path code within a node."""
     spec, theta_rad, phi_rad = args
     t, p = np.meshgrid(theta_rad, phi_rad, indexing="ij")
     s = direction_from_angles(t.ravel(), p.ravel())
@@ -255,21 +261,36 @@ def _trace_rows(args):
                       tangents=angle_tangents(s))
     b = res.beams
     resid = res.energy_residual()
-    # The tracer returns beams grouped by direction (and by path code within one); sort only
-    # if a future tracer does not. Stored as float32 anyway: convert here, halving the data
-    # sent back to the parent.
-    if b.source.size and np.any(np.diff(b.source) < 0):
-        order = np.argsort(b.source, kind="stable")
-    else:
-        order = slice(None)
+    # The tracer returns beams grouped by direction and by path code within one; sort only if
+    # a future tracer does not.
+    code, src = b.code, b.source
+    order = slice(None)
+    if src.size > 1:
+        step = np.diff(src)
+        if np.any(step < 0) or np.any((step == 0) & (code[1:] < code[:-1])):
+            order = np.lexsort((code, src))
+    # Path codes as ranks into this block's own sorted codes: the parent merges the short
+    # lists instead of sorting every beam's code. Stored as float32 anyway: converted here,
+    # halving the data sent back to the parent.
+    codes, local_id = np.unique(code[order], return_inverse=True)
+    power = b.power[order].astype(np.float32)
+    # Power gradients within the block; the parent redoes ∂P/∂θ of its first and last rows,
+    # whose θ neighbours lie in the next blocks.
+    n_rows, n_p = theta_rad.size, phi_rad.size
+    grad = _power_gradient(b.source[order], local_id, power, n_rows, n_p, codes.size, *spec.node_steps_rad())
     return {
-        "source": b.source[order], "power": b.power[order].astype(np.float32),
+        "source": b.source[order].astype(np.int32), "power": power, "power_grad": grad,
         "direction": b.direction[order].astype(np.float32), "jacobian": b.jacobian[order].astype(np.float32),
-        "code": b.code[order], "length": b.length[order],
-        "entry": b.entry_face[order], "exit": b.exit_face[order], "cross": res.cross_section,
-        "truncated": res.truncated, "pruned": res.pruned, "resid": float(np.abs(resid).max()),
-        "levels": res.internal_reflections,
+        "codes": codes, "local_id": local_id.astype(np.int32), "length": b.length[order].astype(np.uint8),
+        "entry": b.entry_face[order].astype(np.uint8), "exit": b.exit_face[order].astype(np.uint8),
+        "cross": res.cross_section, "truncated": res.truncated, "pruned": res.pruned,
+        "resid": float(np.abs(resid).max()), "levels": res.internal_reflections,
     }
+
+
+#: Incident directions per trace call in a bake (throughput is flat from ≈ 1 500 to ≈ 3 000
+#: directions per call on the project machine and falls off on either side).
+BAKE_DIRECTIONS_PER_CALL = 2400
 
 
 def default_workers():
@@ -296,64 +317,63 @@ def bake_table(spec, workers=None):
     n_t, n_p = spec.n_theta, spec.n_phi
     theta, phi = _grid(n_t, n_p)
     workers = default_workers() if workers is None else max(1, int(workers))
-    # One chunk per worker: every trace call pays a fixed cost per reflection level, in full
-    # even for its long tail, and interleaved rows keep the chunks balanced.
-    n_chunks = min(n_t, workers) if workers > 1 else 1
-    # Interleave rows so that every chunk gets a similar mix of cheap and costly directions.
-    row_sets = [np.arange(k, n_t, n_chunks) for k in range(n_chunks)]
+    # Blocks of whole θ rows, about BAKE_DIRECTIONS_PER_CALL directions each and at least one
+    # per worker: a trace call pays a fixed cost per reflection level (≈ 1 ms, in full even
+    # for its long tail), while a call much larger than this runs out of cache and slows down
+    # more than linearly (one 22 000-direction call took 1.7× as long as eight of 2 800).
+    # Contiguous blocks come back in node order, so the parent only concatenates them.
+    rows_per_call = max(1, BAKE_DIRECTIONS_PER_CALL // n_p)
+    n_chunks = max(min(workers, n_t), -(-n_t // rows_per_call))
+    row_sets = np.array_split(np.arange(n_t), n_chunks)
     jobs = [(spec, theta[rows], phi) for rows in row_sets]
     if workers > 1:
         ctx = multiprocessing.get_context("fork")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        # One BLAS thread per worker: the workers already fill the cores.
+        # Costliest blocks first (large θ: more reflections), so that the last jobs are the
+        # cheap ones near the pole and neither worker waits long for the other at the end.
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=limit_blas_threads) as pool:
             results = list(pool.map(_trace_rows, jobs))
     else:
         results = [_trace_rows(job) for job in jobs]
 
-    # Reassemble in node order: node = i * n_p + j.
     n_nodes = n_t * n_p
-    cross = np.empty(n_nodes)
-    truncated = np.empty(n_nodes)
-    pruned = np.empty(n_nodes)
-    pieces = []
-    for rows, res in zip(row_sets, results):
-        nodes = (rows[:, None] * n_p + np.arange(n_p)[None, :]).ravel()
-        cross[nodes] = res["cross"]
-        truncated[nodes] = res["truncated"]
-        pruned[nodes] = res["pruned"]
-        res["node"] = nodes[res["source"]]
-        pieces.append(res)
-    node_all = np.concatenate([r["node"] for r in pieces])
-    code_all = np.concatenate([r["code"] for r in pieces])
-    # Sorted by (node, path code): _power_gradient looks neighbours up by binary search. Each
-    # node's beams come from one chunk, already in path-code order, so a stable sort by node
-    # suffices; check it, and fall back to the two-key sort if the tracer's order changes.
-    order = np.argsort(node_all, kind="stable")
-    node, code = node_all[order], code_all[order]
-    if np.any((node[1:] == node[:-1]) & (code[1:] < code[:-1])):
-        order = np.lexsort((code_all, node_all))
-        node, code = node_all[order], code_all[order]
-    del node_all, code_all
+    cross = np.concatenate([r["cross"] for r in results])
+    truncated = np.concatenate([r["truncated"] for r in results])
+    pruned = np.concatenate([r["pruned"] for r in results])
+    path_codes = np.unique(np.concatenate([r["codes"] for r in results]))
+    node = np.concatenate([r["source"] + rows[0] * n_p for rows, r in zip(row_sets, results)])
+    path_id = np.concatenate([np.searchsorted(path_codes, r["codes"]).astype(np.uint32)[r["local_id"]]
+                              for r in results])
 
     def cat(key):
-        return np.concatenate([r[key] for r in pieces])[order]
+        out = np.concatenate([r[key] for r in results])
+        for r in results:
+            del r[key]  # free each block's copy as soon as it is merged
+        return out
 
     power = cat("power")
     direction = cat("direction")
     jacobian = cat("jacobian")
-    path_codes, path_id = np.unique(code, return_inverse=True)
+    grad = cat("power_grad")
     node_start = np.zeros(n_nodes + 1, dtype=np.int64)
     np.cumsum(np.bincount(node, minlength=n_nodes), out=node_start[1:])
-    grad = _power_gradient(node, path_id, power, n_t, n_p, path_codes.size,
-                           math.radians(90.0) / max(n_t - 1, 1), math.radians(30.0) / max(n_p - 1, 1))
+    # ∂P/∂θ on the rows next to a block boundary, from the neighbouring block's beams.
+    edge_rows = sorted({int(rows[0]) for rows in row_sets if rows[0] > 0}
+                       | {int(rows[-1]) for rows in row_sets if rows[-1] < n_t - 1})
+    if edge_rows:
+        key = node.astype(np.int64) * path_codes.size + path_id
+        sel = np.concatenate([np.arange(node_start[r * n_p], node_start[(r + 1) * n_p]) for r in edge_rows])
+        row = node.take(sel) // n_p
+        grad[sel, 0] = _axis_gradient(key, power, sel, n_p * path_codes.size, spec.node_steps_rad()[0],
+                                      row > 0, row < n_t - 1)
     table = IncidenceTable(
         spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start, cross_section=cross,
-        truncated=truncated, pruned=pruned, power=power.astype(np.float32),
-        direction=direction.astype(np.float32), jacobian=jacobian.astype(np.float32),
-        power_grad=grad.astype(np.float32), path_id=path_id.astype(np.uint32),
-        length=cat("length").astype(np.uint8), entry_face=cat("entry").astype(np.uint8),
-        exit_face=cat("exit").astype(np.uint8), path_codes=path_codes.astype(np.int64),
-        bake_seconds=time.perf_counter() - t0,
-        stats={"energy_residual_max": max(r["resid"] for r in pieces), "levels": max(r["levels"] for r in pieces)},
+        truncated=truncated, pruned=pruned, power=power,
+        direction=direction, jacobian=jacobian, power_grad=grad, path_id=path_id,
+        length=cat("length"), entry_face=cat("entry"), exit_face=cat("exit"),
+        path_codes=path_codes.astype(np.int64), bake_seconds=time.perf_counter() - t0,
+        stats={"energy_residual_max": max(r["resid"] for r in results),
+               "levels": max(r["levels"] for r in results)},
     )
     return table
 
@@ -365,30 +385,48 @@ def _grid(n_t, n_p):
 
 
 def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
-    """∂P/∂θ and ∂P/∂φ per beam from the same path at neighbouring nodes.
+    """∂P/∂θ and ∂P/∂φ per beam (float32, (B, 2)) from the same path at neighbouring nodes.
 
     Central differences where both neighbours carry the path, one-sided where one does (the
     path switches off between), zero where neither does; at the domain's edges one-sided.
+    Beams must be sorted by (node, path id): neighbours are found by binary search of the
+    (sorted) shifted keys.
     """
     key = node.astype(np.int64) * n_paths + path_id
-    i, j = node // n_p, node % n_p
-    grad = np.zeros((power.size, 2))
-    for axis, (di, dj, h, n_axis, coord) in enumerate(((1, 0, d_theta, n_t, i), (0, 1, d_phi, n_p, j))):
-        vals = []
-        for sgn in (-1, 1):
-            inside = (coord + sgn >= 0) & (coord + sgn < n_axis)
-            nb = ((i + sgn * di) * n_p + (j + sgn * dj)).astype(np.int64) * n_paths + path_id
-            pos = np.searchsorted(key, nb)
-            pos = np.minimum(pos, key.size - 1)
-            found = inside & (key[pos] == nb)
-            vals.append((np.where(found, power[pos], 0.0), found))
-        (pm, fm), (pp, fp) = vals
-        central = fm & fp
-        g = np.where(central, (pp - pm) / (2 * h), 0.0)
-        g = np.where(fp & ~fm, (pp - power) / h, g)
-        g = np.where(fm & ~fp, (power - pm) / h, g)
-        grad[:, axis] = g
+    i, j = np.divmod(node, n_p)
+    power = np.asarray(power, dtype=np.float32)
+    grad = np.empty((power.size, 2), dtype=np.float32)
+    grad[:, 0] = _axis_gradient(key, power, slice(None), n_p * n_paths, d_theta, i > 0, i < n_t - 1)
+    grad[:, 1] = _axis_gradient(key, power, slice(None), n_paths, d_phi, j > 0, j < n_p - 1)
     return grad
+
+
+def _axis_gradient(key, power, sel, shift, h, has_minus, has_plus):
+    """One column of :func:`_power_gradient` for the beams ``sel`` of the sorted ``key``.
+
+    The neighbours of a beam along the axis have keys ``key ± shift``; ``has_minus``,
+    ``has_plus`` (per selected beam) say whether those nodes exist.
+    """
+    k = key[sel]
+    own = power[sel]
+    vals = []
+    for sgn, exists in ((-1, has_minus), (1, has_plus)):
+        nb = k + sgn * shift
+        pos = np.searchsorted(key, nb)
+        np.minimum(pos, key.size - 1, out=pos)
+        found = key.take(pos) == nb
+        found &= exists
+        # The neighbour's power, or the beam's own where the neighbour lacks the path: the
+        # difference over the nodes actually used is then central, one-sided or zero.
+        vals.append((np.where(found, power.take(pos), own), found))
+    (pm, fm), (pp, fp) = vals
+    span = fm.astype(np.float32)
+    span += fp
+    span *= np.float32(h)
+    g = np.subtract(pp, pm)
+    np.divide(g, span, out=g, where=span > 0)
+    g[span == 0] = 0.0
+    return g
 
 
 # --- symmetry ---------------------------------------------------------------------------

@@ -1,0 +1,106 @@
+"""The bake (issue 2 §3): a table does not depend on how its rows are split among trace calls
+and workers, and its power gradients match closed-form values.
+
+Small tables (4° and 3° cells) keep this fast; the bake-time target itself is a benchmark
+figure (``python -m halo_addon.bench tables``).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from halo_addon.core import table3d
+from halo_addon.core.beams import GRAZING_COS, direction_from_angles
+from halo_addon.core.blas import limit_blas_threads
+from halo_addon.core.crystal import HexPrism
+from halo_addon.core.optics import fresnel_reflectance
+from halo_addon.core.table3d import TableSpec, bake_table
+
+N_ICE = 1.31
+#: Per-node energy sums (truncated, pruned) are float64 sums whose order depends on the batch:
+#: equal to a few float64 roundings of quantities ≤ 1.
+SUM_ORDER_TOL = 1e-14
+#: Gradients are float32 differences of float32 powers over one node step h: the stored
+#: powers round by 2⁻²⁴ relative, so a difference quotient carries ≈ 2·2⁻²⁴·P/h absolute.
+GRAD_ROUNDING_REL = 2.0 ** -22
+
+
+def _fields(table):
+    return {f: np.asarray(getattr(table, f)) for f in table3d._ARRAY_FIELDS}
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_table_independent_of_how_rows_are_split(monkeypatch, workers):
+    """Blocks of one row each (so every ∂P/∂θ at a block edge needs the next block's beams)
+    give the same table as one block holding every row."""
+    spec = TableSpec(0.7, N_ICE, 4.0, None)
+    monkeypatch.setattr(table3d, "BAKE_DIRECTIONS_PER_CALL", 10**9)
+    whole = _fields(bake_table(spec, workers=1))
+    monkeypatch.setattr(table3d, "BAKE_DIRECTIONS_PER_CALL", 1)
+    split = _fields(bake_table(spec, workers=workers))
+    for name, ref in whole.items():
+        got = split[name]
+        assert got.shape == ref.shape and got.dtype == ref.dtype, name
+        if name in ("truncated", "pruned"):
+            np.testing.assert_allclose(got, ref, rtol=0, atol=SUM_ORDER_TOL, err_msg=name)
+        else:
+            np.testing.assert_array_equal(got, ref, err_msg=name)
+
+
+def test_external_reflection_power_gradient_is_the_closed_form_difference():
+    """The externally reflected beam of face k carries A_k cos i_k / A_cross · R(cos i_k): its
+    stored ∂P/∂θ, ∂P/∂φ are central differences of that formula over one node step (one-sided
+    at the domain's edges and where the face turns away between nodes)."""
+    spec = TableSpec(0.4, N_ICE, 3.0, None)
+    table = bake_table(spec, workers=1)
+    crystal = HexPrism(spec.aspect)
+    h_t, h_p = spec.node_steps_rad()
+    n_t, n_p = spec.n_theta, spec.n_phi
+
+    def power(theta, phi, k):
+        s = direction_from_angles(theta, phi)
+        proj = crystal.face_projected_areas(s)
+        cos_i = np.clip(s @ crystal.normals[k], 0.0, 1.0)
+        return proj[..., k] / proj.sum(axis=-1) * fresnel_reflectance(cos_i, N_ICE), cos_i > GRAZING_COS
+
+    checked = 0
+    for k in (0, 1, 6):  # a prism face facing φ = 0, the next one round, the top basal face
+        code = k + 1  # a one-face path: base-9 digit face + 1
+        pid = np.searchsorted(table.path_codes, code)
+        assert table.path_codes[pid] == code
+        beams = np.nonzero(table.path_id == pid)[0]
+        node = np.searchsorted(table.node_start, beams, side="right") - 1
+        i, j = np.divmod(node, n_p)
+        theta, phi = table.theta_rad[i], table.phi_rad[j]
+        for axis, (h, idx, n_axis) in enumerate(((h_t, i, n_t), (h_p, j, n_p))):
+            d_t, d_p = (h, 0.0) if axis == 0 else (0.0, h)
+            # A neighbour node carries the path where the face is lit there (the tracer's
+            # grazing rule), even if only by a vanishing sliver.
+            own, _ = power(theta, phi, k)
+            p_lo, lit_lo = power(theta - d_t, phi - d_p, k)
+            p_hi, lit_hi = power(theta + d_t, phi + d_p, k)
+            lo_ok = (idx > 0) & lit_lo
+            hi_ok = (idx < n_axis - 1) & lit_hi
+            p_lo = np.where(lo_ok, p_lo, own)
+            p_hi = np.where(hi_ok, p_hi, own)
+            span = (lo_ok.astype(float) + hi_ok) * h
+            want = np.where(span > 0, (p_hi - p_lo) / np.where(span > 0, span, 1.0), 0.0)
+            got = table.power_grad[beams, axis].astype(float)
+            tol = GRAD_ROUNDING_REL * np.maximum(np.abs(p_hi), np.abs(p_lo)) / h + 1e-7 * np.abs(want)
+            assert np.all(np.abs(got - want) <= tol + 1e-9), (k, axis, np.abs(got - want).max())
+            checked += beams.size
+    assert checked > 500
+
+
+def test_limit_blas_threads_keeps_products_right():
+    """numpy's bundled OpenBLAS accepts one thread; products are unchanged."""
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(8, 3)), rng.normal(size=(3, 5000))
+    want = np.einsum("ik,kb->ib", a, b)
+    ok = limit_blas_threads(1)
+    info = np.show_config(mode="dicts") if "mode" in np.show_config.__code__.co_varnames else {}
+    blas = str(info.get("Build Dependencies", {}).get("blas", {}).get("name", ""))
+    if "openblas" in blas:
+        assert ok
+    np.testing.assert_allclose(a @ b, want, rtol=1e-12, atol=1e-12)
