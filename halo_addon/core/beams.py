@@ -710,9 +710,12 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         if keep_paths:
             path = new_path[order]
 
-    # Internal exits were collected component-major: (3, k) and (2, 3, k).
-    out["direction"] = [out["direction"][0]] + [d.T for d in out["direction"][1:]]
-    out["jacobian"] = [out["jacobian"][0]] + [d.transpose(2, 0, 1) for d in out["jacobian"][1:]]
+    # Internal exits were collected component-major, (3, k) and (2, 3, k): joined that way
+    # (contiguous copies) and transposed once, after the final gather.
+    dirs, jacs = out.pop("direction"), out.pop("jacobian")
+    direction_cm = np.concatenate([dirs[0].T] + dirs[1:], axis=1)
+    jacobian_cm = np.concatenate([jacs[0].transpose(1, 2, 0)] + jacs[1:], axis=2)
+    del dirs, jacs
     cat = {k: np.concatenate(vals) for k, vals in out.items()}
     paths = None
     if keep_paths:
@@ -725,7 +728,10 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
     # A deterministic order that does not depend on how the work was batched: by incident
     # direction, then by path code.
     order = np.lexsort((cat["code"], cat["source"]))
-    cat = {k: v[order] for k, v in cat.items()}
+    cat = {k: v.take(order) for k, v in cat.items()}
+    cat["direction"] = direction_cm.take(order, axis=1).T
+    cat["jacobian"] = jacobian_cm.take(order, axis=2).transpose(2, 0, 1)
+    del direction_cm, jacobian_cm
     if keep_paths:
         paths = paths[order]
     beams = Beams(source=cat["source"], direction=cat["direction"], power=cat["power"], path=paths,

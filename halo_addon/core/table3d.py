@@ -280,7 +280,8 @@ def _trace_rows(args):
     grad = _power_gradient(b.source[order], local_id, power, n_rows, n_p, codes.size, *spec.node_steps_rad())
     return {
         "source": b.source[order].astype(np.int32), "power": power, "power_grad": grad,
-        "direction": b.direction[order].astype(np.float32), "jacobian": b.jacobian[order].astype(np.float32),
+        "direction": b.direction[order].astype(np.float32, order="C"),
+        "jacobian": b.jacobian[order].astype(np.float32, order="C"),
         "codes": codes, "local_id": local_id.astype(np.int32), "length": b.length[order].astype(np.uint8),
         "entry": b.entry_face[order].astype(np.uint8), "exit": b.exit_face[order].astype(np.uint8),
         "cross": res.cross_section, "truncated": res.truncated, "pruned": res.pruned,
