@@ -12,6 +12,7 @@ import pytest
 
 from halo_addon.core import table3d
 from halo_addon.core.beams import GRAZING_COS, direction_from_angles
+from halo_addon.core import blas
 from halo_addon.core.blas import limit_blas_threads
 from halo_addon.core.crystal import HexPrism
 from halo_addon.core.optics import fresnel_reflectance
@@ -104,3 +105,19 @@ def test_limit_blas_threads_keeps_products_right():
     if "openblas" in blas:
         assert ok
     np.testing.assert_allclose(a @ b, want, rtol=1e-12, atol=1e-12)
+
+
+def test_one_blas_thread_restores_the_callers_count():
+    """The renderers run with one BLAS thread and hand the host process its own count back."""
+    pairs = blas._thread_functions()
+    getters = [g for _, g in pairs if g is not None]
+    if not getters:
+        pytest.skip("no OpenBLAS with a thread getter in this numpy")
+    original = getters[0]()
+    limit_blas_threads(2)
+    try:
+        with blas.one_blas_thread():
+            assert [g() for g in getters] == [1] * len(getters)
+        assert [g() for g in getters] == [2] * len(getters)
+    finally:
+        limit_blas_threads(original)

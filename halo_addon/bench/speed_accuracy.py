@@ -56,7 +56,7 @@ def full_plan(name, scene):
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 1.0, 1 << 19),
-                 Setting("table", 0.5, 1 << 20)]
+                 Setting("table", 0.5, 1 << 19), Setting("table", 0.5, 1 << 20)]
         if all(p.orientation.kind in ("plate", "column") for p in scene.populations):
             # The opt-in cone integration (no orientation count).
             table += [Setting("table", r, 1, integrator="cone") for r in (1.0, 0.5)]

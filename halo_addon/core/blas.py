@@ -1,15 +1,22 @@
-"""One BLAS thread per process, for the bake's worker processes.
+"""One BLAS thread while the core computes.
 
-numpy's bundled OpenBLAS starts one thread per core for every matrix product. The tracer's
-products are small ((8, 3) @ (3, B)): on the project machine a second thread saves at most
-half of a product's wall time and spins the rest, so two bake workers with two BLAS threads
-each ran four threads on two cores (1.4 s of a 16 s bake, 2.3 CPU-s). Each worker calls
-:func:`limit_blas_threads` once; nothing else changes the process's BLAS.
+numpy's bundled OpenBLAS starts one thread per core for every matrix product. The core's
+products are small ((8, 3) @ (3, B) in the tracer, pixel directions @ a 3-vector in the
+renderers): a second thread saves little or no wall time and spins the rest. Measured on the
+project machine (idle, 2 cores): the S2 render at (0.5°, 2^19) took 4.9 CPU-s for 3.3 s wall
+with two BLAS threads and 3.3 CPU-s for the same wall time with one; two bake workers with two
+threads each ran four threads on two cores (+1.4 s wall, +2.3 CPU-s of a 16 s bake).
+
+:func:`limit_blas_threads` sets the count for good (the bake's worker processes);
+:func:`one_blas_thread` sets it for a block and restores the caller's count afterwards (the
+renderers, inside Blender or any other host process).
 """
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 import ctypes
+import functools
 import glob
 import os
 import re
@@ -37,6 +44,30 @@ def _openblas_libraries():
     return list(dict.fromkeys(paths))
 
 
+@functools.lru_cache(maxsize=None)
+def _thread_functions():
+    """``(setter, getter)`` pairs of every loaded OpenBLAS (getter None if absent)."""
+    pairs = []
+    for path in _openblas_libraries():
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _SETTERS:
+            setter = getattr(lib, name, None)
+            if setter is None:
+                continue
+            setter.argtypes = [ctypes.c_int]
+            setter.restype = None
+            getter = getattr(lib, name.replace("set_num_threads", "get_num_threads"), None)
+            if getter is not None:
+                getter.argtypes = []
+                getter.restype = ctypes.c_int
+            pairs.append((setter, getter))
+            break
+    return tuple(pairs)
+
+
 def limit_blas_threads(n_threads=1):
     """Set the thread count of every loaded OpenBLAS to ``n_threads``.
 
@@ -46,18 +77,33 @@ def limit_blas_threads(n_threads=1):
         True if at least one library accepted the setting; False where numpy uses another
         BLAS or none was found (then nothing changes).
     """
-    done = False
-    for path in _openblas_libraries():
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in _SETTERS:
-            setter = getattr(lib, name, None)
-            if setter is not None:
-                setter.argtypes = [ctypes.c_int]
-                setter.restype = None
-                setter(int(n_threads))
-                done = True
-                break
-    return done
+    pairs = _thread_functions()
+    for setter, _ in pairs:
+        setter(int(n_threads))
+    return bool(pairs)
+
+
+@contextmanager
+def one_blas_thread():
+    """Run a block with one BLAS thread, then restore each library's previous count."""
+    pairs = _thread_functions()
+    before = [getter() if getter is not None else None for _, getter in pairs]
+    for setter, _ in pairs:
+        setter(1)
+    try:
+        yield
+    finally:
+        for (setter, _), n in zip(pairs, before):
+            if n is not None and n > 0:
+                setter(int(n))
+
+
+def single_blas_thread(fn):
+    """Decorator: run ``fn`` inside :func:`one_blas_thread`."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with one_blas_thread():
+            return fn(*args, **kwargs)
+
+    return wrapper

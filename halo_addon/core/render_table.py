@@ -36,6 +36,7 @@ import time
 
 import numpy as np
 
+from .blas import single_blas_thread
 from .conventions import sun_direction
 from .crystal import HexPrism
 from .scene import PATH_CLASSES
@@ -169,6 +170,7 @@ def _default_cache():
     return _DEFAULT_CACHE
 
 
+@single_blas_thread
 def render_table(scene, projection, n_values, quality=None, cache=None):
     """Render every population of ``scene`` for each refractive index with the tables.
 
