@@ -398,3 +398,31 @@ def test_random_pixel_means_are_additive_across_resolutions():
     err = relative_l1(coarse.maps[0].astype(float), bin_equirect(fine.maps[0].astype(float), 4), _sun(scene), metric="coarse")
     print(f"random columns: 720x360 vs 2880x1440 binned 4x4, coarse L1 {err:.4f}")
     assert err <= RANDOM_PIXEL_MEAN_TOL
+
+
+# --- beam thinning -----------------------------------------------------------------------
+
+#: Thinned tiers carry their weight × stride: the energy of a thinned map equals the exact
+#: one's up to the lattice's quadrature error of the faint tiers (2^14 orientations: < 0.3%).
+THINNING_ENERGY_TOL = 0.003
+
+
+def test_thinned_and_exact_beam_tiers_carry_the_same_energy(shared_table_cache):
+    pop = POPULATIONS["parry"]
+    scene = _scene(10.0, [pop], disk_deg=0.53)
+    proj = EquirectProjection(*COARSE)
+    energies = {}
+    for tiers in (None, render_table.EXACT_TIERS, ((1e-2, 1), (1e-3, 2), (0.0, 8))):
+        q = TableQuality("test", TABLE_DEG, LIGHT_ORIENTATIONS, beam_tiers=tiers)
+        res = render_table.render_table(scene, proj, [N_ICE], quality=q, cache=shared_table_cache)
+        energies[tiers] = _integral(proj, res.maps[0]) + float(res.forward_fraction[0])
+    exact = energies[render_table.EXACT_TIERS]
+    for tiers, e in energies.items():
+        assert abs(e - exact) <= THINNING_ENERGY_TOL * exact, (tiers, e, exact)
+
+
+@pytest.mark.parametrize("tiers", [((1e-3, 1),), ((1e-3, 1), (0.0, 0)), ((0.0, 1), (1e-3, 4)),
+                                   ((1e-3, 1.5), (0.0, 4)), "fast", ((float("nan"), 1), (0.0, 2))])
+def test_bad_beam_tiers_are_refused(tiers):
+    with pytest.raises(ValueError, match="beam_tiers"):
+        TableQuality("test", TABLE_DEG, LIGHT_ORIENTATIONS, beam_tiers=tiers)

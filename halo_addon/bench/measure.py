@@ -46,6 +46,7 @@ class Setting:
     orientations: int | None = None
     rays: int | None = None
     integrator: str | None = None  # table: render_table.INTEGRATORS (None = "lattice")
+    beam_tiers: tuple | None = None  # table lattice: render_table.BEAM_TIERS when None
 
     def label(self, random_only=False):
         if self.method == "table":
@@ -53,7 +54,9 @@ class Setting:
                 return f"table {self.table_resolution_deg:g}°"
             if self.integrator == "cone":
                 return f"table cone {self.table_resolution_deg:g}°"
-            return f"table {self.table_resolution_deg:g}° 2^{int(round(np.log2(self.orientations)))}"
+            tiers = "" if self.beam_tiers is None else (" exact" if tuple(self.beam_tiers) == ((0.0, 1),) else
+                                                       " tiers " + "/".join(str(st) for _, st in self.beam_tiers))
+            return f"table {self.table_resolution_deg:g}° 2^{int(round(np.log2(self.orientations)))}{tiers}"
         if self.method == "montecarlo":
             return f"MC 2^{int(round(np.log2(self.rays)))} rays"
         return self.method
@@ -64,11 +67,13 @@ class Setting:
             value = getattr(self, key)
             if value is not None:
                 d[key] = value
+        if self.beam_tiers is not None:
+            d["beam_tiers"] = [[float(lo), int(st)] for lo, st in self.beam_tiers]
         return d
 
     def quality(self):
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
-                            self.integrator or "lattice")
+                            self.integrator or "lattice", self.beam_tiers)
 
 
 def _rgb_from_maps(maps, wavelengths):

@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from ..core.render_table import EXACT_TIERS
 from ..core.scene_json import scene_to_dict
 from .measure import Setting, bench_dir, error, render_rgb, scene_sun_dir, table_cache
 from .scenes import PAPER_SCENES, build_scenes, is_random_only
@@ -39,7 +40,10 @@ INDEPENDENT_DIR = os.environ.get(
 #: format (format 4: half-precision Jacobians, beams move by at most 0.03 of a cell) do not.
 #: 4: power gradients by (node, path) neighbours (table format 3) and exact random-profile
 #: pixel means (b863315).
-REFERENCE_MAP_VERSION = 4
+#: 5: oriented references evaluate every beam at every orientation (``EXACT_TIERS``): the
+#: default thinning of faint beams (1/4 and 1/32 of the orientations) was the largest noise of
+#: the 2^22 references (S4 at 2^19: 0.75 % with the default tiers, 0.55 % with strides 1/1/4).
+REFERENCE_MAP_VERSION = 5
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
 CROSSCHECK_RAYS = 1 << 22
 #: … and for the 16-wavelength S6 (every ray is traced once per wavelength).
@@ -75,20 +79,22 @@ def full_reference_specs():
     needs 48 tables (3 aspects × 16 wavelengths), so on this machine its reference is a 2° table,
     (2°, 2^22) against 2^21; ``table`` splits a spectral scene's orientations over its
     wavelengths (at least ``MIN_ORIENTATIONS_PER_INDEX`` each), so that is 2^18 per wavelength.
+    Oriented references evaluate every beam at every orientation (``EXACT_TIERS``).
     """
     specs = {}
+    x = EXACT_TIERS  # oriented references thin no beams
     for name, (scene, _) in build_scenes().items():
         if is_random_only(scene):
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS)
         elif scene.optics.spectral:
-            specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 22), Setting("table", 2.0, 1 << 21),
-                                        CROSSCHECK_RAYS_SPECTRAL)
+            specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 22, beam_tiers=x),
+                                        Setting("table", 2.0, 1 << 21, beam_tiers=x), CROSSCHECK_RAYS_SPECTRAL)
         elif name in PAPER_SCENES:
-            specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 21), Setting("table", 0.5, 1 << 20),
-                                        CROSSCHECK_RAYS)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 21, beam_tiers=x),
+                                        Setting("table", 0.5, 1 << 20, beam_tiers=x), CROSSCHECK_RAYS)
         else:
-            specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 22), Setting("table", 0.5, 1 << 21),
-                                        CROSSCHECK_RAYS)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 22, beam_tiers=x),
+                                        Setting("table", 0.5, 1 << 21, beam_tiers=x), CROSSCHECK_RAYS)
     return specs
 
 

@@ -75,22 +75,49 @@ class TableQuality:
         Lattice orientations per oriented population and refractive index.
     integrator : str
         One of :data:`INTEGRATORS`.
+    beam_tiers : tuple of (float, int) or None
+        The lattice's beam thinning, ``((lower power, stride), ...)`` from the brightest tier
+        down, the last with lower bound 0 (see :data:`BEAM_TIERS`, the default when None);
+        :data:`EXACT_TIERS` evaluates every beam at every orientation (the references).
     """
 
     name: str = "final"
     table_resolution_deg: float = 1.0
     orientations: int = 1 << 19
     integrator: str = "lattice"
+    beam_tiers: tuple | None = None
 
     def __post_init__(self):
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        if self.beam_tiers is not None:
+            object.__setattr__(self, "beam_tiers", check_beam_tiers(self.beam_tiers))
+
+    @property
+    def tiers(self):
+        """The beam tiers in use."""
+        return BEAM_TIERS if self.beam_tiers is None else self.beam_tiers
+
+
+def check_beam_tiers(tiers):
+    """``tiers`` as a tuple of (float, int) pairs: lower bounds falling to 0, strides ≥ 1."""
+    try:
+        out = tuple((float(lo), int(st)) for lo, st in tiers)
+        ok = (len(out) > 0 and all(st >= 1 and st == s0 for (_, st), (_, s0) in zip(out, tiers))
+              and all(a > b for (a, _), (b, _) in zip(out, out[1:])) and out[-1][0] == 0.0
+              and all(math.isfinite(lo) and lo >= 0.0 for lo, _ in out))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"beam_tiers must be ((lower power, stride ≥ 1), ...) with falling bounds ending at 0, "
+                         f"got {tiers!r}")
+    return out
 
 
 QUALITY_PRESETS = {
     "preview": TableQuality("preview", 2.0, 1 << 16),
     "final": TableQuality("final", 1.0, 1 << 19),
-    "reference": TableQuality("reference", 0.5, 1 << 22),
+    "reference": TableQuality("reference", 0.5, 1 << 22, beam_tiers=((0.0, 1),)),
 }
 
 
@@ -238,7 +265,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             else:
                 m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine,
                                           scene.path_filter, per_index, disk_in_samples=not is_equirect,
-                                          lattice_start=li * per_index)
+                                          lattice_start=li * per_index, beam_tiers=q.tiers)
                 oriented += w * m
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
@@ -571,8 +598,14 @@ def _render_random(table, s_world, disk_diameter_rad, projection, path_filter, r
 #: Beam tiers by power: (lower bound, stride). A beam carrying at least the bound is evaluated
 #: for every ``stride``-th lattice orientation with its weight × stride. Faint beams spread their
 #: light widely, so fewer samples suffice (at the S2 plates' 1° table: 73% of the beams carry
-#: 1.3% of the power below 1e-3, 90% carry 7.7% below 1e-2).
-BEAM_TIERS = ((1e-2, 1), (1e-3, 4), (0.0, 32))
+#: 1.3% of the power below 1e-3, 90% carry 7.7% below 1e-2). But beams of 1e-4 to 1e-2 draw
+#: sharp features too (Parry arcs, subparhelia): against references that thin nothing, at
+#: (0.5°, 2^19) the former strides 1/4/32 scored S2 0.485 % and S4 0.785 %, these 0.215 % and
+#: 0.576 % for 1.1–1.3× the render time (every beam at every orientation: 0.19 % / 0.54 % for
+#: 2.4×). Measured on the project machine with a reference build running beside it.
+BEAM_TIERS = ((1e-2, 1), (1e-3, 2), (1e-4, 16), (0.0, 64))
+#: No thinning: every beam at every orientation.
+EXACT_TIERS = ((0.0, 1),)
 
 
 @dataclass
@@ -588,12 +621,12 @@ class _Tier:
     gp: np.ndarray
 
 
-def _tiers(table, keep):
+def _tiers(table, keep, beam_tiers=BEAM_TIERS):
     node = table.node
     power = table.power
     tiers = []
     upper = np.inf
-    for lower, stride in BEAM_TIERS:
+    for lower, stride in beam_tiers:
         sel = keep & (power >= lower) & (power < upper)
         upper = lower
         idx = np.nonzero(sel)[0]
@@ -605,7 +638,7 @@ def _tiers(table, keep):
 
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
-                     n_orientations, disk_in_samples, lattice_start=0):
+                     n_orientations, disk_in_samples, lattice_start=0, beam_tiers=BEAM_TIERS):
     from .orientation import rotations_from_unit_cube
 
     crystal = HexPrism(population.aspect)
@@ -613,7 +646,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     fwd_beam = table.forward_mask()
     fwd_node = np.bincount(table.node[fwd_beam], weights=table.power[fwd_beam].astype(np.float64),
                            minlength=table.n_nodes)
-    tiers = _tiers(table, keep)
+    tiers = _tiers(table, keep, beam_tiers)
     # Every law but `axes` has a uniform azimuth, so its map is mirror-symmetric about the
     # sun's vertical (known_values.md): average the map with its mirror image (half the
     # lattice noise, for free), or splat each beam's mirror image too.
