@@ -277,9 +277,10 @@ def _trace_rows(args):
     # Power gradients within the block; the parent redoes ∂P/∂θ of its first and last rows,
     # whose θ neighbours lie in the next blocks.
     n_rows, n_p = theta_rad.size, phi_rad.size
-    grad = _power_gradient(b.source[order], local_id, power, n_rows, n_p, codes.size, *spec.node_steps_rad())
+    src = src[order]
+    grad = _power_gradient(src, local_id, power, n_rows, n_p, codes.size, *spec.node_steps_rad())
     return {
-        "source": b.source[order].astype(np.int32), "power": power, "power_grad": grad,
+        "source": src.astype(np.int32), "power": power, "power_grad": grad,
         "direction": b.direction[order].astype(np.float32, order="C"),
         "jacobian": b.jacobian[order].astype(np.float32, order="C"),
         "codes": codes, "local_id": local_id.astype(np.int32), "length": b.length[order].astype(np.uint8),
@@ -331,8 +332,6 @@ def bake_table(spec, workers=None):
     if workers > 1:
         ctx = multiprocessing.get_context("fork")
         # One BLAS thread per worker: the workers already fill the cores.
-        # Costliest blocks first (large θ: more reflections), so that the last jobs are the
-        # cheap ones near the pole and neither worker waits long for the other at the end.
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=limit_blas_threads) as pool:
             results = list(pool.map(_trace_rows, jobs))
     else:
