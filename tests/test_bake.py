@@ -12,8 +12,8 @@ import pytest
 
 from halo_addon.core import table3d
 from halo_addon.core.beams import GRAZING_COS, direction_from_angles
-from halo_addon.core import blas
-from halo_addon.core.blas import limit_blas_threads
+from halo_addon.core import runtime
+from halo_addon.core.runtime import limit_blas_threads
 from halo_addon.core.crystal import HexPrism
 from halo_addon.core.optics import fresnel_reflectance
 from halo_addon.core.table3d import TableSpec, bake_table
@@ -109,15 +109,49 @@ def test_limit_blas_threads_keeps_products_right():
 
 def test_one_blas_thread_restores_the_callers_count():
     """The renderers run with one BLAS thread and hand the host process its own count back."""
-    pairs = blas._thread_functions()
+    pairs = runtime._thread_functions()
     getters = [g for _, g in pairs if g is not None]
     if not getters:
         pytest.skip("no OpenBLAS with a thread getter in this numpy")
     original = getters[0]()
     limit_blas_threads(2)
     try:
-        with blas.one_blas_thread():
+        with runtime.one_blas_thread():
             assert [g() for g in getters] == [1] * len(getters)
         assert [g() for g in getters] == [2] * len(getters)
     finally:
         limit_blas_threads(original)
+
+
+def _faults_per_allocation(n=5, size=1 << 23):
+    import resource
+
+    out = []
+    for _ in range(n):
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        a = np.ones(size)  # 64 MB, above glibc's largest dynamic mmap threshold
+        del a
+        out.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+    return out
+
+
+#: Page faults left on reusing a freed block inside a section, as a share of what a fresh
+#: mapping costs outside (0 measured; a tenth allows for unrelated allocations in between).
+REUSE_FAULT_SHARE = 0.1
+
+
+def test_compute_section_reuses_large_blocks_and_nests():
+    """Outside a section every 64 MB temporary is a fresh mapping, faulted in again; inside
+    one the freed block is reused, so only the first allocation faults. Nested sections leave
+    the outer one in force until it ends."""
+    if runtime._glibc() is None:
+        pytest.skip("not glibc")
+    outside = _faults_per_allocation()
+    with runtime.compute_section():
+        inside = _faults_per_allocation()
+        with runtime.compute_section():
+            pass
+        assert runtime._section_depth == 1
+    assert runtime._section_depth == 0
+    assert min(outside[1:]) > 0, outside
+    assert sum(inside[1:]) <= REUSE_FAULT_SHARE * sum(outside[1:]), (inside, outside)

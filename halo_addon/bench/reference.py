@@ -42,7 +42,8 @@ INDEPENDENT_DIR = os.environ.get(
 #: pixel means (b863315).
 #: 5: oriented references evaluate every beam at every orientation (``EXACT_TIERS``): the
 #: default thinning of faint beams (1/4 and 1/32 of the orientations) was the largest noise of
-#: the 2^22 references (S4 at 2^19: 0.75 % with the default tiers, 0.55 % with strides 1/1/4).
+#: the 2^22 references (S4 at 2^19: 0.75 % with the default tiers, 0.55 % with strides 1/1/4);
+#: S2–S5 references on 0.25° tables (keyed by their setting, no version bump needed).
 REFERENCE_MAP_VERSION = 5
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
 CROSSCHECK_RAYS = 1 << 22
@@ -74,8 +75,10 @@ class ReferenceSpec:
 def full_reference_specs():
     """The full run's references.
 
-    S1 (random): a 0.25° table, checked against 0.5°. S2–S4: (0.5°, 2^22), checked against
-    half the orientations. S5 (a one-parameter law, ξx only): (0.5°, 2^21) against 2^20. S6
+    S1 (random): a 0.25° table, checked against 0.5°. S2–S4: (0.25°, 2^22), checked against
+    half the orientations, so that the benchmarked 0.5° and 1° tables carry their
+    table-resolution error into the figures. S5 (a one-parameter law, ξx only): (0.25°, 2^21)
+    against 2^20. S6
     needs 48 tables (3 aspects × 16 wavelengths), so on this machine its reference is a 2° table,
     (2°, 2^22) against 2^21; ``table`` splits a spectral scene's orientations over its
     wavelengths (at least ``MIN_ORIENTATIONS_PER_INDEX`` each), so that is 2^18 per wavelength.
@@ -90,11 +93,11 @@ def full_reference_specs():
             specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 22, beam_tiers=x),
                                         Setting("table", 2.0, 1 << 21, beam_tiers=x), CROSSCHECK_RAYS_SPECTRAL)
         elif name in PAPER_SCENES:
-            specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 21, beam_tiers=x),
-                                        Setting("table", 0.5, 1 << 20, beam_tiers=x), CROSSCHECK_RAYS)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x),
+                                        Setting("table", 0.25, 1 << 20, beam_tiers=x), CROSSCHECK_RAYS)
         else:
-            specs[name] = ReferenceSpec(name, Setting("table", 0.5, 1 << 22, beam_tiers=x),
-                                        Setting("table", 0.5, 1 << 21, beam_tiers=x), CROSSCHECK_RAYS)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 22, beam_tiers=x),
+                                        Setting("table", 0.25, 1 << 21, beam_tiers=x), CROSSCHECK_RAYS)
     return specs
 
 
@@ -216,7 +219,8 @@ def resolution_check(spec, scenes=None, root=None, cache=None, log=print):
     rgb, meta = got
     if is_random_only(scene) or "resolution_check" in meta:
         return meta
-    coarse = Setting("table", 2.0 * spec.setting.table_resolution_deg, spec.setting.orientations)
+    coarse = Setting("table", 2.0 * spec.setting.table_resolution_deg, spec.setting.orientations,
+                     beam_tiers=spec.setting.beam_tiers)
     metric = meta["error_estimate_metric"]
     t0 = time.perf_counter()
     other, _ = render_rgb(scene, coarse, spec.width, spec.height, cache=cache or table_cache(os.path.join(root, "tables")))

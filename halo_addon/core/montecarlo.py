@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-from .blas import single_blas_thread
+from .runtime import computes
 from .crystal import HexPrism
 from .optics import fresnel_reflectance, reflect, refract
 from .orientation import rotations_from_unit_cube
@@ -365,7 +365,7 @@ def trace_population(population, sun, n, n_rays, seed=0, max_interactions=DEFAUL
     return RayBundle(view_dirs=view, weight=w / total, path_class=cls, deviation_rad=dev, n_rays=int(n_rays), **tally.fractions())
 
 
-@single_blas_thread
+@computes
 def render_montecarlo(scene, projection, n_values, n_rays=None, seed=0, max_interactions=DEFAULT_MAX_INTERACTIONS, batch_size=DEFAULT_BATCH):
     """Render phase-function maps by brute-force Monte Carlo ray tracing.
 

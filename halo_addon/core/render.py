@@ -29,7 +29,7 @@ import os
 
 import numpy as np
 
-from .blas import single_blas_thread
+from .runtime import computes
 from .ice import refractive_index_Warren2008
 
 #: Rec.709 luminance coefficients (ITU-R BT.709), for the spectral forward-fraction mean.
@@ -136,7 +136,7 @@ def _finite(array, what, warnings):
     return array
 
 
-@single_blas_thread
+@computes
 def render_scene(scene, method="table", width=1440, height=720, projection=None, rays=None, seed=0, quality=None):
     """Render a scene's halo phase function as an RGB map.
 

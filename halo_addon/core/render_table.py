@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 
-from .blas import single_blas_thread
+from .runtime import computes
 from .conventions import sun_direction
 from .crystal import HexPrism
 from .scene import PATH_CLASSES
@@ -197,7 +197,7 @@ def _default_cache():
     return _DEFAULT_CACHE
 
 
-@single_blas_thread
+@computes
 def render_table(scene, projection, n_values, quality=None, cache=None):
     """Render every population of ``scene`` for each refractive index with the tables.
 

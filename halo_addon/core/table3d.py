@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from .blas import limit_blas_threads, single_blas_thread
+from .runtime import computes, limit_blas_threads
 from .beams import ADAPTIVE_MAX_INTERNAL, DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_beams
 from .crystal import check_aspect
 from .ice import check_refractive_index
@@ -302,7 +302,7 @@ def default_workers():
     return max(1, min(os.cpu_count() or 1, 2))
 
 
-@single_blas_thread
+@computes
 def bake_table(spec, workers=None):
     """Trace every node of the table described by ``spec``.
 

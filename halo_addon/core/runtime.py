@@ -1,0 +1,180 @@
+"""How the core runs inside its host process: one BLAS thread, and a heap that keeps its memory.
+
+**BLAS threads.** numpy's bundled OpenBLAS starts one thread per core for every matrix
+product. The core's products are small ((8, 3) @ (3, B) in the tracer, pixel directions @ a
+3-vector in the renderers): a second thread saves little or no wall time and spins the rest.
+Measured on the project machine (idle, 2 cores): the S2 render at (0.5°, 2^19) took 4.9 CPU-s
+for 3.3 s wall with two BLAS threads and 3.3 CPU-s for the same wall time with one; two bake
+workers with two threads each ran four threads on two cores (+1.4 s wall, +2.3 CPU-s of a
+16 s bake).
+
+**The heap.** glibc's malloc serves blocks above its mmap threshold (at most 32 MB) with fresh
+mappings and returns them on free, so every large numpy temporary of a render (beam batches
+of 25–100 MB) is faulted in page by page again: 0.4 million page faults and 1.5–2 s of system
+time in a 6 CPU-s S4 render. Inside :func:`compute_section` the thresholds are raised so that
+freed blocks stay in the heap and are reused; on leaving, the thresholds go back to glibc's
+steady-state values and the heap is trimmed (the memory goes back to the host).
+
+:func:`limit_blas_threads` sets the BLAS count for good (the bake's worker processes);
+:func:`compute_section` (a context manager) and :func:`computes` (a decorator) set both for a
+block and restore the host's settings afterwards (the renderers, the bake, Monte Carlo —
+inside Blender or any other host process). Both are no-ops where the libraries are not found.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+import ctypes
+import functools
+import glob
+import os
+import re
+import sys
+
+import numpy as np
+
+#: Names of OpenBLAS's thread setter in the builds numpy ships (64-bit-integer builds add a
+#: suffix) and in a system OpenBLAS.
+_SETTERS = ("openblas_set_num_threads64_", "scipy_openblas_set_num_threads64_",
+            "openblas_set_num_threads", "scipy_openblas_set_num_threads")
+
+
+def _openblas_libraries():
+    """Paths of the OpenBLAS libraries loaded in this process (Linux), else numpy's bundled ones."""
+    paths = []
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
+            paths = re.findall(r"(/\S*openblas\S*\.so[\w.]*)", fh.read())
+    except OSError:
+        pass
+    if not paths:
+        root = os.path.dirname(os.path.dirname(np.__file__))
+        for pattern in ("numpy.libs/*openblas*", "numpy/.dylibs/*openblas*", "numpy/.libs/*openblas*"):
+            paths += glob.glob(os.path.join(root, pattern))
+    return list(dict.fromkeys(paths))
+
+
+@functools.lru_cache(maxsize=None)
+def _thread_functions():
+    """``(setter, getter)`` pairs of every loaded OpenBLAS (getter None if absent)."""
+    pairs = []
+    for path in _openblas_libraries():
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _SETTERS:
+            setter = getattr(lib, name, None)
+            if setter is None:
+                continue
+            setter.argtypes = [ctypes.c_int]
+            setter.restype = None
+            getter = getattr(lib, name.replace("set_num_threads", "get_num_threads"), None)
+            if getter is not None:
+                getter.argtypes = []
+                getter.restype = ctypes.c_int
+            pairs.append((setter, getter))
+            break
+    return tuple(pairs)
+
+
+def limit_blas_threads(n_threads=1):
+    """Set the thread count of every loaded OpenBLAS to ``n_threads``.
+
+    Returns
+    -------
+    bool
+        True if at least one library accepted the setting; False where numpy uses another
+        BLAS or none was found (then nothing changes).
+    """
+    pairs = _thread_functions()
+    for setter, _ in pairs:
+        setter(int(n_threads))
+    return bool(pairs)
+
+
+@contextmanager
+def one_blas_thread():
+    """Run a block with one BLAS thread, then restore each library's previous count."""
+    pairs = _thread_functions()
+    before = [getter() if getter is not None else None for _, getter in pairs]
+    for setter, _ in pairs:
+        setter(1)
+    try:
+        yield
+    finally:
+        for (setter, _), n in zip(pairs, before):
+            if n is not None and n > 0:
+                setter(int(n))
+
+
+#: glibc ``mallopt`` parameters and the values used inside a compute section: blocks up to
+#: 1 GiB from the heap (glibc builds that refuse more than 32 MB get 32 MB), and the heap
+#: trimmed only beyond 2 GiB of free memory at its top.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_SECTION_MMAP_THRESHOLD = 1 << 30
+_SECTION_TRIM_THRESHOLD = (1 << 31) - 1
+#: glibc's steady state for a process that has freed large blocks (its dynamic threshold
+#: rises to DEFAULT_MMAP_THRESHOLD_MAX = 32 MB on 64-bit, the trim threshold to twice that).
+_HOST_MMAP_THRESHOLD = 32 << 20
+_HOST_TRIM_THRESHOLD = 64 << 20
+_section_depth = 0
+
+
+@functools.lru_cache(maxsize=None)
+def _glibc():
+    """glibc's ``mallopt`` and ``malloc_trim``, or None (another C library or platform)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt, trim = libc.mallopt, libc.malloc_trim
+    except (OSError, AttributeError):
+        return None
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return mallopt, trim
+
+
+@contextmanager
+def retained_heap():
+    """Run a block with freed large blocks kept in the heap (no page faults on reuse); then
+    restore glibc's steady-state thresholds and give the free memory back. Nested blocks
+    restore only at the outermost exit."""
+    global _section_depth
+    fns = _glibc()
+    if fns is None:
+        yield
+        return
+    mallopt, trim = fns
+    if _section_depth == 0:
+        if not mallopt(_M_MMAP_THRESHOLD, _SECTION_MMAP_THRESHOLD):
+            mallopt(_M_MMAP_THRESHOLD, _HOST_MMAP_THRESHOLD)
+        mallopt(_M_TRIM_THRESHOLD, _SECTION_TRIM_THRESHOLD)
+    _section_depth += 1
+    try:
+        yield
+    finally:
+        _section_depth -= 1
+        if _section_depth == 0:
+            mallopt(_M_MMAP_THRESHOLD, _HOST_MMAP_THRESHOLD)
+            mallopt(_M_TRIM_THRESHOLD, _HOST_TRIM_THRESHOLD)
+            trim(0)
+
+
+@contextmanager
+def compute_section():
+    """One BLAS thread and a retained heap for the block (module docstring)."""
+    with one_blas_thread(), retained_heap():
+        yield
+
+
+def computes(fn):
+    """Decorator: run ``fn`` inside :func:`compute_section`."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with compute_section():
+            return fn(*args, **kwargs)
+
+    return wrapper
