@@ -426,3 +426,16 @@ def test_thinned_and_exact_beam_tiers_carry_the_same_energy(shared_table_cache):
 def test_bad_beam_tiers_are_refused(tiers):
     with pytest.raises(ValueError, match="beam_tiers"):
         TableQuality("test", TABLE_DEG, LIGHT_ORIENTATIONS, beam_tiers=tiers)
+
+
+def test_random_profile_is_derived_once_per_table_and_filter(shared_table_cache):
+    """The random law's profile depends on the table, path filter and step only: kept with the
+    table (read-only), recomputed for another filter, equal to a fresh computation."""
+    table, _ = shared_table_cache.get(TableSpec(1.0, N_ICE, 4.0))
+    first = random_profile(table)
+    assert random_profile(table) is first
+    assert not first[1].flags.writeable
+    fresh = render_table._random_profile(table, None, render_table.PROFILE_STEP_RAD)
+    np.testing.assert_array_equal(first[1], fresh[1])
+    filtered = random_profile(table, path_filter=["60"])
+    assert filtered is not first and filtered[1].sum() < first[1].sum()

@@ -325,7 +325,8 @@ def _cell_weights(table):
 
 
 def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
-    """Deviation profile of randomly oriented crystals from a table.
+    """Deviation profile of randomly oriented crystals from a table (computed once per table,
+    path filter and step, and kept with the table: it depends on nothing else).
 
     Returns
     -------
@@ -337,6 +338,11 @@ def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
     forward : float
         Forward-beam fraction.
     """
+    key = ("random_profile", None if path_filter is None else tuple(path_filter), float(step_rad))
+    return table.cached(key, lambda: _random_profile(table, path_filter, step_rad))
+
+
+def _random_profile(table, path_filter, step_rad):
     cell_w = _cell_weights(table)
     node_all = table.node
     s = table.node_directions()

@@ -151,6 +151,19 @@ class IncidenceTable:
     path_codes: np.ndarray
     bake_seconds: float = 0.0
     stats: dict = field(default_factory=dict)
+    #: Quantities derived from the (immutable) arrays, computed once per table object and kept
+    #: with it (the beams' nodes, forward mask, the random law's deviation profile, ...).
+    derived: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def cached(self, key, compute):
+        """``compute()`` the first time ``key`` is asked for, the stored (read-only) result after."""
+        if key not in self.derived:
+            value = compute()
+            for a in value if isinstance(value, tuple) else (value,):
+                if isinstance(a, np.ndarray):
+                    a.setflags(write=False)
+            self.derived[key] = value
+        return self.derived[key]
 
     @property
     def n_nodes(self):
@@ -182,8 +195,8 @@ class IncidenceTable:
 
     @property
     def node(self):
-        """Node index of every beam, shape (B,)."""
-        return np.repeat(np.arange(self.n_nodes), np.diff(self.node_start))
+        """Node index of every beam, shape (B,) (read-only, kept with the table)."""
+        return self.cached("node", lambda: np.repeat(np.arange(self.n_nodes), np.diff(self.node_start)))
 
     def node_directions(self):
         """Unit vectors towards the light at the nodes, shape (nθ·nφ, 3)."""
@@ -191,10 +204,13 @@ class IncidenceTable:
         return direction_from_angles(t.ravel(), p.ravel())
 
     def forward_mask(self):
-        """True for the forward beams (deviation < FORWARD_ANGLE_RAD), shape (B,)."""
-        s = self.node_directions()[self.node]
-        e = self.direction.astype(np.float64)
-        return forward_from_dots(np.einsum("bk,bk->b", e, e), np.einsum("bk,bk->b", s, e))
+        """True for the forward beams (deviation < FORWARD_ANGLE_RAD), shape (B,) (read-only)."""
+        def compute():
+            s = self.node_directions()[self.node]
+            e = self.direction.astype(np.float64)
+            return forward_from_dots(np.einsum("bk,bk->b", e, e), np.einsum("bk,bk->b", s, e))
+
+        return self.cached("forward_mask", compute)
 
     def forward_power(self):
         """Power of the forward beams per node, shape (nθ·nφ,)."""
