@@ -155,3 +155,17 @@ def test_compute_section_reuses_large_blocks_and_nests():
     assert runtime._section_depth == 0
     assert min(outside[1:]) > 0, outside
     assert sum(inside[1:]) <= REUSE_FAULT_SHARE * sum(outside[1:]), (inside, outside)
+
+
+def test_small_pages_restores_numpys_huge_page_advice():
+    """The table reload turns numpy's huge-page advice off and hands the caller its own back."""
+    setter = getattr(np.core.multiarray, "_set_madvise_hugepage", None)
+    if setter is None:
+        pytest.skip("numpy without the huge-page switch")
+    original = setter(True)
+    try:
+        with runtime.small_pages():
+            assert setter(False) is False  # off inside (the call returns the previous state)
+        assert setter(True) is True  # back on after
+    finally:
+        setter(original)

@@ -120,6 +120,11 @@ def table_figures(aspect, resolution_deg, workers=None, tmpdir=None, compression
         save_table(path, table, compression=compression)
         save_s = time.perf_counter() - t0
         disk_bytes = os.path.getsize(path)
+        # Write the file out before timing reloads: a cached reload happens long after its
+        # bake, not while the kernel is still flushing 160-360 MB of it (measured here: that
+        # write-back made reloads 0.2-0.75 s instead of 0.2-0.26 s).
+        with open(path, "rb+") as fh:
+            os.fsync(fh.fileno())
         reloads = []
         for _ in range(RELOAD_REPEATS):
             t0, c0 = time.perf_counter(), time.process_time()

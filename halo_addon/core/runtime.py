@@ -169,6 +169,27 @@ def compute_section():
         yield
 
 
+@contextmanager
+def small_pages():
+    """Run a block with numpy's transparent-huge-page advice off, then restore it.
+
+    numpy asks the kernel for huge pages on every large array; where the kernel compacts
+    memory on such faults (``defrag = madvise``, this machine's setting) a process that starts
+    while memory is fragmented stalls in compaction: a fresh process reading the 0.25°
+    aspect-3 table right after its bake took 1.0–1.4 s with the advice and 0.36 s without (and
+    0.28 s with it once memory is unfragmented). The table reload takes the predictable one.
+    """
+    setter = getattr(getattr(np.core, "multiarray", None), "_set_madvise_hugepage", None)
+    if setter is None:
+        yield
+        return
+    before = setter(False)
+    try:
+        yield
+    finally:
+        setter(before)
+
+
 def computes(fn):
     """Decorator: run ``fn`` inside :func:`compute_section`."""
 

@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from .runtime import computes, limit_blas_threads
+from .runtime import computes, limit_blas_threads, small_pages
 from .beams import ADAPTIVE_MAX_INTERNAL, DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_beams
 from .crystal import check_aspect
 from .ice import check_refractive_index
@@ -624,6 +624,11 @@ def load_table(path):
     OSError, ValueError, KeyError
         Not a readable table of this format (:class:`TableCache` rebuilds such files).
     """
+    with small_pages():
+        return _read_table(path)
+
+
+def _read_table(path):
     from . import exr_io
 
     parts = exr_io.read_exr_parts(path, layers=True)
