@@ -17,7 +17,7 @@ from ..core.conventions import sun_direction
 from ..core.metrics import relative_l1
 from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices, render_scene
-from ..core.render_table import TableQuality, render_table
+from ..core.render_table import EXACT_TIERS, TableQuality, render_table
 from ..core.table3d import TableCache, TableSpec
 
 #: Runs per point (DESIGN §4: time is the median of ≥ 3).
@@ -54,7 +54,7 @@ class Setting:
                 return f"table {self.table_resolution_deg:g}°"
             if self.integrator == "cone":
                 return f"table cone {self.table_resolution_deg:g}°"
-            tiers = "" if self.beam_tiers is None else (" exact" if tuple(self.beam_tiers) == ((0.0, 1),) else
+            tiers = "" if self.beam_tiers is None else (" exact" if tuple(self.beam_tiers) == EXACT_TIERS else
                                                        " tiers " + "/".join(str(st) for _, st in self.beam_tiers))
             return f"table {self.table_resolution_deg:g}° 2^{int(round(np.log2(self.orientations)))}{tiers}"
         if self.method == "montecarlo":

@@ -47,10 +47,10 @@ import time
 
 import numpy as np
 
-from .runtime import computes
 from .crystal import HexPrism
 from .optics import fresnel_reflectance, reflect, refract
 from .orientation import rotations_from_unit_cube
+from .runtime import computes
 from .conventions import sun_direction
 
 #: Default rays per refractive index when ``n_rays`` is not given: ~3 s at the measured

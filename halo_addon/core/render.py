@@ -29,8 +29,8 @@ import os
 
 import numpy as np
 
-from .runtime import computes
 from .ice import refractive_index_Warren2008
+from .runtime import computes
 
 #: Rec.709 luminance coefficients (ITU-R BT.709), for the spectral forward-fraction mean.
 REC709_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])

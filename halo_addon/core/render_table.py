@@ -36,9 +36,9 @@ import time
 
 import numpy as np
 
-from .runtime import computes
 from .conventions import sun_direction
 from .crystal import HexPrism
+from .runtime import computes
 from .scene import PATH_CLASSES
 from .table3d import TableCache, TableSpec, forward_from_dots, reduce_to_domain
 
@@ -61,6 +61,19 @@ ORIENTATION_CHUNK = 1 << 15
 #: (0.67 % at 1°, 0.20 % at 0.5° against its own 0.25°) but its polar grid blurs sharp
 #: features (subsun peak 3 % low), so it is opt-in.
 INTEGRATORS = ("lattice", "cone")
+
+
+#: Beam tiers by power: (lower bound, stride). A beam carrying at least the bound is evaluated
+#: for every ``stride``-th lattice orientation with its weight × stride. Faint beams spread their
+#: light widely, so fewer samples suffice (at the S2 plates' 1° table: 73% of the beams carry
+#: 1.3% of the power below 1e-3, 90% carry 7.7% below 1e-2). But beams of 1e-4 to 1e-2 draw
+#: sharp features too (Parry arcs, subparhelia): against references that thin nothing, at
+#: (0.5°, 2^19) the former strides 1/4/32 scored S2 0.485 % and S4 0.785 %, these 0.215 % and
+#: 0.576 % for 1.1–1.3× the render time (every beam at every orientation: 0.19 % / 0.54 % for
+#: 2.4×). Measured on the project machine with a reference build running beside it.
+BEAM_TIERS = ((1e-2, 1), (1e-3, 2), (1e-4, 16), (0.0, 64))
+#: No thinning: every beam at every orientation.
+EXACT_TIERS = ((0.0, 1),)
 
 
 @dataclass(frozen=True)
@@ -117,7 +130,7 @@ def check_beam_tiers(tiers):
 QUALITY_PRESETS = {
     "preview": TableQuality("preview", 2.0, 1 << 16),
     "final": TableQuality("final", 1.0, 1 << 19),
-    "reference": TableQuality("reference", 0.5, 1 << 22, beam_tiers=((0.0, 1),)),
+    "reference": TableQuality("reference", 0.5, 1 << 22, beam_tiers=EXACT_TIERS),
 }
 
 
@@ -601,17 +614,6 @@ def _render_random(table, s_world, disk_diameter_rad, projection, path_filter, r
     return profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, rings), forward
 
 
-#: Beam tiers by power: (lower bound, stride). A beam carrying at least the bound is evaluated
-#: for every ``stride``-th lattice orientation with its weight × stride. Faint beams spread their
-#: light widely, so fewer samples suffice (at the S2 plates' 1° table: 73% of the beams carry
-#: 1.3% of the power below 1e-3, 90% carry 7.7% below 1e-2). But beams of 1e-4 to 1e-2 draw
-#: sharp features too (Parry arcs, subparhelia): against references that thin nothing, at
-#: (0.5°, 2^19) the former strides 1/4/32 scored S2 0.485 % and S4 0.785 %, these 0.215 % and
-#: 0.576 % for 1.1–1.3× the render time (every beam at every orientation: 0.19 % / 0.54 % for
-#: 2.4×). Measured on the project machine with a reference build running beside it.
-BEAM_TIERS = ((1e-2, 1), (1e-3, 2), (1e-4, 16), (0.0, 64))
-#: No thinning: every beam at every orientation.
-EXACT_TIERS = ((0.0, 1),)
 
 
 @dataclass

@@ -40,10 +40,10 @@ import time
 
 import numpy as np
 
-from .runtime import computes, limit_blas_threads, small_pages
 from .beams import ADAPTIVE_MAX_INTERNAL, DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_beams
 from .crystal import check_aspect
 from .ice import check_refractive_index
+from .runtime import computes, limit_blas_threads, small_pages
 
 #: Beams below this power fraction are not stored (their power is reported as ``pruned``).
 TABLE_PRUNE_TOL = 1e-5
@@ -88,7 +88,7 @@ class TableSpec:
 
     def node_steps_rad(self):
         """Node spacing (dθ, dφ) in radians."""
-        return math.radians(90.0) / max(self.n_theta - 1, 1), math.radians(30.0) / max(self.n_phi - 1, 1)
+        return _node_steps(self.n_theta, self.n_phi)
 
     def key(self):
         """Hex digest of the inputs, the table format version and the tracer's adaptive cap."""
@@ -171,11 +171,11 @@ class IncidenceTable:
 
     @property
     def d_theta_rad(self):
-        return math.radians(90.0) / max(self.theta_rad.size - 1, 1)
+        return _node_steps(self.theta_rad.size, self.phi_rad.size)[0]
 
     @property
     def d_phi_rad(self):
-        return math.radians(30.0) / max(self.phi_rad.size - 1, 1)
+        return _node_steps(self.theta_rad.size, self.phi_rad.size)[1]
 
     def cell_bounds(self):
         """``(theta_lo, theta_hi, phi_lo, phi_hi)`` of every node's cell, each shape (nθ·nφ,)."""
@@ -393,6 +393,11 @@ def bake_table(spec, workers=None):
                "levels": max(r["levels"] for r in results)},
     )
     return table
+
+
+def _node_steps(n_t, n_p):
+    """Node spacing (dθ, dφ) in radians of the regular grid of :func:`_grid`."""
+    return math.radians(90.0) / max(n_t - 1, 1), math.radians(30.0) / max(n_p - 1, 1)
 
 
 def _grid(n_t, n_p):
