@@ -123,16 +123,32 @@ def test_one_blas_thread_restores_the_callers_count():
         limit_blas_threads(original)
 
 
-def _faults_per_allocation(n=5, size=1 << 23):
-    import resource
+#: Measured in a fresh interpreter with glibc's malloc variables cleared: the pytest process
+#: has run other tests (and whatever the host set) before this one, so its allocator state
+#: outside a section is not glibc's known default. CI once saw [1350, 0, 0, 0, 0] outside.
+_FAULT_PROBE = r"""
+import json, resource, numpy as np
+from halo_addon.core import runtime
 
+def faults(n=5, size=1 << 23):
     out = []
     for _ in range(n):
         before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-        a = np.ones(size)  # 64 MB, above glibc's largest dynamic mmap threshold
+        a = np.ones(size)  # 64 MB, above glibc's largest dynamic mmap threshold (32 MB)
         del a
         out.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
     return out
+
+before = faults()
+with runtime.compute_section():
+    inside = faults()
+    with runtime.compute_section():
+        pass
+    depth_inside = runtime._section_depth
+after = faults()
+print(json.dumps(dict(before=before, inside=inside, after=after, depth_inside=depth_inside,
+                      depth_after=runtime._section_depth)))
+"""
 
 
 #: Page faults left on reusing a freed block inside a section, as a share of what a fresh
@@ -142,19 +158,25 @@ REUSE_FAULT_SHARE = 0.1
 
 def test_compute_section_reuses_large_blocks_and_nests():
     """Outside a section every 64 MB temporary is a fresh mapping, faulted in again; inside
-    one the freed block is reused, so only the first allocation faults. Nested sections leave
-    the outer one in force until it ends."""
+    one the freed block is reused, so only the first allocation faults; after it glibc maps
+    large blocks afresh again. Nested sections leave the outer one in force until it ends."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
     if runtime._glibc() is None:
         pytest.skip("not glibc")
-    outside = _faults_per_allocation()
-    with runtime.compute_section():
-        inside = _faults_per_allocation()
-        with runtime.compute_section():
-            pass
-        assert runtime._section_depth == 1
-    assert runtime._section_depth == 0
-    assert min(outside[1:]) > 0, outside
-    assert sum(inside[1:]) <= REUSE_FAULT_SHARE * sum(outside[1:]), (inside, outside)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("MALLOC_", "GLIBC_TUNABLES"))}
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1])
+    proc = subprocess.run([sys.executable, "-c", _FAULT_PROBE], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["depth_inside"] == 1 and got["depth_after"] == 0, got
+    assert min(got["before"][1:]) > 0 and min(got["after"][1:]) > 0, got
+    assert sum(got["inside"][1:]) <= REUSE_FAULT_SHARE * sum(got["before"][1:]), got
 
 
 def test_small_pages_restores_numpys_huge_page_advice():
