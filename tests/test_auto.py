@@ -41,9 +41,10 @@ RING_SHARE = 0.02
 #: The probe's share of a dropped class and the same share measured at another resolution and
 #: lattice: they agree to this (relative; different pixel grids, lattice noise at 2^14).
 SHARE_AGREEMENT = 0.2
-#: The probe's lattice noise at 2^15 (two segments' difference over √2) against the difference
-#: to a 2^17-orientation map that contains the same 2^15 points (≈ 0.87× the noise if it falls
-#: as N^-1/2): within this factor either way.
+#: The probe's lattice noise at 2^15 (two pairs of independently shifted replicates, each pair's
+#: difference undivided: between 1× and √2× the noise) against the difference to a
+#: 2^17-orientation map that contains the same 2^15 points (0.87× to 1× the noise as it falls as
+#: N^-1/2 to N^-1): within this factor either way.
 NOISE_FACTOR = 1.5
 
 #: known_values.md quotes the wedge ranges to 0.001°–0.01°.

@@ -10,15 +10,15 @@ channels summed, excluding 2° around the sun (DESIGN §4's rule in the camera's
 ``E = Σ |a − f| Ω / Σ f Ω``.
 
 - ``error``: auto's choices (table, orientations, wavelengths, paths) rendered on the full bake's
-  1440×720 grid, against the full bake: what the tolerance bounds.
+  1440×720 grid, against the *converged* full bake (:func:`converged_bake`: the same settings
+  at ``CONVERGED_ORIENTATIONS`` without beam thinning): what the tolerance bounds. (``--quick``
+  measures against the full bake itself.)
 - ``map``: auto's map at its own size against the same choices at 1440×720. Both are pixel means
   looked up bilinearly; where a camera pixel is finer than a map pixel, sharp halo edges (plates'
   sundogs) differ between any two grids by several per cent — the full bake's own grid differs
   from a 2× finer one by as much — so this is reported, not held to the tolerance.
-- ``full_noise``: the full bake's own lattice noise in the view (against the same bake on
-  disjoint lattice points, over √2), for scenes with oriented populations; the markdown's
-  ``net error`` is ``sqrt(error² − full_noise²)``, an estimate of auto's error against the
-  converged map (where the full bake is the noisier of the two, the raw error is mostly its).
+- ``full_error``: the full bake's own error against the same yardstick, for comparison: where
+  it is above the tolerance, the full bake is no better than auto there.
 
 Times are the median of ``--repeats`` runs (wall and process CPU) with the tables in memory (the full bake
 is rendered once first, untimed, which bakes or loads its tables; so is an auto plan that may
@@ -43,7 +43,7 @@ import numpy as np
 from ..core.auto import CameraView, SUN_EXCLUDE_RAD, plan, planned_quality, planned_scene
 from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices
-from ..core.render_table import QUALITY_PRESETS, TableQuality, render_table
+from ..core.render_table import EXACT_TIERS, QUALITY_PRESETS, TableQuality, render_table
 from .measure import _rgb_from_maps, bench_dir, scene_sun_dir, table_cache
 from .scenes import build_scenes
 
@@ -58,6 +58,16 @@ QUICK_SCENES = ("S1", "S2")
 REPEATS = 3
 #: Camera sub-samples per pixel side are capped (a 64-px thumbnail of 100° needs 6 per side).
 MAX_SUPERSAMPLE = 8
+#: The yardstick: the full bake's settings (table, map, wavelengths, paths) converged in the
+#: lattice — 8× Final's orientations, no beam thinning. Auto's error and the full bake's own
+#: are both measured against it (the full bake's own error reached 3.6% in S6's wide view and
+#: 6.8% in its anthelic one: no yardstick for a 2% tolerance).
+CONVERGED_ORIENTATIONS = 1 << 22
+#: Its lattice shifts are none that a bake of up to 64 indices uses (auto's renders start at 0):
+#: a yardstick sharing the lattice points of what it judges reads that lattice's noise as 0.
+CONVERGED_LATTICE_OFFSET = 1000
+#: Bump when the lattice or the renderer changes what the converged map is (cached on disk).
+CONVERGED_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -153,12 +163,39 @@ def full_bake(scene, cache, repeats):
     return _timed(lambda: render_map(scene, *FULL_SIZE, quality, cache), repeats)
 
 
-def full_bake_twin(scene, cache):
-    """The full bake on lattice points disjoint from its own (RGB), or None for ``random`` only.
+def converged_bake(scene, cache, root=None):
+    """The yardstick of ``scene`` (RGB, ``FULL_SIZE``): the full bake converged in the lattice.
 
-    ``render_table`` gives index l of a call the lattice segment l of ``N_index`` points
-    (``max(N / L, min(N, 2^15))``); every index twice with twice the orientations keeps
-    ``N_index`` and puts the second copy on the segments after the full bake's.
+    ``CONVERGED_ORIENTATIONS`` with every beam at every orientation; ``random``-only scenes have
+    no lattice, so theirs is the full bake itself. Cached under ``<bench dir>/auto`` by the
+    scene and settings (several minutes for S6)."""
+    import hashlib
+
+    quality = QUALITY_PRESETS[FULL_PRESET]
+    if all(p.orientation.kind == "random" for p in scene.populations):
+        return render_map(scene, *FULL_SIZE, quality, cache)
+    key = hashlib.sha256(json.dumps({"scene": repr(scene), "size": FULL_SIZE, "table": quality.table_resolution_deg,
+                                     "orientations": CONVERGED_ORIENTATIONS, "version": CONVERGED_VERSION},
+                                    sort_keys=True).encode()).hexdigest()[:16]
+    folder = root or os.path.join(bench_dir(), "auto")
+    path = os.path.join(folder, f"converged_{key}.npy")
+    if os.path.exists(path):
+        return np.load(path)
+    converged = TableQuality("converged", quality.table_resolution_deg, CONVERGED_ORIENTATIONS, beam_tiers=EXACT_TIERS,
+                             lattice_offset=CONVERGED_LATTICE_OFFSET)
+    rgb = render_map(scene, *FULL_SIZE, converged, cache)
+    os.makedirs(folder, exist_ok=True)
+    np.save(path + ".tmp.npy", rgb)
+    os.replace(path + ".tmp.npy", path)
+    return rgb
+
+
+def full_bake_twin(scene, cache):
+    """The full bake on a lattice independent of its own (RGB), or None for ``random`` only.
+
+    ``render_table`` gives index l of a call ``N_index = max(N / L, min(N, 2^15))`` points of
+    its own shifted lattice (``lattice_shift(l)``); every index twice with twice the
+    orientations keeps ``N_index`` and gives the second copy the shifts L … 2L − 1.
     """
     if all(p.orientation.kind == "random" for p in scene.populations):
         return None
@@ -170,8 +207,11 @@ def full_bake_twin(scene, cache):
     return _rgb_from_maps(result.maps[n_values.size:], wavelengths)
 
 
-def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, twin_rgb=None):
-    """Plan + bake of ``auto`` for one camera and tolerance, and its error in the camera's view (dict)."""
+def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, converged_rgb=None):
+    """Plan + bake of ``auto`` for one camera and tolerance, and its error in the camera's view (dict).
+
+    The error is against ``converged_rgb`` when given (and the full bake's own error beside it),
+    else against the full bake."""
     view = camera.view(scene)
 
     def run():
@@ -185,9 +225,11 @@ def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, twin_rgb=None)
     (auto, rgb, bake_s, bake_cpu_s), wall, cpu, all_wall = _timed(run, repeats)
     sun = scene_sun_dir(scene)
     same_grid = render_map(planned_scene(scene, auto), *FULL_SIZE, planned_quality(auto), cache)
-    err = camera_error(same_grid, full_rgb, view, sun)
-    noise = None if twin_rgb is None else camera_error(twin_rgb, full_rgb, view, sun) / math.sqrt(2.0)
-    return {"full_noise": noise, "map_error": camera_error(rgb, same_grid, view, sun),
+    yardstick = full_rgb if converged_rgb is None else converged_rgb
+    err = camera_error(same_grid, yardstick, view, sun)
+    full_error = None if converged_rgb is None else camera_error(full_rgb, converged_rgb, view, sun)
+    return {"full_error": full_error, "yardstick": "full" if converged_rgb is None else "converged",
+        "map_error": camera_error(rgb, same_grid, view, sun),
         "tolerance": tolerance, "map": [auto.map_width, auto.map_height], "map_pixel_deg": auto.map_pixel_deg,
         "table_resolution_deg": auto.table_resolution_deg, "orientations": auto.orientations,
         "wavelengths": auto.wavelength_count, "path_filter": list(auto.path_filter) if auto.path_filter else None,
@@ -199,10 +241,11 @@ def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, twin_rgb=None)
     }
 
 
-def run_bench(scene_names, camera_names, tolerances, repeats, cache=None, log=print, noise=True):
+def run_bench(scene_names, camera_names, tolerances, repeats, cache=None, log=print, converged=True):
     """All cases: a dict ready for JSON (``rows`` per scene × camera × tolerance).
 
-    ``noise=False`` skips the full bake's second lattice segment (``full_noise`` is then None).
+    ``converged=False`` measures against the full bake instead of :func:`converged_bake`
+    (``full_error`` is then None).
     """
     from .speed_accuracy import machine_info
 
@@ -217,11 +260,12 @@ def run_bench(scene_names, camera_names, tolerances, repeats, cache=None, log=pr
     for name in scene_names:
         scene = scenes[name][0]
         full_rgb, full_wall, full_cpu, full_all = full_bake(scene, cache, repeats)
-        twin_rgb = full_bake_twin(scene, cache) if noise else None
-        log(f"{name}: full bake {full_wall:.2f} s wall, {full_cpu:.2f} s CPU")
+        t0 = time.perf_counter()
+        converged_rgb = converged_bake(scene, cache) if converged else None
+        log(f"{name}: full bake {full_wall:.2f} s wall, {full_cpu:.2f} s CPU; yardstick {time.perf_counter() - t0:.0f} s")
         for camera in cameras:
             for tol in tolerances:
-                row = auto_case(scene, camera, tol, full_rgb, cache, repeats, twin_rgb)
+                row = auto_case(scene, camera, tol, full_rgb, cache, repeats, converged_rgb)
                 row.update({"scene": name, "camera": camera.name, "camera_description": camera.description,
                             "full_wall_s": full_wall, "full_cpu_s": full_cpu, "full_all_wall_s": full_all,
                             "saved_wall": 1.0 - row["auto_wall_s"] / full_wall, "saved_cpu": 1.0 - row["auto_cpu_s"] / full_cpu})
@@ -243,19 +287,8 @@ def format_row(row):
     return (f"| {row['scene']} | {row['camera']} | {100 * row['tolerance']:g}% | {row['map'][0]}×{row['map'][1]} "
             f"{row['table_resolution_deg']:g}° 2^{int(round(math.log2(row['orientations'])))} | {row['wavelengths']} | "
             f"{_paths(row)} | {row['full_wall_s']:.2f} ({row['full_cpu_s']:.2f}) | {row['auto_wall_s']:.2f} ({row['auto_cpu_s']:.2f}) | "
-            f"{100 * row['saved_cpu']:.0f}% | {100 * row['error']:.2f}% | {_pct(row['full_noise'])} | {_pct(net_error(row))} | "
+            f"{100 * row['saved_cpu']:.0f}% | {100 * row['error']:.2f}% | {_pct(row.get('full_error'))} | "
             f"{'yes' if row['within_tolerance'] else 'NO'} | {_pct(row['map_error'])} |")
-
-
-def net_error(row):
-    """Auto's error with the full bake's own noise taken out: ``sqrt(max(0, E² − noise²))``.
-
-    An estimate: the L1 difference of two maps with independent noise of sizes a and b is
-    about ``sqrt(a² + b²)``. None when the full bake's noise was not measured.
-    """
-    if row.get("full_noise") is None:
-        return None
-    return math.sqrt(max(0.0, row["error"] ** 2 - row["full_noise"] ** 2))
 
 
 def _pct(x):
@@ -270,15 +303,16 @@ def markdown(doc):
         f"Full bake: `{doc['full_bake']['preset']}` preset over the whole sky, "
         f"{doc['full_bake']['size'][0]}×{doc['full_bake']['size'][1]}, "
         f"{doc['full_bake']['table_resolution_deg']:g}° table, 2^{int(round(math.log2(doc['full_bake']['orientations'])))} orientations. "
-        f"Error: {doc['metric']}: auto's choices on the full bake's grid against the full bake, whose own lattice "
-        f"noise in the view is beside it (net error: sqrt(error² − noise²), an estimate of auto's own); "
+        f"Error: {doc['metric']}: auto's choices on the full bake's grid against the full bake converged in the "
+        f"lattice (2^{int(round(math.log2(CONVERGED_ORIENTATIONS)))} orientations, no beam thinning; `--quick`: against the full bake), "
+        f"with the full bake's own error beside it; "
         f"map: auto's map size against that grid (reported, not held to the tolerance). "
         f"Times: median of {doc['repeats']}, seconds wall (CPU), tables in memory; auto = plan (view probe) + bake.",
         f"Machine: {m['cpu']}, {m['cores']} cores, shared (load average {m['load_average_at_start']} at start, "
         f"{[round(x, 2) for x in doc['load_average_at_end']]} at end); run took {doc['total_seconds']:.0f} s.",
         "",
-        "| scene | camera | tolerance | auto map, table, orientations | λ | paths | full s (CPU) | auto s (CPU) | CPU saved | error | full bake's noise | net error | error ≤ tol | map |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | camera | tolerance | auto map, table, orientations | λ | paths | full s (CPU) | auto s (CPU) | CPU saved | error | full bake's error | error ≤ tol | map |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [format_row(r) for r in doc["rows"]]
     lines += ["", "Cameras: " + "; ".join(f"{c.name} = {c.description}" for c in CAMERAS) + ".",
@@ -289,7 +323,7 @@ def markdown(doc):
 def add_parser(subparsers):
     p = subparsers.add_parser("auto", help="the auto quality against the full bake, error in the camera's view (issue 5 §4)")
     p.add_argument("--quick", action="store_true", help=f"scenes {','.join(QUICK_SCENES)}, cameras {','.join(QUICK_CAMERAS)}, "
-                   f"tolerance {QUICK_TOLERANCES}, one run each, no full-bake noise (under a minute)")
+                   f"tolerance {QUICK_TOLERANCES}, one run each, against the full bake itself (under a minute)")
     p.add_argument("--scenes", default=None, help=f"comma-separated (default {','.join(FULL_SCENES)})")
     p.add_argument("--cameras", default=None, help=f"comma-separated from {','.join(c.name for c in CAMERAS)}")
     p.add_argument("--tolerances", default=None, help="comma-separated fractions (default 0.02,0.05)")
@@ -313,7 +347,7 @@ def run(args):
     if args.tolerances:
         tolerances = tuple(float(t) for t in args.tolerances.split(","))
     repeats = args.repeats or (1 if args.quick else REPEATS)
-    doc = run_bench(scenes, cameras, tolerances, repeats, noise=not args.quick)
+    doc = run_bench(scenes, cameras, tolerances, repeats, converged=not args.quick)
     doc["quick"] = bool(args.quick)
     out = args.out or os.path.join(bench_dir(), "auto")
     os.makedirs(out, exist_ok=True)

@@ -18,10 +18,11 @@ orientations
     linear size: ``N = N_REF · (E_REF / tol)² · (P_REF / pixel)²``. Without a scene the
     reference point is the S2 plates' whole sky at the standard metric (E_REF at N_REF
     orientations, 0.25° pixels). Given the scene, the noise is measured in the camera's view
-    instead (:func:`lattice_noise`: two disjoint lattice segments on a half-size equirect map),
-    since it varies tenfold between views: faint light (e.g. plates' anthelic region, beams the
+    instead (:func:`lattice_noise`: two independently shifted lattices on a half-size equirect
+    map), since it varies tenfold between views: faint light (e.g. plates' anthelic region, beams the
     renderer strides) is far noisier than the sundogs; it is carried to N orientations as
-    N^−``LATTICE_EXPONENT`` (measured), and from the probe's pixel to the map's as the pixel's
+    N^−``LATTICE_EXPONENT`` (random sampling's rate, the slowest measured; the lattice falls
+    faster on smooth light), and from the probe's pixel to the map's as the pixel's
     linear size. (A camera pixel wider than the map's averages the noise down, but a wide
     pinhole's pixels shrink off-axis as cos² — a 100° thumbnail's by 2.4× at the corners — so no
     credit is taken: S3 in a 64-px thumbnail was 2× noisier than predicted with it.) A spectral bake's RGB noise is :func:`spectral_noise_factor` times
@@ -66,14 +67,21 @@ from .scene import PATH_CLASSES
 E_REF = 0.0114
 N_REF = 1 << 17
 P_REF_DEG = 0.25
-#: Lattice noise falls as N^-LATTICE_EXPONENT. Measured: S2 plates 0.64 (whole sky, 2^17 → 2^19)
-#: to 0.74 (camera views, 2^14 → 2^19); S3 singly oriented columns 0.47 (telephoto on the 22°
-#: ring, 2^15 → 2^17 against 2^20). Random sampling's 1/2 is taken: the slowest within noise.
+#: Lattice noise falls as N^-β with β from random sampling's 1/2 to about 1 where the lattice
+#: integrates smooth light: measured S2 plates 0.64–0.74, S3 columns 0.47–0.95, S4 Parry
+#: columns 0.5 in a 100° view and 1.06 / 0.84 on the 22° ring / anthelic view (2^15 → 2^19
+#: against 2^22). The ratio of two probe errors was too noisy to measure β per view (plates'
+#: sundog view: one replicate pair's error varied 0.5–1.0% at 2^15), so the plan takes the
+#: slowest, 1/2: it may give a view more orientations than it needs, never fewer.
 LATTICE_EXPONENT = 0.5
-#: Orientations per lattice segment of the noise probe: render_table gives each index at least
-#: MIN_ORIENTATIONS_PER_INDEX (2^15), so two disjoint segments of that size in one call. (At
-#: 2^14 the two-segment difference under-reads S3's noise by half: too few samples per pixel.)
+#: Orientations per replicate of the noise probe: render_table gives each index at least
+#: MIN_ORIENTATIONS_PER_INDEX (2^15). (At 2^14 the difference under-read S3's noise by half:
+#: too few samples per pixel.)
 NOISE_PROBE_ORIENTATIONS = 1 << 15
+#: Independently shifted replicates of the noise probe, taken in disjoint pairs: one pair's
+#: difference is a few coherent modes (a sundog a little too bright in both), so it varied by
+#: 2× between pairs in the view above; two pairs halve that spread.
+NOISE_PROBE_COPIES = 4
 #: Measured colour error (L1, relative) of a dispersive 22° halo edge against 64 wavelengths
 #: (halo_addon.core.spectrum.ring_edge_colour_error, 0.01° bins with the solar disk).
 WAVELENGTH_ERROR = {4: 0.072, 8: 0.024, 12: 0.0083, 16: 0.0045, 24: 0.0021, 32: 0.0010}
@@ -315,8 +323,9 @@ def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations
         shares = tuple((name, 0.0) for name in names)
     lattice_error, probe_pixel = None, 0.0
     if any(p.orientation.kind != "random" for p in scene.populations) and mean_total > 0.0:
-        noise_quality = TableQuality("probe", float(table_resolution_deg), 2 * NOISE_PROBE_ORIENTATIONS)
-        lattice_error, probe_pixel = lattice_noise(scene, camera, map_width, n_values[0], noise_quality, cache)
+        noise_quality = TableQuality("probe", float(table_resolution_deg), NOISE_PROBE_COPIES * NOISE_PROBE_ORIENTATIONS)
+        lattice_error, probe_pixel = lattice_noise(scene, camera, map_width, n_values[0], noise_quality, cache,
+                                                   copies=NOISE_PROBE_COPIES)
     rates = ()
     if len(n_values) == 2 and mean_total > 0.0:
         dn = n_values[0] - n_values[1]  # short wavelength first: larger n
@@ -325,21 +334,26 @@ def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations
     return ViewProbe(shares, lattice_error, NOISE_PROBE_ORIENTATIONS, probe_pixel, rates, time.perf_counter() - t0)
 
 
-def lattice_noise(scene, camera, map_width, n, quality, cache=None):
+def lattice_noise(scene, camera, map_width, n, quality, cache=None, copies=2):
     """Lattice noise of an equirect bake as the camera sees it, measured on a half-size map.
 
-    Two maps of ``scene`` at index ``n`` on disjoint lattice segments (one ``render_table`` call
-    with the index twice, ``quality.orientations / 2`` each; at least 2^16 in all) on an equirect of half ``map_width`` (at least 180 wide), looked at
-    through the camera (:meth:`PinholeProjection.resample`, pixels no wider than half a map
-    pixel unless the camera's are) or over the whole sphere:
-    ``E = Σ |m₂ − m₁| Ω / (√2 Σ m₁ Ω)``, outside ``SUN_EXCLUDE_RAD`` of the sun. Equirect, like
-    the bake: the solar disk is convolved exactly (a pinhole render jitters the sun instead,
-    which adds noise the bake does not have).
+    ``copies`` (even) maps of ``scene`` at index ``n`` on independently shifted lattices (one
+    ``render_table`` call with the index ``copies`` times: ``quality.orientations / copies``
+    each, at least 2^15 with the per-index floor) on an equirect of half ``map_width`` (at least
+    180 wide), looked at through the camera (:meth:`PinholeProjection.resample`, pixels no
+    wider than half a map pixel unless the camera's are) or over the whole sphere, in disjoint
+    pairs: ``E = mean over pairs of Σ |m₂ − m₁| Ω / Σ m₁ Ω``, outside ``SUN_EXCLUDE_RAD`` of the
+    sun. Not divided by √2: two independent replicates differ by √2 times their error where the
+    pixel noise is Gaussian, but by about their error where pixels see few samples or the error
+    is a few coherent modes (plates' sundog view: pairs read 0.5–1.0% undivided, single maps'
+    errors were 0.5–1.1%) — the estimate errs on the safe side. Equirect, like the bake: the
+    solar disk is convolved exactly (a pinhole render jitters the sun instead, which adds noise
+    the bake does not have).
 
     Returns
     -------
     error : float
-        Relative L1 noise of one map at ``quality.orientations / 2``.
+        Relative L1 noise of one map at ``quality.orientations / copies``.
     pixel_deg : float
         The pixel it stands for: the probe map's, degrees.
     """
@@ -349,19 +363,22 @@ def lattice_noise(scene, camera, map_width, n, quality, cache=None):
     width = max(180, 4 * math.ceil(map_width / 8))
     pixel = 360.0 / width
     sphere = EquirectProjection(width, width // 2)
-    maps = np.asarray(render_table(scene, sphere, [n, n], quality=quality, cache=cache).maps, dtype=np.float64)
+    if copies < 2 or copies % 2:
+        raise ValueError(f"copies must be even and ≥ 2, got {copies!r}")
+    maps = np.asarray(render_table(scene, sphere, [n] * copies, quality=quality, cache=cache).maps, dtype=np.float64)
     sun = sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
     fov_deg = math.degrees(camera.fov_rad)
     view = camera.projection(max_width=max(PROBE_MIN_WIDTH, math.ceil(fov_deg / (0.5 * pixel))))
     if view is None:
-        first, second, omega = maps[0], maps[1], view_weights(sphere, sun)
+        seen, omega = list(maps), view_weights(sphere, sun)
     else:
         k = int(np.clip(math.ceil(fov_deg / view.width / pixel), 1, 8))
-        first, second = view.resample(maps[0], supersample=k), view.resample(maps[1], supersample=k)
-        omega = view_weights(view, sun)
-    total = float(np.sum(first * omega))
-    error = float(np.sum(np.abs(second - first) * omega)) / (math.sqrt(2.0) * total) if total > 0.0 else 0.0
-    return error, pixel
+        seen, omega = [view.resample(m, supersample=k) for m in maps], view_weights(view, sun)
+    errors = []
+    for first, second in zip(seen[0::2], seen[1::2]):
+        total = float(np.sum(first * omega))
+        errors.append(float(np.sum(np.abs(second - first) * omega)) / total if total > 0.0 else 0.0)
+    return float(np.mean(errors)), pixel
 
 
 def choose_paths(probe, budget):
@@ -417,7 +434,7 @@ def _wavelength_choice(pixel, tolerance, one_wavelength_error=None):
 def spectral_noise_factor(count):
     """Lattice noise of an RGB map over that of one index map, at equal orientations per index.
 
-    Each wavelength takes its own lattice segment (render_table), so channel k's noise is
+    Each wavelength takes its own shifted lattice (render_table.lattice_shift), so channel k's noise is
     ``sqrt(Σ_i w_ik²)`` times one map's; the mean over R, G, B: 1.06 at 4 wavelengths, 0.63 at
     16, 0.45 at 32 (equal positive weights would give 1/sqrt(count); the colour-matching
     weights' negative lobes make it larger).

@@ -17,8 +17,9 @@ linear in (θ, φ): this is the paper's intensity ratio carried to first order i
     is a 1-D convolution with the disk's chord profile; pixels take the profile averaged over
     their angular extent.
 every other law
-    A deterministic rank-1 (R3, Roberts 2018) lattice in the unit cube is sent through the law's
-    inverse CDFs (:func:`orientation.rotations_from_unit_cube`); each orientation looks up the
+    A rank-1 (R3, Roberts 2018) lattice in the unit cube, shifted by a seeded random vector
+    per refractive index of a call (a Cranley–Patterson rotation: randomised quasi-Monte Carlo,
+    see :func:`lattice_shift`), is sent through the law's inverse CDFs (:func:`orientation.rotations_from_unit_cube`); each orientation looks up the
     table cell of ``s_c`` (reduced by the D6h symmetry), evaluates all its beams to first order,
     and splats them bilinearly into the projection, weighted by the cross-section. The solar
     disk is an exact spherical convolution on equirect maps and a jitter of the sun direction
@@ -48,6 +49,8 @@ PROFILE_STEP_RAD = math.radians(0.005)
 MAX_CELL_SPREAD_RAD = math.radians(20.0)
 #: Golden-ratio generalisation for the R3 lattice (Roberts 2018): the real root of x⁴ = x + 1.
 _R3_PHI = 1.2207440846057594753616853491088319144324890862486
+#: Seed of the lattice shifts (:func:`lattice_shift`): renders are deterministic.
+LATTICE_SEED = 20261214
 #: Fewest lattice orientations one refractive index of a spectral scene gets.
 MIN_ORIENTATIONS_PER_INDEX = 1 << 15
 #: Orientations per chunk when splatting (bounds memory: about 100 beams each).
@@ -92,6 +95,10 @@ class TableQuality:
         The lattice's beam thinning, ``((lower power, stride), ...)`` from the brightest tier
         down, the last with lower bound 0 (see :data:`BEAM_TIERS`, the default when None);
         :data:`EXACT_TIERS` evaluates every beam at every orientation (the references).
+    lattice_offset : int
+        Index l of a call uses the lattice shift ``lattice_shift(lattice_offset + l)``: renders
+        with different offsets are independent replicates (a yardstick that must not share the
+        lattice of what it judges).
     """
 
     name: str = "final"
@@ -99,12 +106,15 @@ class TableQuality:
     orientations: int = 1 << 19
     integrator: str = "lattice"
     beam_tiers: tuple | None = None
+    lattice_offset: int = 0
 
     def __post_init__(self):
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         if self.beam_tiers is not None:
             object.__setattr__(self, "beam_tiers", check_beam_tiers(self.beam_tiers))
+        if not (isinstance(self.lattice_offset, (int, np.integer)) and self.lattice_offset >= 0):
+            raise ValueError(f"lattice_offset must be an integer ≥ 0, got {self.lattice_offset!r}")
 
     @property
     def tiers(self):
@@ -145,6 +155,21 @@ def resolve_quality(quality):
         except KeyError:
             raise ValueError(f"quality must be one of {sorted(QUALITY_PRESETS)}, got {quality!r}") from None
     raise ValueError(f"quality must be a preset name or TableQuality, got {quality!r}")
+
+
+def lattice_shift(segment, dims=3):
+    """The lattice shift of index ``segment`` of a render call: a seeded uniform vector in [0, 1)^dims.
+
+    Every refractive index of a call (and every copy of one, as the noise probes pass them)
+    gets its own Cranley–Patterson rotation of the R3 lattice, so two indices' maps are
+    independent randomised-QMC replicates: their difference measures the lattice noise. With
+    consecutive segments of one unshifted sequence instead, neighbouring segments' errors were
+    correlated: on S6 (16 wavelengths, 2^15 orientations each) a second copy of the render
+    differed from the first by 1.7% (relative L1, 100° view) while both differed from a
+    2^18-per-index render by 3.6%; with the shifts the copies differ by 4.7% and each from the
+    2^18 map by 2.9% and 3.8% (measured 2026-12-14 with bench.auto_bench's camera metric).
+    """
+    return np.random.default_rng([LATTICE_SEED, int(segment)]).random(dims)
 
 
 def r3_lattice(n, dims=3, offset=0.5, start=0):
@@ -245,9 +270,9 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             "tables": [], "timings": {}}
     t_tables = t_render = 0.0
     is_equirect = type(projection).__name__ == "EquirectProjection"
-    # Spectral scenes share one lattice: wavelength l takes its own consecutive segment of
-    # N / L orientations (at least MIN_ORIENTATIONS_PER_INDEX), so colour costs about what one
-    # monochrome map does while every wavelength stays an unbiased quadrature.
+    # Spectral scenes split one lattice budget: wavelength l takes N / L orientations (at least
+    # MIN_ORIENTATIONS_PER_INDEX) of its own shifted lattice (lattice_shift(l)), so colour costs
+    # about what one monochrome map does while every wavelength stays an unbiased quadrature.
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, SUPERSAMPLE) or projection
@@ -278,7 +303,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             else:
                 m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine,
                                           scene.path_filter, per_index, disk_in_samples=not is_equirect,
-                                          lattice_start=li * per_index, beam_tiers=q.tiers)
+                                          lattice_segment=q.lattice_offset + li, beam_tiers=q.tiers)
                 oriented += w * m
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
@@ -646,7 +671,7 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS):
 
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
-                     n_orientations, disk_in_samples, lattice_start=0, beam_tiers=BEAM_TIERS):
+                     n_orientations, disk_in_samples, lattice_segment=0, beam_tiers=BEAM_TIERS):
     from .orientation import rotations_from_unit_cube
 
     crystal = HexPrism(population.aspect)
@@ -671,9 +696,10 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     total_area = 0.0
     forward = 0.0
     buffer = _SplatBuffer(projection)
-    for start in range(lattice_start, lattice_start + n_orientations, ORIENTATION_CHUNK):
-        m = min(ORIENTATION_CHUNK, lattice_start + n_orientations - start)
-        u = r3_lattice(m, dims, start=start)
+    shift = lattice_shift(lattice_segment, dims)
+    for start in range(0, n_orientations, ORIENTATION_CHUNK):
+        m = min(ORIENTATION_CHUNK, n_orientations - start)
+        u = np.mod(r3_lattice(m, dims, offset=0.0, start=start) + shift, 1.0)
         rot = rotations_from_unit_cube(population.orientation, u[:, :3])
         if dims == 5:
             s = _jitter_sun(s_world, disk_diameter_rad, u[:, 3], u[:, 4])
