@@ -58,6 +58,10 @@ DEFAULT_PRUNE_TOL = 1e-6
 ADAPTIVE_MAX_INTERNAL = 60
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
+#: Beams per run in which a reflection level's hits are found: the run's temporaries (a few
+#: MB) then stay in a core's cache. Measured on the project machine at a 94 000-beam level:
+#: one run 0.112 s, runs of 6 000 beams 0.085 s.
+HIT_CHUNK_BEAMS = 6000
 
 
 @dataclass(frozen=True)
@@ -221,15 +225,15 @@ def _candidate_case(face, cos_t):
     return k
 
 
-def _transfer_maps(frames, t, cand, const, cos_c):
+def _transfer_maps(tf, cand, const, cos_c):
     """Affine maps ``u' = A u + b`` carrying each beam's face coordinates along its travel
     direction to the planes of its candidate faces.
 
     Parameters
     ----------
-    frames : _FaceFrames
-    t : ndarray, shape (3, G)
-        Travel directions (component-major).
+    tf : ndarray, shape (16, G)
+        The travel directions' components along the face axes, ``_FaceFrames.to_face_flat.T @ t``
+        (p of faces 0..7, then q of faces 0..7).
     cand : ndarray of int, shape (C, G)
         Candidate target faces.
     const : ndarray, shape (9, C, G)
@@ -242,9 +246,9 @@ def _transfer_maps(frames, t, cand, const, cos_c):
     maps : ndarray, shape (6, C, G)
         ``A00, A01, A10, A11, b0, b1`` per pair.
     """
-    g = t.shape[1]
+    g = tf.shape[1]
     inv = 1.0 / np.where(cos_c > GRAZING_COS, cos_c, 1.0)
-    tf = (frames.to_face_flat.T @ t).ravel()  # (16·G): p components of faces 0..7, then q components
+    tf = tf.ravel()
     idx = cand * g
     idx += np.arange(g)
     w0 = tf.take(idx)
@@ -281,7 +285,8 @@ class _Hits:
     of the part on face j (0 where clipping left less than a triangle). The parts' polygons,
     vertex-major in face j's coordinates: ``full`` lists ``(pair (k,), x (m, Q), y (m, Q),
     column (k,))`` for pairs whose whole beam lands on face j (columns of the mapped group
-    arrays), ``part`` is ``(pair (k,), x (M, k), y (M, k), count (k,))`` for the clipped ones.
+    arrays), ``part`` lists ``(pair (k,), x (M, k), y (M, k), count (k,))`` for the clipped ones
+    (one entry per run of :func:`_hit_faces`, in pair order).
     """
 
     beam: np.ndarray
@@ -309,10 +314,60 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     beams wholly inside a face keep their full cross-section without clipping; beams wholly
     outside an edge are dropped; only the rest are clipped, by the edges they cross.
 
+    Every pair is settled on its own, so the beams go through in runs of at most
+    ``HIT_CHUNK_BEAMS`` (:func:`_hit_chunk`), whose temporaries stay in the core's cache; the
+    pairs, their order and their bits are those of one pass over all beams.
+
     Returns
     -------
     _Hits
     """
+    nb = face.size
+    # Travel directions in every face's axes (16, B), in one product for the whole batch: a
+    # matrix product's rounding may depend on its shape.
+    tf = frames.to_face_flat.T @ t
+    n_chunks = max(1, -(-nb // HIT_CHUNK_BEAMS))
+    cuts = [nb * k // n_chunks for k in range(n_chunks + 1)]
+    chunks = []
+    for lo, hi in zip(cuts[:-1], cuts[1:]):
+        if n_chunks == 1:
+            chunks.append(_hit_chunk(frames, groups, face, aperp, cos_t, tf))
+            break
+        sub = []
+        for start, x, y in groups:
+            g0, g1 = max(start, lo), min(start + x.shape[1], hi)
+            if g1 > g0:
+                sub.append((g0 - lo, x[:, g0 - start:g1 - start], y[:, g0 - start:g1 - start]))
+        chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], np.ascontiguousarray(cos_t[:, lo:hi]),
+                                 np.ascontiguousarray(tf[:, lo:hi])))
+    # The clipped parts' areas: the shoelace sum runs over the slots of the widest clipped part
+    # of the batch (a padding slot adds and subtracts one product, which can round).
+    width = max((c[5][1].shape[0] for c in chunks if c[5] is not None), default=0)
+    beam, hit_face, cos, area, full, part = [], [], [], [], [], []
+    pair_at = 0
+    for lo, (b, jk, ck, ar, pieces, clipped) in zip(cuts, chunks):
+        if clipped is not None:
+            pair, px, py, pc = clipped
+            a2 = np.abs(polygon_area_2d(pad_rows(px, width), pad_rows(py, width)))
+            a2 *= frames.area_scale.take(jk.take(pair))
+            ar[pair] = np.where(pc >= 3, a2, 0.0)
+            part.append((pair + pair_at, px, py, pc))
+        full += [(q[0] + pair_at,) + q[1:] for q in pieces]
+        beam.append(b + lo if lo else b)
+        hit_face.append(jk)
+        cos.append(ck)
+        area.append(ar)
+        pair_at += b.size
+    if n_chunks == 1:
+        return _Hits(beam=beam[0], face=hit_face[0], cos=cos[0], area=area[0], full=full, part=part)
+    return _Hits(beam=np.concatenate(beam), face=np.concatenate(hit_face), cos=np.concatenate(cos),
+                 area=np.concatenate(area), full=full, part=part)
+
+
+def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
+    """The pairs of one run of beams for :func:`_hit_faces` (``tf`` (16, B): their travel
+    directions in every face's axes), returned as ``(beam, face, cos, area, full, part)`` in
+    :class:`_Hits`' terms, the clipped parts' ``area`` not yet filled in."""
     nb = face.size
     # Dense over (candidate face, beam) first: cheap elementwise work settles most pairs. All
     # per-pair arrays are candidate-major (C, B): numpy broadcasts a per-beam (B,) array over
@@ -321,7 +376,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     cand = frames.cand.take(case, axis=1)  # (4, B)
     const = frames.cand_const.take(case, axis=2)  # (9, 4, B)
     cg = cos_t.ravel().take(cand * nb + np.arange(nb))
-    maps = _transfer_maps(frames, t, cand, const, cg)
+    maps = _transfer_maps(tf, cand, const, cg)
     a00, a01, a10, a11, b0, b1 = maps
     # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
     cx, cy, ex, ey = np.empty((4, nb))
@@ -348,20 +403,34 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     pm = maps.reshape(6, -1).take(flat, axis=1)
     n_near = r.size
     ext = np.empty((6, n_near))  # max, min of p, q and q − p over the mapped vertices
-    mapped = []
+    # The mapped vertices of all near pairs in one vertex-major batch (slots past a polygon's
+    # count unset): the clipped pairs are then one gather from it.
     bounds = np.searchsorted(r, [g[0] for g in groups] + [nb])
-    for gi, (start, x, y) in enumerate(groups):
+    live = [gi for gi in range(len(groups)) if bounds[gi] < bounds[gi + 1]]
+    width_all = max((groups[gi][1].shape[0] for gi in live), default=1)
+    big_u = np.empty((width_all, n_near))
+    big_v = np.empty((width_all, n_near))
+    n_vert = np.empty(n_near, dtype=np.int64)
+    mapped = []
+    for gi in live:
+        start, x, y = groups[gi]
         lo_pair, hi_pair = bounds[gi], bounds[gi + 1]
-        if lo_pair == hi_pair:
-            continue
-        rows = r[lo_pair:hi_pair] - start
+        m = x.shape[0]
+        sl = slice(lo_pair, hi_pair)
+        rows = r[sl] - start
         gx = x.take(rows, axis=1)
         gy = y.take(rows, axis=1)
-        m0, m1, m2, m3, m4, m5 = pm[:, lo_pair:hi_pair]
-        u = _affine(m0, m1, m4, gx, gy)
-        v = _affine(m2, m3, m5, gx, gy)
+        m0, m1, m2, m3, m4, m5 = pm[:, sl]
+        u = big_u[:m, sl]
+        np.multiply(m0, gx, out=u)
+        u += m1 * gy
+        u += m4
+        v = big_v[:m, sl]
+        np.multiply(m2, gx, out=v)
+        v += m3 * gy
+        v += m5
+        n_vert[sl] = m
         w = v - u
-        sl = slice(lo_pair, hi_pair)
         ext[0, sl], ext[1, sl] = max_min_rows(u)
         ext[2, sl], ext[3, sl] = max_min_rows(v)
         ext[4, sl], ext[5, sl] = max_min_rows(w)
@@ -376,35 +445,32 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         miss |= ext[2 * e + 1] > h
         miss |= ext[2 * e] < -h
     partial = crosses.any(axis=0)
-    keep = np.nonzero(~miss)[0]
-    renumber = np.cumsum(~miss) - 1
+    hit = ~miss
+    keep = np.nonzero(hit)[0]
+    renumber = np.cumsum(hit) - 1
     b = r.take(keep)
     jk = j.take(keep)
     ck = c.take(keep)
     pk = partial.take(keep)
     area = np.where(pk, 0.0, aperp.take(b) / ck)
     full_pieces = []
-    part_x, part_y, part_pair, part_count = [], [], [], []
+    whole = hit & ~partial
     for lo_pair, u, v in mapped:
         hi_pair = lo_pair + u.shape[1]
-        g_keep = ~miss[lo_pair:hi_pair]
-        g_part = partial[lo_pair:hi_pair]
-        cols = np.nonzero(g_keep & ~g_part)[0]
+        cols = np.nonzero(whole[lo_pair:hi_pair])[0]
         if cols.size:
             full_pieces.append((renumber[lo_pair + cols], u, v, cols))
-        cols = np.nonzero(g_keep & g_part)[0]
-        if cols.size:
-            part_x.append(u.take(cols, axis=1))
-            part_y.append(v.take(cols, axis=1))
-            part_pair.append(lo_pair + cols)
-            part_count.append(np.full(cols.size, u.shape[0], dtype=np.int64))
     part = None
-    if part_x:
-        width = max(a.shape[0] for a in part_x)
-        px = np.concatenate([pad_rows(a, width) for a in part_x], axis=1)
-        py = np.concatenate([pad_rows(a, width) for a in part_y], axis=1)
-        pc = np.concatenate(part_count)
-        near_idx = np.concatenate(part_pair)
+    near_idx = np.nonzero(hit & partial)[0]
+    if near_idx.size:
+        pc = n_vert.take(near_idx)
+        width = int(pc.max())
+        px = big_u[:width].take(near_idx, axis=1)
+        py = big_v[:width].take(near_idx, axis=1)
+        for k in range(int(pc.min()), width):
+            pad = pc <= k  # padding slots repeat vertex 0
+            np.copyto(px[k], px[0], where=pad)
+            np.copyto(py[k], py[0], where=pad)
         ph = half.take(near_idx, axis=1)
         pcross = crosses.take(near_idx, axis=1)
         for e, (coord, sign) in enumerate(_EDGE_TESTS):
@@ -418,11 +484,8 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
                 np.negative(f, out=f)
             f -= ph[coord].take(sel)
             px, py = clip_columns(px, py, pc, sel, f)
-        pair = renumber.take(near_idx)
-        a2 = np.abs(polygon_area_2d(px, py)) * frames.area_scale.take(jk.take(pair))
-        area[pair] = np.where(pc >= 3, a2, 0.0)
-        part = (pair, px, py, pc)
-    return _Hits(beam=b, face=jk, cos=ck, area=area, full=full_pieces, part=part)
+        part = (renumber.take(near_idx), px, py, pc)
+    return b, jk, ck, area, full_pieces, part
 
 
 def _internal_reflectance(cos_i, n):
@@ -671,8 +734,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
             if sel.any():
                 c_sel = cols[sel]
                 by_count.setdefault(x.shape[0], []).append((pair[sel], x.take(c_sel, axis=1), y.take(c_sel, axis=1)))
-        if hits.part is not None:
-            pair, x, y, pc = hits.part
+        for pair, x, y, pc in hits.part:
             sel = go.take(pair)
             pc = np.where(sel, pc, 0)
             for cnt in np.unique(pc[pc >= 3]):

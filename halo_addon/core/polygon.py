@@ -64,6 +64,57 @@ def _sutherland_hodgman(x, y, count, f):
     return ox, oy, new_count
 
 
+#: Widest padded polygon whose inside/outside pattern :func:`_transitions` looks up in a table
+#: (one bit per slot); wider ones take ``np.nonzero``.
+_TRANSITION_BITS = 12
+
+
+def _transition_tables(bits):
+    """For every pattern of ``bits`` inside flags (bit k = slot k inside), cyclically: the slot
+    where the boundary leaves (inside, next outside) and where it enters (outside, next inside),
+    -1 unless there is exactly one of each."""
+    pattern = np.arange(1 << bits)
+    slot = np.arange(bits)[:, None]
+    inside = (pattern >> slot) & 1 == 1
+    in_next = np.roll(inside, -1, axis=0)
+    leave_at = inside & ~in_next
+    enter_at = in_next & ~inside
+    single = (leave_at.sum(axis=0) == 1) & (enter_at.sum(axis=0) == 1)
+    leave = np.where(single, leave_at.argmax(axis=0), -1).astype(np.int8)
+    enter = np.where(single, enter_at.argmax(axis=0), -1).astype(np.int8)
+    return leave, enter
+
+
+#: ``_TRANSITIONS[m]``: the tables of :func:`_transition_tables` for m slots.
+_TRANSITIONS = (None,) + tuple(_transition_tables(m) for m in range(1, _TRANSITION_BITS + 1))
+
+
+def _transitions(inside):
+    """Leaving and entering slots of each column of ``inside`` (M, S) (see
+    :func:`_transition_tables`), -1 where a column does not cross exactly twice."""
+    m = inside.shape[0]
+    if m > _TRANSITION_BITS:
+        in_next = np.empty_like(inside)
+        in_next[:-1] = inside[1:]
+        in_next[-1] = inside[0]
+        s = inside.shape[1]
+        lk, lc = np.nonzero(inside & ~in_next)
+        ek, ec = np.nonzero(in_next & ~inside)
+        leave = np.full(s, -1)
+        enter = np.full(s, -1)
+        leave[lc] = lk
+        enter[ec] = ek
+        odd = (np.bincount(lc, minlength=s) != 1) | (np.bincount(ec, minlength=s) != 1)
+        leave[odd] = -1
+        enter[odd] = -1
+        return leave, enter
+    code = inside[0].astype(np.int16)
+    for k in range(1, m):
+        code |= inside[k].astype(np.int16) << k
+    leave, enter = _TRANSITIONS[m]
+    return leave.take(code).astype(np.intp), enter.take(code).astype(np.intp)
+
+
 def _clip_straddling(x, y, cols, count, f):
     """Sutherland–Hodgman for convex polygons that straddle ``f = 0`` (some ``f <= 0``, some
     ``f > 0``): the kept part is the run of inside vertices between the edge where the boundary
@@ -79,20 +130,11 @@ def _clip_straddling(x, y, cols, count, f):
     """
     m, s = f.shape
     p = x.shape[1]
-    inside = f <= 0.0
-    in_next = np.empty_like(inside)
-    in_next[:-1] = inside[1:]
-    in_next[-1] = inside[0]
-    lk, lc = np.nonzero(inside & ~in_next)
-    ek, ec = np.nonzero(in_next & ~inside)
-    leave = np.full(s, -1)
-    enter = np.full(s, -1)
-    leave[lc] = lk
-    enter[ec] = ek
-    if lc.size != s or ec.size != s or leave.min() < 0 or enter.min() < 0:
+    leave, enter = _transitions(f <= 0.0)
+    if leave.min() < 0:
         # Rounding can make near-duplicate vertices on the line flip sides more than once:
         # those polygons take the general algorithm.
-        odd = (np.bincount(lc, minlength=s) != 1) | (np.bincount(ec, minlength=s) != 1)
+        odd = leave < 0
         good = np.nonzero(~odd)[0]
         bad = np.nonzero(odd)[0]
         parts = []
