@@ -216,8 +216,10 @@ def _candidate_case(face, cos_t):
     (the other three face away: at least 90° from it), and the basal face on its side (top =
     face 6). ``cos_t`` (8, G) is t·n per face; faces k and k + 3 are antiparallel."""
     a0, a1, a2 = np.abs(cos_t[0]), np.abs(cos_t[1]), np.abs(cos_t[2])
-    k = np.where(a1 >= a2, 1, 2)
-    k[(a0 >= a1) & (a0 >= a2)] = 0
+    # Arithmetic on the comparisons, not np.where: random conditions make numpy's selection
+    # loops mispredict branches (several times the cost of a multiply).
+    k = 2 - (a1 >= a2)
+    k *= (a0 < a1) | (a0 < a2)
     k += 3 * (cos_t.ravel().take(k * k.size + np.arange(k.size)) < 0.0)
     k += 6 * face
     k *= 2
@@ -247,7 +249,7 @@ def _transfer_maps(tf, cand, const, cos_c):
         ``A00, A01, A10, A11, b0, b1`` per pair.
     """
     g = tf.shape[1]
-    inv = 1.0 / np.where(cos_c > GRAZING_COS, cos_c, 1.0)
+    inv = 1.0 / np.maximum(cos_c, GRAZING_COS)  # the same where meaningful, finite elsewhere
     tf = tf.ravel()
     idx = cand * g
     idx += np.arange(g)
@@ -350,7 +352,8 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
             pair, px, py, pc = clipped
             a2 = np.abs(polygon_area_2d(pad_rows(px, width), pad_rows(py, width)))
             a2 *= frames.area_scale.take(jk.take(pair))
-            ar[pair] = np.where(pc >= 3, a2, 0.0)
+            a2 *= pc >= 3
+            ar[pair] = a2
             part.append((pair + pair_at, px, py, pc))
         full += [(q[0] + pair_at,) + q[1:] for q in pieces]
         beam.append(b + lo if lo else b)
@@ -396,7 +399,9 @@ def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
     near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
     # q − p bounds only the basal candidate (row 3): prism faces have no such edges.
     near[3] &= np.abs(mc1[3] - mc0[3]) - (np.abs(a10[3] - a00[3]) * ex + np.abs(a11[3] - a01[3]) * ey) <= hr[3]
-    r, col = np.nonzero(near.T)  # r ascending: the pairs of each group are contiguous
+    flat = np.flatnonzero(near.T)  # beam-major: the pairs of each group are contiguous
+    r = flat >> 2
+    col = flat & 3
     flat = col * nb + r
     j = cand.ravel().take(flat)
     c = cg.ravel().take(flat)
@@ -447,12 +452,14 @@ def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
     partial = crosses.any(axis=0)
     hit = ~miss
     keep = np.nonzero(hit)[0]
-    renumber = np.cumsum(hit) - 1
+    renumber = np.empty(n_near, dtype=np.intp)  # a kept pair's position among the kept ones
+    renumber[keep] = np.arange(keep.size)
     b = r.take(keep)
     jk = j.take(keep)
     ck = c.take(keep)
     pk = partial.take(keep)
-    area = np.where(pk, 0.0, aperp.take(b) / ck)
+    area = aperp.take(b) / ck
+    area *= ~pk
     full_pieces = []
     whole = hit & ~partial
     for lo_pair, u, v in mapped:
@@ -494,7 +501,6 @@ def _internal_reflectance(cos_i, n):
     term by term, without its input checks (1 at total internal reflection)."""
     m = 1.0 / n
     ct2 = 1.0 - (1.0 - cos_i * cos_i) / (m * m)
-    tir = ct2 <= 0.0
     ct = np.sqrt(np.maximum(ct2, 0.0))
     mct = m * ct
     rs = (cos_i - mct) / (cos_i + mct)
@@ -503,7 +509,7 @@ def _internal_reflectance(cos_i, n):
     r = rs * rs
     r += rp * rp
     r *= 0.5
-    r[tir] = 1.0
+    # At total internal reflection ct = 0, so rs = rp = 1 exactly and r = 1: no mask needed.
     return r
 
 
@@ -520,7 +526,7 @@ def _refract_jac(d, dd, normal, n_ratio):
     interfaces with unit normals ``normal`` (3, B) (component-major); returns the refracted
     directions (3, B), their derivatives (2, 3, B) and the total-internal-reflection flags (B,)."""
     c = _dot3(d, normal)
-    nrm = normal * np.where(c < 0.0, -1.0, 1.0)
+    nrm = normal * (1.0 - 2.0 * (c < 0.0))
     c = np.abs(c)
     tang = d - c * nrm
     dc = dd[:, 0] * nrm[0]
@@ -575,8 +581,8 @@ def _append_face(code, face):
     m = np.uint64(PATH_CODE_MODULUS)
     eight = ((c << np.uint64(3)) & m) | (c >> np.uint64(58))
     y = eight + c + (np.asarray(face).astype(np.uint64) + np.uint64(1))  # < 3M < 2⁶³
-    y = np.where(y >= m, y - m, y)
-    y = np.where(y >= m, y - m, y)
+    y -= m * (y >= m)
+    y -= m * (y >= m)
     return y.astype(np.int64)
 
 
@@ -736,11 +742,15 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
                 by_count.setdefault(x.shape[0], []).append((pair[sel], x.take(c_sel, axis=1), y.take(c_sel, axis=1)))
         for pair, x, y, pc in hits.part:
             sel = go.take(pair)
-            pc = np.where(sel, pc, 0)
-            for cnt in np.unique(pc[pc >= 3]):
-                cols = np.nonzero(pc == cnt)[0]
-                by_count.setdefault(int(cnt), []).append((pair.take(cols), x[:cnt].take(cols, axis=1),
-                                                          y[:cnt].take(cols, axis=1)))
+            pc = (pc * sel).astype(np.int8)
+            # The continuing parts by vertex count, each count's columns in pair order.
+            by_pc = np.argsort(pc, kind="stable")
+            ends = np.cumsum(np.bincount(pc))
+            for cnt in range(3, ends.size):
+                cols = by_pc[ends[cnt - 1]:ends[cnt]]
+                if cols.size:
+                    by_count.setdefault(cnt, []).append((pair.take(cols), x[:cnt].take(cols, axis=1),
+                                                         y[:cnt].take(cols, axis=1)))
         groups = []
         order = []
         start = 0

@@ -151,14 +151,16 @@ def _clip_straddling(x, y, cols, count, f):
             oy[:, sub] = pad_rows(py, width)
             new_count[sub] = pc
         return ox, oy, new_count
+    # Index arithmetic on comparisons rather than np.where / masked assignment, whose loops
+    # mispredict branches on random conditions.
     n_in = leave - enter
-    n_in += np.where(n_in < 0, count, 0)
+    n_in += count * (n_in < 0)
     xf, yf, ff = x.ravel(), y.ravel(), f.ravel()
     local = np.arange(s)
 
     def crossing(k):
         k1 = k + 1
-        k1[k1 == m] = 0
+        k1 *= k1 != m
         fa = ff.take(k * s + local)
         t = fa / (fa - ff.take(k1 * s + local))
         a = k * p + cols
@@ -173,9 +175,9 @@ def _clip_straddling(x, y, cols, count, f):
     # points; padding slots repeat the first inside vertex, so one take fills them too.
     width = int(n_in.max()) + 2
     k = np.arange(width)[:, None]
-    src = np.where(k < n_in, k, 0)
+    src = k * (k < n_in)
     src += enter + 1
-    np.subtract(src, count, out=src, where=src >= count)
+    src -= count * (src >= count)
     src *= p
     src += cols
     ox = xf.take(src)
