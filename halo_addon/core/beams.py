@@ -227,7 +227,7 @@ def _candidate_case(face, cos_t):
     return k
 
 
-def _transfer_maps(tf, cand, const, cos_c):
+def _transfer_maps(tf, cand, const, case, cos_c):
     """Affine maps ``u' = A u + b`` carrying each beam's face coordinates along its travel
     direction to the planes of its candidate faces.
 
@@ -238,8 +238,11 @@ def _transfer_maps(tf, cand, const, cos_c):
         (p of faces 0..7, then q of faces 0..7).
     cand : ndarray of int, shape (C, G)
         Candidate target faces.
-    const : ndarray, shape (9, C, G)
-        The candidates' map constants (``coef_t`` rows, ``_FaceFrames``).
+    const : ndarray, shape (9, C, n_cases)
+        The map constants of every case's candidates (``_FaceFrames.cand_const``).
+    case : ndarray of int, shape (G,)
+        Each beam's case (:func:`_candidate_case`); each constant row is gathered just before
+        its use, so no (9, C, G) array goes through memory.
     cos_c : ndarray, shape (C, G)
         ``t·n_j`` of the candidates; only pairs with ``cos_c > GRAZING_COS`` are meaningful.
 
@@ -258,20 +261,20 @@ def _transfer_maps(tf, cand, const, cos_c):
     idx += 8 * g
     w1 = tf.take(idx)
     w1 *= inv
-    c = const
     maps = np.empty((6,) + cos_c.shape)
-    np.multiply(w0, c[4], out=maps[0])
-    np.subtract(c[0], maps[0], out=maps[0])
-    np.multiply(w0, c[5], out=maps[1])
-    np.subtract(c[1], maps[1], out=maps[1])
-    np.multiply(w1, c[4], out=maps[2])
-    np.subtract(c[2], maps[2], out=maps[2])
-    np.multiply(w1, c[5], out=maps[3])
-    np.subtract(c[3], maps[3], out=maps[3])
-    np.multiply(w0, c[8], out=maps[4])
-    maps[4] += c[6]
-    np.multiply(w1, c[8], out=maps[5])
-    maps[5] += c[7]
+    c = const[4].take(case, axis=1)
+    np.multiply(w0, c, out=maps[0])
+    np.multiply(w1, c, out=maps[2])
+    c = const[5].take(case, axis=1)
+    np.multiply(w0, c, out=maps[1])
+    np.multiply(w1, c, out=maps[3])
+    c = const[8].take(case, axis=1)
+    np.multiply(w0, c, out=maps[4])
+    np.multiply(w1, c, out=maps[5])
+    for r in range(4):
+        np.subtract(const[r].take(case, axis=1), maps[r], out=maps[r])
+    maps[4] += const[6].take(case, axis=1)
+    maps[5] += const[7].take(case, axis=1)
     return maps
 
 
@@ -377,9 +380,8 @@ def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
     # them without buffering, which a short last axis would force.
     case = _candidate_case(face, cos_t)
     cand = frames.cand.take(case, axis=1)  # (4, B)
-    const = frames.cand_const.take(case, axis=2)  # (9, 4, B)
     cg = cos_t.ravel().take(cand * nb + np.arange(nb))
-    maps = _transfer_maps(tf, cand, const, cg)
+    maps = _transfer_maps(tf, cand, frames.cand_const, case, cg)
     a00, a01, a10, a11, b0, b1 = maps
     # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
     cx, cy, ex, ey = np.empty((4, nb))
@@ -706,7 +708,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
             sel = sel[~tir]
             bs, exit_dir, exit_jac = bs[~tir], exit_dir[:, ~tir], exit_jac[:, :, ~tir]
         if small.any():
-            pruned += np.bincount(bsrc[small], weights=exit_pow[small], minlength=n_dir)
+            pruned += np.bincount(bsrc.compress(small), weights=exit_pow.compress(small), minlength=n_dir)
         out["source"].append(bsrc.take(sel))
         out["direction"].append(exit_dir)
         out["jacobian"].append(exit_jac)
@@ -728,18 +730,20 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
             stop_dir = (remaining < remainder_tol) | (level > ADAPTIVE_MAX_INTERNAL)
             stop = stop_dir.take(bsrc)
         if stop.any():
-            truncated += np.bincount(bsrc[stop], weights=ref_pow[stop], minlength=n_dir)
+            truncated += np.bincount(bsrc.compress(stop), weights=ref_pow.compress(stop), minlength=n_dir)
         small = ~stop & (ref_pow < prune_tol)
         if small.any():
-            pruned += np.bincount(bsrc[small], weights=ref_pow[small], minlength=n_dir)
+            pruned += np.bincount(bsrc.compress(small), weights=ref_pow.compress(small), minlength=n_dir)
         go = ~stop & ~small & (area > 0.0)
         # The continuing beams' polygons, grouped by vertex count (one contiguous run each).
+        # (np.compress, not boolean indexing: the same elements, without its slower loop.)
         by_count = {}
         for pair, x, y, cols in hits.full:
             sel = go.take(pair)
             if sel.any():
-                c_sel = cols[sel]
-                by_count.setdefault(x.shape[0], []).append((pair[sel], x.take(c_sel, axis=1), y.take(c_sel, axis=1)))
+                c_sel = cols.compress(sel)
+                by_count.setdefault(x.shape[0], []).append((pair.compress(sel), x.take(c_sel, axis=1),
+                                                            y.take(c_sel, axis=1)))
         for pair, x, y, pc in hits.part:
             sel = go.take(pair)
             pc = (pc * sel).astype(np.int8)

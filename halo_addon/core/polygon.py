@@ -87,6 +87,24 @@ def _transition_tables(bits):
 
 #: ``_TRANSITIONS[m]``: the tables of :func:`_transition_tables` for m slots.
 _TRANSITIONS = (None,) + tuple(_transition_tables(m) for m in range(1, _TRANSITION_BITS + 1))
+#: Bit k of a slot pattern, as a column to weight the slots' flags with.
+_SLOT_BITS = (1 << np.arange(_TRANSITION_BITS, dtype=np.int16))[:, None]
+
+
+def _run_slot_table(bits):
+    """Source slot of each output slot of :func:`_clip_straddling` (rows: output slots 0 to
+    ``bits + 1``), per key ``count << 8 | enter << 4 | n_in`` (columns): output slot k < n_in
+    takes input slot ``(enter + 1 + k) mod count``, the others ``(enter + 1) mod count``."""
+    key = np.arange((bits + 1) << 8)
+    count, enter, n_in = key >> 8, (key >> 4) & 15, key & 15
+    k = np.arange(bits + 2)[:, None]
+    src = k * (k < n_in) + enter + 1
+    src -= count * (src >= count)
+    return src.astype(np.intp)
+
+
+#: :func:`_run_slot_table` for polygons of up to ``_TRANSITION_BITS`` slots.
+_RUN_SLOTS = _run_slot_table(_TRANSITION_BITS)
 
 
 def _transitions(inside):
@@ -108,9 +126,7 @@ def _transitions(inside):
         leave[odd] = -1
         enter[odd] = -1
         return leave, enter
-    code = inside[0].astype(np.int16)
-    for k in range(1, m):
-        code |= inside[k].astype(np.int16) << k
+    code = (inside * _SLOT_BITS[:m]).sum(axis=0, dtype=np.int16)
     leave, enter = _TRANSITIONS[m]
     return leave.take(code).astype(np.intp), enter.take(code).astype(np.intp)
 
@@ -174,10 +190,16 @@ def _clip_straddling(x, y, cols, count, f):
     # Output: the inside run from vertex enter + 1, then the leaving and entering crossing
     # points; padding slots repeat the first inside vertex, so one take fills them too.
     width = int(n_in.max()) + 2
-    k = np.arange(width)[:, None]
-    src = k * (k < n_in)
-    src += enter + 1
-    src -= count * (src >= count)
+    if m <= _TRANSITION_BITS:
+        key = count << 8
+        key |= enter << 4
+        key |= n_in
+        src = _RUN_SLOTS[:width].take(key, axis=1)
+    else:
+        k = np.arange(width)[:, None]
+        src = k * (k < n_in)
+        src += enter + 1
+        src -= count * (src >= count)
     src *= p
     src += cols
     ox = xf.take(src)
