@@ -597,3 +597,64 @@ def test_bad_max_internal_non_finite_names_the_argument(bad):
 def test_trace_one_bad_angles_name_the_argument(theta, phi, name):
     with pytest.raises(ValueError, match=name):
         trace_one(1.0, N_ICE, theta, phi)
+
+
+# -- batching and clipping internals -----------------------------------------------------------
+
+@pytest.mark.parametrize("aspect", [0.2, 1.0, 3.0])
+def test_hits_in_runs_give_the_same_bits_as_one_pass(monkeypatch, aspect):
+    """Every (beam, face) pair is settled on its own: finding a level's hits in runs of a few
+    beams gives bit for bit the beams of one pass over all (exact equality, no tolerance)."""
+    rng = np.random.default_rng(7)
+    s = rng.normal(size=(400, 3))
+    monkeypatch.setattr(beams_module, "HIT_CHUNK_BEAMS", 10**9)
+    one = trace_beams(aspect, N_ICE, s, max_internal=9, prune_tol=1e-7)
+    monkeypatch.setattr(beams_module, "HIT_CHUNK_BEAMS", 37)
+    runs = trace_beams(aspect, N_ICE, s, max_internal=9, prune_tol=1e-7)
+    for name in ("source", "direction", "power", "path", "jacobian", "code", "length", "entry_face", "exit_face"):
+        assert np.array_equal(getattr(one.beams, name), getattr(runs.beams, name)), name
+    for name in ("cross_section", "truncated", "pruned"):
+        assert np.array_equal(getattr(one, name), getattr(runs, name)), name
+
+
+def _random_convex(rng, n_poly, n_vert, width):
+    """Padded vertex-major convex polygons: ``n_vert`` sorted angles on ellipses, counter-
+    clockwise, slots past ``n_vert`` repeating vertex 0."""
+    ang = np.sort(rng.uniform(0.0, 2.0 * math.pi, size=(n_vert, n_poly)), axis=0)
+    ax, ay = rng.uniform(0.5, 2.0, size=(2, n_poly))
+    x = np.empty((width, n_poly))
+    y = np.empty((width, n_poly))
+    x[:n_vert] = ax * np.cos(ang)
+    y[:n_vert] = ay * np.sin(ang)
+    x[n_vert:] = x[0]
+    y[n_vert:] = y[0]
+    return x, y
+
+
+@pytest.mark.parametrize("n_vert, width", [(3, 3), (5, 8), (7, 7), (12, 12), (6, 15), (14, 14)])
+def test_clip_of_straddling_polygons_matches_general_sutherland_hodgman(n_vert, width):
+    """The fast clip (inside run found from the slot pattern, by table up to 12 slots and by
+    np.nonzero beyond) against the general Sutherland–Hodgman clip of the same polygons by
+    lines through them: the same vertex counts, the same vertices up to a cyclic rotation,
+    the same areas to rounding."""
+    from halo_addon.core import polygon
+
+    rng = np.random.default_rng(n_vert * 100 + width)
+    n_poly = 500
+    x, y = _random_convex(rng, n_poly, n_vert, width)
+    count = np.full(n_poly, n_vert)
+    # A line through each polygon's interior: f = c·(x, y) − d with d between the extremes.
+    c = rng.normal(size=(2, n_poly))
+    proj = c[0] * x + c[1] * y
+    d = rng.uniform(proj.min(axis=0), proj.max(axis=0))
+    f = proj - d
+    straddle = (f.max(axis=0) > 0.0) & (f.min(axis=0) <= 0.0)
+    cols = np.nonzero(straddle)[0]
+    ox, oy, oc = polygon._clip_straddling(x, y, cols, count[cols], f[:, cols])
+    gx, gy, gc = polygon._sutherland_hodgman(x[:, cols], y[:, cols], count[cols], f[:, cols])
+    assert np.array_equal(oc, gc)
+    assert np.allclose(polygon.polygon_area_2d(ox, oy), polygon.polygon_area_2d(gx, gy), rtol=0, atol=ROUNDING_TOL)
+    for i in range(0, cols.size, 7):
+        a = {(round(float(px), 12), round(float(py), 12)) for px, py in zip(ox[:oc[i], i], oy[:oc[i], i])}
+        b = {(round(float(px), 12), round(float(py), 12)) for px, py in zip(gx[:gc[i], i], gy[:gc[i], i])}
+        assert a == b

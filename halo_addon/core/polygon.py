@@ -173,20 +173,23 @@ def _clip_straddling(x, y, cols, count, f):
     n_in += count * (n_in < 0)
     xf, yf, ff = x.ravel(), y.ravel(), f.ravel()
     local = np.arange(s)
-
-    def crossing(k):
-        k1 = k + 1
-        k1 *= k1 != m
-        fa = ff.take(k * s + local)
-        t = fa / (fa - ff.take(k1 * s + local))
-        a = k * p + cols
-        b = k1 * p + cols
-        xa = xf.take(a)
-        ya = yf.take(a)
-        return xa + t * (xf.take(b) - xa), ya + t * (yf.take(b) - ya)
-
-    fx, fy = crossing(enter)
-    lx, ly = crossing(leave)
+    # The crossing points on the entering edge (first s) and the leaving edge (last s), in
+    # one pass: edge k → k + 1 at t = f_k / (f_k − f_{k+1}).
+    k = np.concatenate([enter, leave])
+    k1 = k + 1
+    k1 *= k1 != m
+    local2 = np.concatenate([local, local])
+    cols2 = np.concatenate([cols, cols])
+    fa = ff.take(k * s + local2)
+    t = fa / (fa - ff.take(k1 * s + local2))
+    a = k * p + cols2
+    b = k1 * p + cols2
+    xa = xf.take(a)
+    ya = yf.take(a)
+    cross_x = xa + t * (xf.take(b) - xa)
+    cross_y = ya + t * (yf.take(b) - ya)
+    fx, lx = cross_x[:s], cross_x[s:]
+    fy, ly = cross_y[:s], cross_y[s:]
     # Output: the inside run from vertex enter + 1, then the leaving and entering crossing
     # points; padding slots repeat the first inside vertex, so one take fills them too.
     width = int(n_in.max()) + 2
