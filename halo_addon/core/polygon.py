@@ -131,7 +131,7 @@ def _transitions(inside):
     return leave.take(code).astype(np.intp), enter.take(code).astype(np.intp)
 
 
-def _clip_straddling(x, y, cols, count, f):
+def _clip_straddling(x, y, cols, count, f, min_width=0):
     """Sutherland–Hodgman for convex polygons that straddle ``f = 0`` (some ``f <= 0``, some
     ``f > 0``): the kept part is the run of inside vertices between the edge where the boundary
     enters (out → in) and the one where it leaves (in → out), plus the two crossing points (a
@@ -139,7 +139,7 @@ def _clip_straddling(x, y, cols, count, f):
 
     ``x, y`` (M, P) are the whole batch; the polygons clipped are its columns ``cols`` (S,),
     with ``count`` (S,) vertices and ``f`` (M, S) at their slots. Returns the clipped polygons
-    ``ox, oy`` (M', S) and their counts (S,).
+    ``ox, oy`` (M', S), ``M' >= min_width`` slots (padded), and their counts (S,).
 
     Padding slots repeat vertex 0, so slot k's successor is slot k + 1 (slot 0 after the last
     slot) for every valid vertex, and padding slots never cross: no mask and no modulus.
@@ -155,10 +155,10 @@ def _clip_straddling(x, y, cols, count, f):
         bad = np.nonzero(odd)[0]
         parts = []
         if good.size:
-            parts.append((good,) + _clip_straddling(x, y, cols[good], count[good], f.take(good, axis=1)))
+            parts.append((good,) + _clip_straddling(x, y, cols[good], count[good], f.take(good, axis=1), min_width))
         bc = cols[bad]
         parts.append((bad,) + _sutherland_hodgman(x.take(bc, axis=1), y.take(bc, axis=1), count[bad], f.take(bad, axis=1)))
-        width = max(q[1].shape[0] for q in parts)
+        width = max(max(q[1].shape[0] for q in parts), min_width)
         ox = np.empty((width, s))
         oy = np.empty((width, s))
         new_count = np.empty(s, dtype=count.dtype)
@@ -192,7 +192,8 @@ def _clip_straddling(x, y, cols, count, f):
     fy, ly = cross_y[:s], cross_y[s:]
     # Output: the inside run from vertex enter + 1, then the leaving and entering crossing
     # points; padding slots repeat the first inside vertex, so one take fills them too.
-    width = int(n_in.max()) + 2
+    # Padding slots past n_in + 2 take the first inside vertex, output vertex 0.
+    width = max(int(n_in.max()) + 2, min_width)
     if m <= _TRANSITION_BITS:
         key = count << 8
         key |= enter << 4
@@ -259,12 +260,10 @@ def clip_columns(x, y, count, cols, f):
         if k.size == 0:
             return x, y
         cols, cnt, f = cols.take(k), cnt.take(k), f.take(k, axis=1)
-    ox, oy, oc = _clip_straddling(x, y, cols, cnt, f)
+    ox, oy, oc = _clip_straddling(x, y, cols, cnt, f, m)
     width = ox.shape[0]
     if width > m:
         x, y, m = pad_rows(x, width), pad_rows(y, width), width
-    elif width < m:
-        ox, oy = pad_rows(ox, m), pad_rows(oy, m)
     x[:, cols] = ox
     y[:, cols] = oy
     count[cols] = oc
