@@ -14,8 +14,9 @@ axis-aligned rectangles there and basal faces hexagons bounded by ``|p|, |q|, |q
 every edge test compares a coordinate range with a constant, and carrying a polygon to another
 face's plane is one affine 2-D map per (beam, face) pair. Per reflection level all beams and
 all candidate faces go in one batch (the three prism faces around the one the beam most nearly
-faces, plus one basal face); the mapped bounding box settles most misses before any vertex is
-mapped. Outgoing beams are returned sorted by (incident direction, path code).
+faces, plus one basal face), taken in cache-sized runs of beams that give the bits of one pass;
+the mapped bounding box settles most misses before any vertex is mapped. Outgoing beams are
+returned sorted by (incident direction, path code).
 
 Layout, for numpy's sake: polygons are vertex-major (M, B) and the beams of a level are ordered
 so that each vertex count is one contiguous group; directions are component-major (3, B) and
@@ -59,8 +60,9 @@ ADAPTIVE_MAX_INTERNAL = 60
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
 #: Beams per run in which a reflection level's hits are found: the run's temporaries (a few
-#: MB) then stay in a core's cache. Measured on the project machine at a 94 000-beam level:
-#: one run 0.112 s, runs of 6 000 beams 0.085 s.
+#: MB) then stay in a core's cache. Measured on the project machine (process CPU, other load
+#: alongside) for one 94 000-beam level: one run 0.112 s, runs of 6 000 beams 0.085 s; whole
+#: table blocks are flat from 4 000 to 12 000.
 HIT_CHUNK_BEAMS = 6000
 
 
