@@ -161,7 +161,8 @@ class _FaceFrames:
     half: np.ndarray  # (8, 3) half-widths of p, q, q − p
     area_scale: np.ndarray  # (8,) world area per unit (p, q) area
     polygons: tuple  # face polygons in face coordinates, (4 or 6, 2) each
-    to_face_flat: np.ndarray  # (3, 16): columns p of faces 0..7, then q of faces 0..7
+    to_face_rows: np.ndarray  # (16, 3): rows p of faces 0..7, then q of faces 0..7 (C order: BLAS then
+    # multiplies without a transposed operand, twice as fast for these shapes)
     coef_t: np.ndarray  # (9, 64): K (2×2), m, k, s for the pair ``8 i + j``
     cand: np.ndarray  # (4, 96) candidate faces of the case ``(6 i + k)·2 + top``, see _candidate_case
     cand_const: np.ndarray  # (9, 4, 96): per case, the coef_t rows of its candidates
@@ -198,7 +199,7 @@ def _face_frames(crystal):
     k = np.einsum("jck,ijk->ijc", to_face, diff)
     s = -np.einsum("jk,ijk->ij", normals, diff)
     coef = np.concatenate([K.reshape(64, 4), m.reshape(64, 2), k.reshape(64, 2), s.reshape(64, 1)], axis=1)
-    to_face_flat = np.concatenate([to_face[:, 0, :].T, to_face[:, 1, :].T], axis=1)
+    to_face_rows = np.ascontiguousarray(np.concatenate([to_face[:, 0, :], to_face[:, 1, :]], axis=0))
     coef_t = np.ascontiguousarray(coef.T)
     cases = np.arange(96)
     i, k, top = cases // 12, (cases // 2) % 6, cases % 2
@@ -208,7 +209,7 @@ def _face_frames(crystal):
     # cull takes the largest half-width of each candidate row over the cases (conservative).
     cand_half = half[cand].max(axis=1).T[:, :, None].copy()
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
-                       to_face_flat=to_face_flat, coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
+                       to_face_rows=to_face_rows, coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
                        normals_t=np.ascontiguousarray(normals.T))
 
 
@@ -236,7 +237,7 @@ def _transfer_maps(tf, cand, const, case, cos_c):
     Parameters
     ----------
     tf : ndarray, shape (16, G)
-        The travel directions' components along the face axes, ``_FaceFrames.to_face_flat.T @ t``
+        The travel directions' components along the face axes, ``_FaceFrames.to_face_rows @ t``
         (p of faces 0..7, then q of faces 0..7).
     cand : ndarray of int, shape (C, G)
         Candidate target faces.
@@ -332,7 +333,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     nb = face.size
     # Travel directions in every face's axes (16, B), in one product for the whole batch: a
     # matrix product's rounding may depend on its shape.
-    tf = frames.to_face_flat.T @ t
+    tf = frames.to_face_rows @ t
     n_chunks = max(1, -(-nb // HIT_CHUNK_BEAMS))
     cuts = [nb * k // n_chunks for k in range(n_chunks + 1)]
     chunks = []
