@@ -14,8 +14,9 @@ axis-aligned rectangles there and basal faces hexagons bounded by ``|p|, |q|, |q
 every edge test compares a coordinate range with a constant, and carrying a polygon to another
 face's plane is one affine 2-D map per (beam, face) pair. Per reflection level all beams and
 all candidate faces go in one batch (the three prism faces around the one the beam most nearly
-faces, plus one basal face); the mapped bounding box settles most misses before any vertex is
-mapped. Outgoing beams are returned sorted by (incident direction, path code).
+faces, plus one basal face), taken in cache-sized runs of beams that give the bits of one pass;
+the mapped bounding box settles most misses before any vertex is mapped. Outgoing beams are
+returned sorted by (incident direction, path code).
 
 Layout, for numpy's sake: polygons are vertex-major (M, B) and the beams of a level are ordered
 so that each vertex count is one contiguous group; directions are component-major (3, B) and
@@ -58,6 +59,11 @@ DEFAULT_PRUNE_TOL = 1e-6
 ADAPTIVE_MAX_INTERNAL = 60
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
+#: Beams per run in which a reflection level's hits are found: the run's temporaries (a few
+#: MB) then stay in a core's cache. Measured on the project machine (process CPU, other load
+#: alongside) for one 94 000-beam level: one run 0.112 s, runs of 6 000 beams 0.085 s; whole
+#: table blocks are flat from 4 000 to 12 000.
+HIT_CHUNK_BEAMS = 6000
 
 
 @dataclass(frozen=True)
@@ -155,7 +161,8 @@ class _FaceFrames:
     half: np.ndarray  # (8, 3) half-widths of p, q, q − p
     area_scale: np.ndarray  # (8,) world area per unit (p, q) area
     polygons: tuple  # face polygons in face coordinates, (4 or 6, 2) each
-    to_face_flat: np.ndarray  # (3, 16): columns p of faces 0..7, then q of faces 0..7
+    to_face_rows: np.ndarray  # (16, 3): rows p of faces 0..7, then q of faces 0..7 (C order: BLAS then
+    # multiplies without a transposed operand, twice as fast for these shapes)
     coef_t: np.ndarray  # (9, 64): K (2×2), m, k, s for the pair ``8 i + j``
     cand: np.ndarray  # (4, 96) candidate faces of the case ``(6 i + k)·2 + top``, see _candidate_case
     cand_const: np.ndarray  # (9, 4, 96): per case, the coef_t rows of its candidates
@@ -192,7 +199,7 @@ def _face_frames(crystal):
     k = np.einsum("jck,ijk->ijc", to_face, diff)
     s = -np.einsum("jk,ijk->ij", normals, diff)
     coef = np.concatenate([K.reshape(64, 4), m.reshape(64, 2), k.reshape(64, 2), s.reshape(64, 1)], axis=1)
-    to_face_flat = np.concatenate([to_face[:, 0, :].T, to_face[:, 1, :].T], axis=1)
+    to_face_rows = np.ascontiguousarray(np.concatenate([to_face[:, 0, :], to_face[:, 1, :]], axis=0))
     coef_t = np.ascontiguousarray(coef.T)
     cases = np.arange(96)
     i, k, top = cases // 12, (cases // 2) % 6, cases % 2
@@ -202,7 +209,7 @@ def _face_frames(crystal):
     # cull takes the largest half-width of each candidate row over the cases (conservative).
     cand_half = half[cand].max(axis=1).T[:, :, None].copy()
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
-                       to_face_flat=to_face_flat, coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
+                       to_face_rows=to_face_rows, coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
                        normals_t=np.ascontiguousarray(normals.T))
 
 
@@ -212,8 +219,10 @@ def _candidate_case(face, cos_t):
     (the other three face away: at least 90° from it), and the basal face on its side (top =
     face 6). ``cos_t`` (8, G) is t·n per face; faces k and k + 3 are antiparallel."""
     a0, a1, a2 = np.abs(cos_t[0]), np.abs(cos_t[1]), np.abs(cos_t[2])
-    k = np.where(a1 >= a2, 1, 2)
-    k[(a0 >= a1) & (a0 >= a2)] = 0
+    # Arithmetic on the comparisons, not np.where: random conditions make numpy's selection
+    # loops mispredict branches (several times the cost of a multiply).
+    k = 2 - (a1 >= a2)
+    k *= (a0 < a1) | (a0 < a2)
     k += 3 * (cos_t.ravel().take(k * k.size + np.arange(k.size)) < 0.0)
     k += 6 * face
     k *= 2
@@ -221,19 +230,22 @@ def _candidate_case(face, cos_t):
     return k
 
 
-def _transfer_maps(frames, t, cand, const, cos_c):
+def _transfer_maps(tf, cand, const, case, cos_c):
     """Affine maps ``u' = A u + b`` carrying each beam's face coordinates along its travel
     direction to the planes of its candidate faces.
 
     Parameters
     ----------
-    frames : _FaceFrames
-    t : ndarray, shape (3, G)
-        Travel directions (component-major).
+    tf : ndarray, shape (16, G)
+        The travel directions' components along the face axes, ``_FaceFrames.to_face_rows @ t``
+        (p of faces 0..7, then q of faces 0..7).
     cand : ndarray of int, shape (C, G)
         Candidate target faces.
-    const : ndarray, shape (9, C, G)
-        The candidates' map constants (``coef_t`` rows, ``_FaceFrames``).
+    const : ndarray, shape (9, C, n_cases)
+        The map constants of every case's candidates (``_FaceFrames.cand_const``).
+    case : ndarray of int, shape (G,)
+        Each beam's case (:func:`_candidate_case`); each constant row is gathered just before
+        its use, so no (9, C, G) array goes through memory.
     cos_c : ndarray, shape (C, G)
         ``t·n_j`` of the candidates; only pairs with ``cos_c > GRAZING_COS`` are meaningful.
 
@@ -242,9 +254,9 @@ def _transfer_maps(frames, t, cand, const, cos_c):
     maps : ndarray, shape (6, C, G)
         ``A00, A01, A10, A11, b0, b1`` per pair.
     """
-    g = t.shape[1]
-    inv = 1.0 / np.where(cos_c > GRAZING_COS, cos_c, 1.0)
-    tf = (frames.to_face_flat.T @ t).ravel()  # (16·G): p components of faces 0..7, then q components
+    g = tf.shape[1]
+    inv = 1.0 / np.maximum(cos_c, GRAZING_COS)  # the same where meaningful, finite elsewhere
+    tf = tf.ravel()
     idx = cand * g
     idx += np.arange(g)
     w0 = tf.take(idx)
@@ -252,20 +264,20 @@ def _transfer_maps(frames, t, cand, const, cos_c):
     idx += 8 * g
     w1 = tf.take(idx)
     w1 *= inv
-    c = const
     maps = np.empty((6,) + cos_c.shape)
-    np.multiply(w0, c[4], out=maps[0])
-    np.subtract(c[0], maps[0], out=maps[0])
-    np.multiply(w0, c[5], out=maps[1])
-    np.subtract(c[1], maps[1], out=maps[1])
-    np.multiply(w1, c[4], out=maps[2])
-    np.subtract(c[2], maps[2], out=maps[2])
-    np.multiply(w1, c[5], out=maps[3])
-    np.subtract(c[3], maps[3], out=maps[3])
-    np.multiply(w0, c[8], out=maps[4])
-    maps[4] += c[6]
-    np.multiply(w1, c[8], out=maps[5])
-    maps[5] += c[7]
+    c = const[4].take(case, axis=1)
+    np.multiply(w0, c, out=maps[0])
+    np.multiply(w1, c, out=maps[2])
+    c = const[5].take(case, axis=1)
+    np.multiply(w0, c, out=maps[1])
+    np.multiply(w1, c, out=maps[3])
+    c = const[8].take(case, axis=1)
+    np.multiply(w0, c, out=maps[4])
+    np.multiply(w1, c, out=maps[5])
+    for r in range(4):
+        np.subtract(const[r].take(case, axis=1), maps[r], out=maps[r])
+    maps[4] += const[6].take(case, axis=1)
+    maps[5] += const[7].take(case, axis=1)
     return maps
 
 
@@ -281,7 +293,8 @@ class _Hits:
     of the part on face j (0 where clipping left less than a triangle). The parts' polygons,
     vertex-major in face j's coordinates: ``full`` lists ``(pair (k,), x (m, Q), y (m, Q),
     column (k,))`` for pairs whose whole beam lands on face j (columns of the mapped group
-    arrays), ``part`` is ``(pair (k,), x (M, k), y (M, k), count (k,))`` for the clipped ones.
+    arrays), ``part`` lists ``(pair (k,), x (M, k), y (M, k), count (k,))`` for the clipped ones
+    (one entry per run of :func:`_hit_faces`, in pair order).
     """
 
     beam: np.ndarray
@@ -309,19 +322,69 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     beams wholly inside a face keep their full cross-section without clipping; beams wholly
     outside an edge are dropped; only the rest are clipped, by the edges they cross.
 
+    Every pair is settled on its own, so the beams go through in runs of at most
+    ``HIT_CHUNK_BEAMS`` (:func:`_hit_chunk`), whose temporaries stay in the core's cache; the
+    pairs, their order and their bits are those of one pass over all beams.
+
     Returns
     -------
     _Hits
     """
+    nb = face.size
+    # Travel directions in every face's axes (16, B), in one product for the whole batch: a
+    # matrix product's rounding may depend on its shape.
+    tf = frames.to_face_rows @ t
+    n_chunks = max(1, -(-nb // HIT_CHUNK_BEAMS))
+    cuts = [nb * k // n_chunks for k in range(n_chunks + 1)]
+    chunks = []
+    for lo, hi in zip(cuts[:-1], cuts[1:]):
+        if n_chunks == 1:
+            chunks.append(_hit_chunk(frames, groups, face, aperp, cos_t, tf))
+            break
+        sub = []
+        for start, x, y in groups:
+            g0, g1 = max(start, lo), min(start + x.shape[1], hi)
+            if g1 > g0:
+                sub.append((g0 - lo, x[:, g0 - start:g1 - start], y[:, g0 - start:g1 - start]))
+        chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], np.ascontiguousarray(cos_t[:, lo:hi]),
+                                 np.ascontiguousarray(tf[:, lo:hi])))
+    # The clipped parts' areas: the shoelace sum runs over the slots of the widest clipped part
+    # of the batch (a padding slot adds and subtracts one product, which can round).
+    width = max((c[5][1].shape[0] for c in chunks if c[5] is not None), default=0)
+    beam, hit_face, cos, area, full, part = [], [], [], [], [], []
+    pair_at = 0
+    for lo, (b, jk, ck, ar, pieces, clipped) in zip(cuts, chunks):
+        if clipped is not None:
+            pair, px, py, pc = clipped
+            a2 = np.abs(polygon_area_2d(pad_rows(px, width), pad_rows(py, width)))
+            a2 *= frames.area_scale.take(jk.take(pair))
+            a2 *= pc >= 3
+            ar[pair] = a2
+            part.append((pair + pair_at, px, py, pc))
+        full += [(q[0] + pair_at,) + q[1:] for q in pieces]
+        beam.append(b + lo if lo else b)
+        hit_face.append(jk)
+        cos.append(ck)
+        area.append(ar)
+        pair_at += b.size
+    if n_chunks == 1:
+        return _Hits(beam=beam[0], face=hit_face[0], cos=cos[0], area=area[0], full=full, part=part)
+    return _Hits(beam=np.concatenate(beam), face=np.concatenate(hit_face), cos=np.concatenate(cos),
+                 area=np.concatenate(area), full=full, part=part)
+
+
+def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
+    """The pairs of one run of beams for :func:`_hit_faces` (``tf`` (16, B): their travel
+    directions in every face's axes), returned as ``(beam, face, cos, area, full, part)`` in
+    :class:`_Hits`' terms, the clipped parts' ``area`` not yet filled in."""
     nb = face.size
     # Dense over (candidate face, beam) first: cheap elementwise work settles most pairs. All
     # per-pair arrays are candidate-major (C, B): numpy broadcasts a per-beam (B,) array over
     # them without buffering, which a short last axis would force.
     case = _candidate_case(face, cos_t)
     cand = frames.cand.take(case, axis=1)  # (4, B)
-    const = frames.cand_const.take(case, axis=2)  # (9, 4, B)
     cg = cos_t.ravel().take(cand * nb + np.arange(nb))
-    maps = _transfer_maps(frames, t, cand, const, cg)
+    maps = _transfer_maps(tf, cand, frames.cand_const, case, cg)
     a00, a01, a10, a11, b0, b1 = maps
     # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
     cx, cy, ex, ey = np.empty((4, nb))
@@ -341,27 +404,43 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     near &= np.abs(mc1) - (np.abs(a10) * ex + np.abs(a11) * ey) <= hq
     # q − p bounds only the basal candidate (row 3): prism faces have no such edges.
     near[3] &= np.abs(mc1[3] - mc0[3]) - (np.abs(a10[3] - a00[3]) * ex + np.abs(a11[3] - a01[3]) * ey) <= hr[3]
-    r, col = np.nonzero(near.T)  # r ascending: the pairs of each group are contiguous
+    flat = np.flatnonzero(near.T)  # beam-major: the pairs of each group are contiguous
+    r = flat >> 2
+    col = flat & 3
     flat = col * nb + r
     j = cand.ravel().take(flat)
     c = cg.ravel().take(flat)
     pm = maps.reshape(6, -1).take(flat, axis=1)
     n_near = r.size
     ext = np.empty((6, n_near))  # max, min of p, q and q − p over the mapped vertices
-    mapped = []
+    # The mapped vertices of all near pairs in one vertex-major batch (slots past a polygon's
+    # count unset): the clipped pairs are then one gather from it.
     bounds = np.searchsorted(r, [g[0] for g in groups] + [nb])
-    for gi, (start, x, y) in enumerate(groups):
+    live = [gi for gi in range(len(groups)) if bounds[gi] < bounds[gi + 1]]
+    width_all = max((groups[gi][1].shape[0] for gi in live), default=1)
+    big_u = np.empty((width_all, n_near))
+    big_v = np.empty((width_all, n_near))
+    n_vert = np.empty(n_near, dtype=np.int64)
+    mapped = []
+    for gi in live:
+        start, x, y = groups[gi]
         lo_pair, hi_pair = bounds[gi], bounds[gi + 1]
-        if lo_pair == hi_pair:
-            continue
-        rows = r[lo_pair:hi_pair] - start
+        m = x.shape[0]
+        sl = slice(lo_pair, hi_pair)
+        rows = r[sl] - start
         gx = x.take(rows, axis=1)
         gy = y.take(rows, axis=1)
-        m0, m1, m2, m3, m4, m5 = pm[:, lo_pair:hi_pair]
-        u = _affine(m0, m1, m4, gx, gy)
-        v = _affine(m2, m3, m5, gx, gy)
+        m0, m1, m2, m3, m4, m5 = pm[:, sl]
+        u = big_u[:m, sl]
+        np.multiply(m0, gx, out=u)
+        u += m1 * gy
+        u += m4
+        v = big_v[:m, sl]
+        np.multiply(m2, gx, out=v)
+        v += m3 * gy
+        v += m5
+        n_vert[sl] = m
         w = v - u
-        sl = slice(lo_pair, hi_pair)
         ext[0, sl], ext[1, sl] = max_min_rows(u)
         ext[2, sl], ext[3, sl] = max_min_rows(v)
         ext[4, sl], ext[5, sl] = max_min_rows(w)
@@ -376,35 +455,34 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         miss |= ext[2 * e + 1] > h
         miss |= ext[2 * e] < -h
     partial = crosses.any(axis=0)
-    keep = np.nonzero(~miss)[0]
-    renumber = np.cumsum(~miss) - 1
+    hit = ~miss
+    keep = np.nonzero(hit)[0]
+    renumber = np.empty(n_near, dtype=np.intp)  # a kept pair's position among the kept ones
+    renumber[keep] = np.arange(keep.size)
     b = r.take(keep)
     jk = j.take(keep)
     ck = c.take(keep)
     pk = partial.take(keep)
-    area = np.where(pk, 0.0, aperp.take(b) / ck)
+    area = aperp.take(b) / ck
+    area *= ~pk
     full_pieces = []
-    part_x, part_y, part_pair, part_count = [], [], [], []
+    whole = hit & ~partial
     for lo_pair, u, v in mapped:
         hi_pair = lo_pair + u.shape[1]
-        g_keep = ~miss[lo_pair:hi_pair]
-        g_part = partial[lo_pair:hi_pair]
-        cols = np.nonzero(g_keep & ~g_part)[0]
+        cols = np.nonzero(whole[lo_pair:hi_pair])[0]
         if cols.size:
             full_pieces.append((renumber[lo_pair + cols], u, v, cols))
-        cols = np.nonzero(g_keep & g_part)[0]
-        if cols.size:
-            part_x.append(u.take(cols, axis=1))
-            part_y.append(v.take(cols, axis=1))
-            part_pair.append(lo_pair + cols)
-            part_count.append(np.full(cols.size, u.shape[0], dtype=np.int64))
     part = None
-    if part_x:
-        width = max(a.shape[0] for a in part_x)
-        px = np.concatenate([pad_rows(a, width) for a in part_x], axis=1)
-        py = np.concatenate([pad_rows(a, width) for a in part_y], axis=1)
-        pc = np.concatenate(part_count)
-        near_idx = np.concatenate(part_pair)
+    near_idx = np.nonzero(hit & partial)[0]
+    if near_idx.size:
+        pc = n_vert.take(near_idx)
+        width = int(pc.max())
+        px = big_u[:width].take(near_idx, axis=1)
+        py = big_v[:width].take(near_idx, axis=1)
+        for k in range(int(pc.min()), width):
+            pad = pc <= k  # padding slots repeat vertex 0
+            np.copyto(px[k], px[0], where=pad)
+            np.copyto(py[k], py[0], where=pad)
         ph = half.take(near_idx, axis=1)
         pcross = crosses.take(near_idx, axis=1)
         for e, (coord, sign) in enumerate(_EDGE_TESTS):
@@ -418,11 +496,8 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
                 np.negative(f, out=f)
             f -= ph[coord].take(sel)
             px, py = clip_columns(px, py, pc, sel, f)
-        pair = renumber.take(near_idx)
-        a2 = np.abs(polygon_area_2d(px, py)) * frames.area_scale.take(jk.take(pair))
-        area[pair] = np.where(pc >= 3, a2, 0.0)
-        part = (pair, px, py, pc)
-    return _Hits(beam=b, face=jk, cos=ck, area=area, full=full_pieces, part=part)
+        part = (renumber.take(near_idx), px, py, pc)
+    return b, jk, ck, area, full_pieces, part
 
 
 def _internal_reflectance(cos_i, n):
@@ -431,7 +506,6 @@ def _internal_reflectance(cos_i, n):
     term by term, without its input checks (1 at total internal reflection)."""
     m = 1.0 / n
     ct2 = 1.0 - (1.0 - cos_i * cos_i) / (m * m)
-    tir = ct2 <= 0.0
     ct = np.sqrt(np.maximum(ct2, 0.0))
     mct = m * ct
     rs = (cos_i - mct) / (cos_i + mct)
@@ -440,7 +514,7 @@ def _internal_reflectance(cos_i, n):
     r = rs * rs
     r += rp * rp
     r *= 0.5
-    r[tir] = 1.0
+    # At total internal reflection ct = 0, so rs = rp = 1 exactly and r = 1: no mask needed.
     return r
 
 
@@ -457,7 +531,7 @@ def _refract_jac(d, dd, normal, n_ratio):
     interfaces with unit normals ``normal`` (3, B) (component-major); returns the refracted
     directions (3, B), their derivatives (2, 3, B) and the total-internal-reflection flags (B,)."""
     c = _dot3(d, normal)
-    nrm = normal * np.where(c < 0.0, -1.0, 1.0)
+    nrm = normal * (1.0 - 2.0 * (c < 0.0))
     c = np.abs(c)
     tang = d - c * nrm
     dc = dd[:, 0] * nrm[0]
@@ -512,8 +586,8 @@ def _append_face(code, face):
     m = np.uint64(PATH_CODE_MODULUS)
     eight = ((c << np.uint64(3)) & m) | (c >> np.uint64(58))
     y = eight + c + (np.asarray(face).astype(np.uint64) + np.uint64(1))  # < 3M < 2⁶³
-    y = np.where(y >= m, y - m, y)
-    y = np.where(y >= m, y - m, y)
+    y -= m * (y >= m)
+    y -= m * (y >= m)
     return y.astype(np.int64)
 
 
@@ -637,7 +711,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
             sel = sel[~tir]
             bs, exit_dir, exit_jac = bs[~tir], exit_dir[:, ~tir], exit_jac[:, :, ~tir]
         if small.any():
-            pruned += np.bincount(bsrc[small], weights=exit_pow[small], minlength=n_dir)
+            pruned += np.bincount(bsrc.compress(small), weights=exit_pow.compress(small), minlength=n_dir)
         out["source"].append(bsrc.take(sel))
         out["direction"].append(exit_dir)
         out["jacobian"].append(exit_jac)
@@ -659,26 +733,31 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
             stop_dir = (remaining < remainder_tol) | (level > ADAPTIVE_MAX_INTERNAL)
             stop = stop_dir.take(bsrc)
         if stop.any():
-            truncated += np.bincount(bsrc[stop], weights=ref_pow[stop], minlength=n_dir)
+            truncated += np.bincount(bsrc.compress(stop), weights=ref_pow.compress(stop), minlength=n_dir)
         small = ~stop & (ref_pow < prune_tol)
         if small.any():
-            pruned += np.bincount(bsrc[small], weights=ref_pow[small], minlength=n_dir)
+            pruned += np.bincount(bsrc.compress(small), weights=ref_pow.compress(small), minlength=n_dir)
         go = ~stop & ~small & (area > 0.0)
         # The continuing beams' polygons, grouped by vertex count (one contiguous run each).
+        # (np.compress, not boolean indexing: the same elements, without its slower loop.)
         by_count = {}
         for pair, x, y, cols in hits.full:
             sel = go.take(pair)
             if sel.any():
-                c_sel = cols[sel]
-                by_count.setdefault(x.shape[0], []).append((pair[sel], x.take(c_sel, axis=1), y.take(c_sel, axis=1)))
-        if hits.part is not None:
-            pair, x, y, pc = hits.part
+                c_sel = cols.compress(sel)
+                by_count.setdefault(x.shape[0], []).append((pair.compress(sel), x.take(c_sel, axis=1),
+                                                            y.take(c_sel, axis=1)))
+        for pair, x, y, pc in hits.part:
             sel = go.take(pair)
-            pc = np.where(sel, pc, 0)
-            for cnt in np.unique(pc[pc >= 3]):
-                cols = np.nonzero(pc == cnt)[0]
-                by_count.setdefault(int(cnt), []).append((pair.take(cols), x[:cnt].take(cols, axis=1),
-                                                          y[:cnt].take(cols, axis=1)))
+            pc = (pc * sel).astype(np.int8)
+            # The continuing parts by vertex count, each count's columns in pair order.
+            by_pc = np.argsort(pc, kind="stable")
+            ends = np.cumsum(np.bincount(pc))
+            for cnt in range(3, ends.size):
+                cols = by_pc[ends[cnt - 1]:ends[cnt]]
+                if cols.size:
+                    by_count.setdefault(cnt, []).append((pair.take(cols), x[:cnt].take(cols, axis=1),
+                                                         y[:cnt].take(cols, axis=1)))
         groups = []
         order = []
         start = 0

@@ -64,7 +64,74 @@ def _sutherland_hodgman(x, y, count, f):
     return ox, oy, new_count
 
 
-def _clip_straddling(x, y, cols, count, f):
+#: Widest padded polygon whose inside/outside pattern :func:`_transitions` looks up in a table
+#: (one bit per slot); wider ones take ``np.nonzero``.
+_TRANSITION_BITS = 12
+
+
+def _transition_tables(bits):
+    """For every pattern of ``bits`` inside flags (bit k = slot k inside), cyclically: the slot
+    where the boundary leaves (inside, next outside) and where it enters (outside, next inside),
+    -1 unless there is exactly one of each."""
+    pattern = np.arange(1 << bits)
+    slot = np.arange(bits)[:, None]
+    inside = (pattern >> slot) & 1 == 1
+    in_next = np.roll(inside, -1, axis=0)
+    leave_at = inside & ~in_next
+    enter_at = in_next & ~inside
+    single = (leave_at.sum(axis=0) == 1) & (enter_at.sum(axis=0) == 1)
+    leave = np.where(single, leave_at.argmax(axis=0), -1).astype(np.int8)
+    enter = np.where(single, enter_at.argmax(axis=0), -1).astype(np.int8)
+    return leave, enter
+
+
+#: ``_TRANSITIONS[m]``: the tables of :func:`_transition_tables` for m slots.
+_TRANSITIONS = (None,) + tuple(_transition_tables(m) for m in range(1, _TRANSITION_BITS + 1))
+#: Bit k of a slot pattern, as a column to weight the slots' flags with.
+_SLOT_BITS = (1 << np.arange(_TRANSITION_BITS, dtype=np.int16))[:, None]
+
+
+def _run_slot_table(bits):
+    """Source slot of each output slot of :func:`_clip_straddling` (rows: output slots 0 to
+    ``bits + 1``), per key ``count << 8 | enter << 4 | n_in`` (columns): output slot k < n_in
+    takes input slot ``(enter + 1 + k) mod count``, the others ``(enter + 1) mod count``."""
+    key = np.arange((bits + 1) << 8)
+    count, enter, n_in = key >> 8, (key >> 4) & 15, key & 15
+    k = np.arange(bits + 2)[:, None]
+    src = k * (k < n_in) + enter + 1
+    src -= count * (src >= count)
+    return src.astype(np.intp)
+
+
+#: :func:`_run_slot_table` for polygons of up to ``_TRANSITION_BITS`` slots.
+_RUN_SLOTS = _run_slot_table(_TRANSITION_BITS)
+
+
+def _transitions(inside):
+    """Leaving and entering slots of each column of ``inside`` (M, S) (see
+    :func:`_transition_tables`), -1 where a column does not cross exactly twice."""
+    m = inside.shape[0]
+    if m > _TRANSITION_BITS:
+        in_next = np.empty_like(inside)
+        in_next[:-1] = inside[1:]
+        in_next[-1] = inside[0]
+        s = inside.shape[1]
+        lk, lc = np.nonzero(inside & ~in_next)
+        ek, ec = np.nonzero(in_next & ~inside)
+        leave = np.full(s, -1)
+        enter = np.full(s, -1)
+        leave[lc] = lk
+        enter[ec] = ek
+        odd = (np.bincount(lc, minlength=s) != 1) | (np.bincount(ec, minlength=s) != 1)
+        leave[odd] = -1
+        enter[odd] = -1
+        return leave, enter
+    code = (inside * _SLOT_BITS[:m]).sum(axis=0, dtype=np.int16)
+    leave, enter = _TRANSITIONS[m]
+    return leave.take(code).astype(np.intp), enter.take(code).astype(np.intp)
+
+
+def _clip_straddling(x, y, cols, count, f, min_width=0):
     """Sutherland–Hodgman for convex polygons that straddle ``f = 0`` (some ``f <= 0``, some
     ``f > 0``): the kept part is the run of inside vertices between the edge where the boundary
     enters (out → in) and the one where it leaves (in → out), plus the two crossing points (a
@@ -72,35 +139,26 @@ def _clip_straddling(x, y, cols, count, f):
 
     ``x, y`` (M, P) are the whole batch; the polygons clipped are its columns ``cols`` (S,),
     with ``count`` (S,) vertices and ``f`` (M, S) at their slots. Returns the clipped polygons
-    ``ox, oy`` (M', S) and their counts (S,).
+    ``ox, oy`` (M', S), ``M' >= min_width`` slots (padded), and their counts (S,).
 
     Padding slots repeat vertex 0, so slot k's successor is slot k + 1 (slot 0 after the last
     slot) for every valid vertex, and padding slots never cross: no mask and no modulus.
     """
     m, s = f.shape
     p = x.shape[1]
-    inside = f <= 0.0
-    in_next = np.empty_like(inside)
-    in_next[:-1] = inside[1:]
-    in_next[-1] = inside[0]
-    lk, lc = np.nonzero(inside & ~in_next)
-    ek, ec = np.nonzero(in_next & ~inside)
-    leave = np.full(s, -1)
-    enter = np.full(s, -1)
-    leave[lc] = lk
-    enter[ec] = ek
-    if lc.size != s or ec.size != s or leave.min() < 0 or enter.min() < 0:
+    leave, enter = _transitions(f <= 0.0)
+    if leave.min() < 0:
         # Rounding can make near-duplicate vertices on the line flip sides more than once:
         # those polygons take the general algorithm.
-        odd = (np.bincount(lc, minlength=s) != 1) | (np.bincount(ec, minlength=s) != 1)
+        odd = leave < 0
         good = np.nonzero(~odd)[0]
         bad = np.nonzero(odd)[0]
         parts = []
         if good.size:
-            parts.append((good,) + _clip_straddling(x, y, cols[good], count[good], f.take(good, axis=1)))
+            parts.append((good,) + _clip_straddling(x, y, cols[good], count[good], f.take(good, axis=1), min_width))
         bc = cols[bad]
         parts.append((bad,) + _sutherland_hodgman(x.take(bc, axis=1), y.take(bc, axis=1), count[bad], f.take(bad, axis=1)))
-        width = max(q[1].shape[0] for q in parts)
+        width = max(max(q[1].shape[0] for q in parts), min_width)
         ox = np.empty((width, s))
         oy = np.empty((width, s))
         new_count = np.empty(s, dtype=count.dtype)
@@ -109,31 +167,43 @@ def _clip_straddling(x, y, cols, count, f):
             oy[:, sub] = pad_rows(py, width)
             new_count[sub] = pc
         return ox, oy, new_count
+    # Index arithmetic on comparisons rather than np.where / masked assignment, whose loops
+    # mispredict branches on random conditions.
     n_in = leave - enter
-    n_in += np.where(n_in < 0, count, 0)
+    n_in += count * (n_in < 0)
     xf, yf, ff = x.ravel(), y.ravel(), f.ravel()
     local = np.arange(s)
-
-    def crossing(k):
-        k1 = k + 1
-        k1[k1 == m] = 0
-        fa = ff.take(k * s + local)
-        t = fa / (fa - ff.take(k1 * s + local))
-        a = k * p + cols
-        b = k1 * p + cols
-        xa = xf.take(a)
-        ya = yf.take(a)
-        return xa + t * (xf.take(b) - xa), ya + t * (yf.take(b) - ya)
-
-    fx, fy = crossing(enter)
-    lx, ly = crossing(leave)
+    # The crossing points on the entering edge (first s) and the leaving edge (last s), in
+    # one pass: edge k → k + 1 at t = f_k / (f_k − f_{k+1}).
+    k = np.concatenate([enter, leave])
+    k1 = k + 1
+    k1 *= k1 != m
+    local2 = np.concatenate([local, local])
+    cols2 = np.concatenate([cols, cols])
+    fa = ff.take(k * s + local2)
+    t = fa / (fa - ff.take(k1 * s + local2))
+    a = k * p + cols2
+    b = k1 * p + cols2
+    xa = xf.take(a)
+    ya = yf.take(a)
+    cross_x = xa + t * (xf.take(b) - xa)
+    cross_y = ya + t * (yf.take(b) - ya)
+    fx, lx = cross_x[:s], cross_x[s:]
+    fy, ly = cross_y[:s], cross_y[s:]
     # Output: the inside run from vertex enter + 1, then the leaving and entering crossing
     # points; padding slots repeat the first inside vertex, so one take fills them too.
-    width = int(n_in.max()) + 2
-    k = np.arange(width)[:, None]
-    src = np.where(k < n_in, k, 0)
-    src += enter + 1
-    np.subtract(src, count, out=src, where=src >= count)
+    # Padding slots past n_in + 2 take the first inside vertex, output vertex 0.
+    width = max(int(n_in.max()) + 2, min_width)
+    if m <= _TRANSITION_BITS:
+        key = count << 8
+        key |= enter << 4
+        key |= n_in
+        src = _RUN_SLOTS[:width].take(key, axis=1)
+    else:
+        k = np.arange(width)[:, None]
+        src = k * (k < n_in)
+        src += enter + 1
+        src -= count * (src >= count)
     src *= p
     src += cols
     ox = xf.take(src)
@@ -190,12 +260,10 @@ def clip_columns(x, y, count, cols, f):
         if k.size == 0:
             return x, y
         cols, cnt, f = cols.take(k), cnt.take(k), f.take(k, axis=1)
-    ox, oy, oc = _clip_straddling(x, y, cols, cnt, f)
+    ox, oy, oc = _clip_straddling(x, y, cols, cnt, f, m)
     width = ox.shape[0]
     if width > m:
         x, y, m = pad_rows(x, width), pad_rows(y, width), width
-    elif width < m:
-        ox, oy = pad_rows(ox, m), pad_rows(oy, m)
     x[:, cols] = ox
     y[:, cols] = oy
     count[cols] = oc
