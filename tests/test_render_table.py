@@ -439,3 +439,116 @@ def test_random_profile_is_derived_once_per_table_and_filter(shared_table_cache)
     np.testing.assert_array_equal(first[1], fresh[1])
     filtered = random_profile(table, path_filter=["60"])
     assert filtered is not first and filtered[1].sum() < first[1].sum()
+
+
+# --- the lattice path's fast splat and sample lists ---------------------------------------
+
+#: The fast splat with float64 components does the projection's own arithmetic in another
+#: order (a padded grid folded once at the end): equal to rounding.
+SPLAT_F64_TOL = 1e-12
+#: With float32 components, pixel coordinates carry float32 rounding: a few ulp of x ≤ W
+#: (2880 · 2⁻²³ ≈ 3e-4 pixel), so each tent weight moves by ≲ 1e-3 of the point's weight.
+SPLAT_F32_TOL = 1e-3
+
+
+def _splat_directions(n=20_000, seed=3):
+    """Unit directions plus the awkward ones: the seam (x = W), both poles, the horizon, and
+    vectors 1e-4 longer than unit (the first-order beam model's exit directions)."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    special = np.array([[-1.0, -0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0],
+                        [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    d = np.concatenate([d, special, d[:100] * (1.0 + 1e-4)])
+    return d, rng.random(d.shape[0])
+
+
+@pytest.mark.parametrize("make", [lambda: EquirectProjection(360, 180),
+                                  lambda: _pinhole_at_sun(_scene(25.0, [POPULATIONS["plate"]]), 120.0, (90, 70))])
+def test_fast_splat_equals_the_projections_bilinear_splat(make):
+    proj = make()
+    d, w = _splat_directions()
+    _, _, valid = proj.to_pixel(d)
+    expected = proj.splat(d, w, mode="bilinear") * proj.solid_angles()
+    total = float(w[valid].sum())
+    buf = render_table._SplatBuffer(proj)
+    assert buf.fast
+    buf.add_components(d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy(), w)
+    got = buf.mass()
+    # energy: every valid weight lands once (the fold loses nothing)
+    assert abs(got.sum() - total) <= SPLAT_F64_TOL * total
+    assert np.abs(got - expected).sum() <= SPLAT_F64_TOL * total
+    # float32 components, as the lattice path passes them
+    d32 = d.astype(np.float32)
+    expected32 = proj.splat(d32.astype(float), w, mode="bilinear") * proj.solid_angles()
+    buf32 = render_table._SplatBuffer(proj)
+    buf32.add_components(d32[:, 0].copy(), d32[:, 1].copy(), d32[:, 2].copy(), w.astype(np.float32))
+    got32 = buf32.mass()
+    total32 = float(expected32.sum())
+    assert abs(got32.sum() - total32) <= SPLAT_F32_TOL * total32
+    assert np.abs(got32 - expected32).sum() <= SPLAT_F32_TOL * total32
+    # the (N, 3) entry point and the density agree with the component one
+    buf64 = render_table._SplatBuffer(proj)
+    buf64.add(d, w)
+    np.testing.assert_array_equal(buf64.mass(), got)
+    np.testing.assert_allclose(buf64.density() * proj.solid_angles(), got, rtol=1e-12, atol=1e-300)
+
+
+def test_fast_splat_drops_non_finite_directions():
+    proj = EquirectProjection(72, 36)
+    d, w = _splat_directions(500)
+    d[7] = np.nan
+    buf = render_table._SplatBuffer(proj)
+    buf.add_components(d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy(), w)
+    keep = np.ones(d.shape[0], dtype=bool)
+    keep[7] = False
+    expected = proj.splat(d[keep], w[keep], mode="bilinear") * proj.solid_angles()
+    assert np.abs(buf.mass() - expected).sum() <= SPLAT_F64_TOL * w[keep].sum()
+
+
+def test_r3_lattice_is_the_fractional_part_of_k_alpha():
+    """Roberts (2018): x_k = frac(offset + k·α), α_i = g^−i, g⁴ = g + 1 for three dimensions."""
+    g = 1.22074408460575947536
+    assert abs(g**4 - g - 1.0) < 1e-14
+    k = np.arange(1000, 1000 + 4096, dtype=float)[:, None]
+    expected = np.mod(0.5 + k * (1.0 / g) ** np.arange(1, 4), 1.0)
+    got = render_table.r3_lattice(4096, 3, start=1000)
+    np.testing.assert_array_equal(got, expected)
+    assert got.min() >= 0.0 and got.max() < 1.0
+
+
+def test_tier_samples_are_each_strided_orientation_times_its_nodes_beams(shared_table_cache):
+    """Brute force: tier t pairs every orientation with lattice index ≡ 0 (mod stride) with
+    each beam its node holds in that tier, once."""
+    table, _ = shared_table_cache.get(TableSpec(2.0, N_ICE, TABLE_DEG))
+    keep = render_table._beam_mask(table, None)
+    tiers, columns = render_table._tiers(table, keep, render_table.BEAM_TIERS)
+    assert columns.shape == (12, int(keep.sum())) and columns.dtype == np.float32
+    rng = np.random.default_rng(2)
+    k = rng.integers(0, table.n_nodes, 3000)
+    start = 123
+    sample, beam = render_table._tier_samples(tiers, k, start)
+    expected = []
+    for tier in tiers:
+        for i in range(k.size):
+            if (start + i) % tier.stride == 0:
+                expected += [(i, b) for b in range(tier.start[k[i]], tier.start[k[i]] + tier.count[k[i]])]
+    assert sorted(zip(sample.tolist(), beam.tolist())) == sorted(expected)
+    # the packed powers are the table's times the stride, tier by tier
+    power = table.power
+    upper = np.inf
+    for (lower, stride), tier in zip(render_table.BEAM_TIERS, tiers):
+        sel = keep & (power >= lower) & (power < upper)
+        upper = lower
+        np.testing.assert_array_equal(columns[render_table._P, tier.start[0]:tier.start[-1]],
+                                      power[sel] * np.float32(stride))
+
+
+@pytest.mark.parametrize("azimuth_deg", [90.0, 0.0, 180.0, 45.0, -30.0])
+def test_mirror_mean_equals_the_column_permutation(azimuth_deg):
+    proj = EquirectProjection(48, 24)
+    s = sun_direction(math.radians(20.0), math.radians(azimuth_deg))
+    perm = render_table._equirect_mirror_columns(proj, s)
+    assert perm is not None and np.array_equal(np.sort(perm), np.arange(48))
+    image = np.random.default_rng(4).random((24, 48))
+    np.testing.assert_array_equal(render_table._mirror_mean(image, perm), 0.5 * (image + image[:, perm]))

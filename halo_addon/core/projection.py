@@ -318,6 +318,31 @@ class EquirectProjection(_Projection):
         valid = np.isfinite(x + y)
         return x, y, valid
 
+    def component_pixels(self, dx, dy, dz):
+        """:meth:`to_pixel` of directions given as three 1-D component arrays, in their dtype.
+
+        The splat's fast path: float32 components stay float32 (their own rounding, ~1e-7
+        rad, is far below a pixel), and no (N, 3) copy is made.
+
+        Returns
+        -------
+        x, y : ndarray, shape (N,)
+            As :meth:`to_pixel` (column in [0, W), row in [0, H]).
+        valid : ndarray of bool or None
+            None when every direction is finite (the common case, found from two sums).
+        """
+        dt = np.result_type(dx, dy, dz, np.float32)
+        W = self.width
+        x = np.arctan2(dy, dx, dtype=dt)
+        x *= dt.type(-W / (2.0 * np.pi))
+        x += dt.type(0.5 * W)
+        np.minimum(x, np.nextafter(dt.type(W), dt.type(0.0)), out=x)
+        y = np.clip(dz, -1.0, 1.0).astype(dt, copy=False)
+        np.arccos(y, out=y)
+        y *= dt.type(self.height / np.pi)
+        valid = None if np.isfinite(x.sum() + y.sum()) else np.isfinite(x + y)
+        return x, y, valid
+
     def pixel_to_direction(self, x, y):
         """Direction at continuous pixel coordinates and the solid angle per unit pixel area.
 
@@ -407,6 +432,10 @@ class PinholeProjection(_Projection):
             y = 0.5 * self.height - (d @ self.up) * inv
         valid = (f > 0.0) & (x >= 0.0) & (x < self.width) & (y >= 0.0) & (y < self.height)
         return x, y, valid
+
+    def component_pixels(self, dx, dy, dz):
+        """:meth:`to_pixel` of directions given as three 1-D component arrays (float64)."""
+        return self.to_pixel(np.stack([dx, dy, dz], axis=-1))
 
     def pixel_to_direction(self, x, y):
         """Direction at continuous pixel coordinates and ``dΩ/(dx dy)`` (sr per pixel area)."""

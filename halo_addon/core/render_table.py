@@ -159,8 +159,10 @@ def r3_lattice(n, dims=3, offset=0.5, start=0):
         for _ in range(60):
             g = (1.0 + g) ** (1.0 / (dims + 1))
     alpha = (1.0 / g) ** np.arange(1, dims + 1)
-    k = np.arange(start, start + n, dtype=np.float64)[:, None]
-    return np.mod(offset + k * alpha[None, :], 1.0)
+    x = np.arange(start, start + n, dtype=np.float64)[:, None] * alpha[None, :]
+    x += offset
+    x -= np.floor(x)  # frac, exactly (Sterbenz); np.mod takes 8× longer
+    return x
 
 
 # --- path classes -------------------------------------------------------------------------
@@ -616,33 +618,90 @@ def _render_random(table, s_world, disk_diameter_rad, projection, path_filter, r
 
 
 
+#: Beam samples (orientation, beam) per gather-and-splat batch: bounds the temporaries (about
+#: 220 bytes a sample: the two (12, S) float32 gathers, pixel coordinates, the bilinear
+#: splat's four indices and weights) at ~110 MB whatever the tiers (every beam at every
+#: orientation gives 4–5 M samples a chunk). ``np.add.at`` has no per-call cost to amortise.
+SAMPLE_BATCH = 1 << 19
+
+#: Rows of the packed beam columns (:func:`_tiers`): exit direction, its θ and φ derivatives,
+#: power and its two derivatives (the powers already times the tier's stride).
+_E, _JT, _JP, _P, _GT, _GP = slice(0, 3), slice(3, 6), slice(6, 9), 9, 10, 11
+#: Rows of the packed orientation columns: the 3×3 domain-crystal → world matrix (row-major),
+#: the cell offsets (θ − θ_i, φ − φ_j) and the cross-section.
+_MAT, _DT, _DP, _AREA = slice(0, 9), 9, 10, 11
+
+
 @dataclass
 class _Tier:
     stride: int
-    start: np.ndarray  # (nodes + 1,) CSR offsets into the arrays below
-    count: np.ndarray
-    e: np.ndarray  # (B, 3) float32
-    jt: np.ndarray
-    jp: np.ndarray
-    p: np.ndarray  # (B,)
-    gt: np.ndarray
-    gp: np.ndarray
+    start: np.ndarray  # (nodes + 1,) CSR offsets of the tier's beams into the packed columns
+    count: np.ndarray  # (nodes,)
 
 
 def _tiers(table, keep, beam_tiers=BEAM_TIERS):
+    """The tiers' beams packed as columns of one (12, B) float32 array, tier by tier, by node.
+
+    Column layout: rows :data:`_E`, :data:`_JT`, :data:`_JP` (direction and its derivatives),
+    :data:`_P`, :data:`_GT`, :data:`_GP` (power and derivatives, times the tier's stride, so a
+    sample's weight is ``max(p + g_θ δθ + g_φ δφ, 0) × area``). Rows of a (12, ·) array gather
+    as twelve contiguous 1-D takes (:func:`_gather_columns`).
+    """
     node = table.node
     power = table.power
-    tiers = []
+    tiers, blocks = [], []
     upper = np.inf
+    offset = 0
     for lower, stride in beam_tiers:
         sel = keep & (power >= lower) & (power < upper)
         upper = lower
-        idx = np.nonzero(sel)[0]
+        idx = np.nonzero(sel)[0]  # beams are stored node by node, so idx is too
         count = np.bincount(node[idx], minlength=table.n_nodes)
-        start = np.concatenate([[0], np.cumsum(count)])
-        tiers.append(_Tier(stride, start, count, table.direction[idx], table.jacobian[idx, 0], table.jacobian[idx, 1],
-                           power[idx], table.power_grad[idx, 0], table.power_grad[idx, 1]))
-    return tiers
+        start = offset + np.concatenate([[0], np.cumsum(count)])
+        block = np.empty((12, idx.size), dtype=np.float32)
+        block[_E] = table.direction[idx].T
+        block[_JT] = table.jacobian[idx, 0].T
+        block[_JP] = table.jacobian[idx, 1].T
+        block[_P] = power[idx]
+        block[_GT:] = table.power_grad[idx].T
+        block[_P:] *= np.float32(stride)
+        blocks.append(block)
+        tiers.append(_Tier(stride, start, count))
+        offset += idx.size
+    return tiers, np.concatenate(blocks, axis=1) if blocks else np.empty((12, 0), dtype=np.float32)
+
+
+def _gather_columns(a, index):
+    """``a[:, index]`` for a C-ordered (R, N) array: R contiguous 1-D takes."""
+    return np.take(a, index, axis=1)
+
+
+def _tier_samples(tiers, k, start):
+    """(orientation, beam column) of every sample of one lattice chunk, over all tiers.
+
+    Tier ``t`` evaluates its beams at the chunk's orientations whose lattice index
+    ``start + i`` is a multiple of its stride; ``k`` is each orientation's table node.
+    """
+    # Orientations in one node send each beam to nearby pixels: taken node by node, the
+    # splat's scatter more often hits cache lines the previous orientation brought in
+    # (measured on S4: gather and splat 3–7 % faster, for an argsort of 2^15 node indices).
+    by_node = np.argsort(k, kind="stable")
+    samples, beams = [], []
+    for tier in tiers:
+        sub = by_node if tier.stride == 1 else by_node[(by_node + start) % tier.stride == 0]
+        node = k[sub]
+        counts = tier.count[node]
+        total = int(counts.sum())
+        if total == 0:
+            continue
+        ends = np.cumsum(counts)
+        samples.append(np.repeat(sub, counts))
+        beam = np.repeat(tier.start[node] - (ends - counts), counts)
+        beam += np.arange(total)
+        beams.append(beam)
+    if not samples:
+        return np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp)
+    return np.concatenate(samples), np.concatenate(beams)
 
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
@@ -654,7 +713,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     fwd_beam = table.forward_mask()
     fwd_node = np.bincount(table.node[fwd_beam], weights=table.power[fwd_beam].astype(np.float64),
                            minlength=table.n_nodes)
-    tiers = _tiers(table, keep, beam_tiers)
+    tiers, columns = _tiers(table, keep, beam_tiers)
     # Every law but `axes` has a uniform azimuth, so its map is mirror-symmetric about the
     # sun's vertical (known_values.md): average the map with its mirror image (half the
     # lattice noise, for free), or splat each beam's mirror image too.
@@ -663,7 +722,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     mirror_normal = None
     if symmetric and mirror_columns is None and abs(s_world[2]) < 1.0 - 1e-12:
         h = np.array([s_world[0], s_world[1], 0.0])
-        mirror_normal = np.array([h[1], -h[0], 0.0]) / np.linalg.norm(h)
+        mirror_normal = (np.array([h[1], -h[0], 0.0]) / np.linalg.norm(h)).astype(np.float32)
 
     # Lattice dimensions: three for the orientation, two more for the sun's position on its
     # disk when the disk is sampled (non-equirect views).
@@ -683,44 +742,36 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
         area = crystal.cross_section(s_c)
         theta, phi, g = reduce_to_domain(s_c)
         k, dt, dp = table.nearest_node(theta, phi)
-        dt = dt.astype(np.float32)
-        dp = dp.astype(np.float32)
         total_area += area.sum()
         forward += np.sum(area * fwd_node[k])
-        mat = -np.einsum("nij,njk->nik", rot, g).astype(np.float32)  # domain crystal → world, reversed
-        area32 = area.astype(np.float32)
-        index = start + np.arange(m)
-        views, weights = [], []
-        for tier in tiers:
-            if tier.stride > 1:
-                sub = np.nonzero(index % tier.stride == 0)[0]
-            else:
-                sub = np.arange(m)
-            counts = tier.count[k[sub]]
-            total = int(counts.sum())
-            if total == 0:
-                continue
-            sample = np.repeat(sub, counts)
-            first = np.repeat(tier.start[k[sub]] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
-            beam = first + np.arange(total)
-            a = dt[sample]
-            b = dp[sample]
-            e = tier.e[beam] + tier.jt[beam] * a[:, None] + tier.jp[beam] * b[:, None]
-            pw = tier.p[beam] + tier.gt[beam] * a + tier.gp[beam] * b
-            pw = np.maximum(pw, 0.0) * (area32[sample] * tier.stride)
-            ms = mat[sample]
-            view = np.einsum("bij,bj->bi", ms, e)
+        orient = np.empty((12, m), dtype=np.float32)
+        orient[_MAT] = -np.matmul(rot, g).reshape(m, 9).T  # domain crystal → world, reversed
+        orient[_DT] = dt
+        orient[_DP] = dp
+        orient[_AREA] = area
+        sample, beam = _tier_samples(tiers, k, start)
+        for b0 in range(0, sample.size, SAMPLE_BATCH):
+            o = _gather_columns(orient, sample[b0:b0 + SAMPLE_BATCH])
+            c = _gather_columns(columns, beam[b0:b0 + SAMPLE_BATCH])
+            a, b = o[_DT], o[_DP]
+            # First order in the cell: e + J_θ δθ + J_φ δφ, p + g_θ δθ + g_φ δφ.
+            e = c[_E]
+            e += c[_JT] * a
+            e += c[_JP] * b
+            pw = c[_P]
+            pw += c[_GT] * a
+            pw += c[_GP] * b
+            np.maximum(pw, 0.0, out=pw)
+            pw *= o[_AREA]
+            view = np.einsum("ijs,js->is", o[_MAT].reshape(3, 3, -1), e)
             if mirror_normal is not None:
-                flipped = view - 2.0 * (view @ mirror_normal)[:, None] * mirror_normal
-                view = np.concatenate([view, flipped])
-                pw = np.concatenate([pw, pw]) * 0.5
-            views.append(view)
-            weights.append(pw)
-        if views:
-            buffer.add(np.concatenate(views), np.concatenate(weights))
+                flipped = view - 2.0 * (mirror_normal @ view) * mirror_normal[:, None]
+                view = np.concatenate([view, flipped], axis=1)
+                pw = np.concatenate([pw, pw]) * np.float32(0.5)
+            buffer.add_components(view[0], view[1], view[2], pw)
     out = buffer.density()
     if mirror_columns is not None:
-        out = 0.5 * (out + out[:, mirror_columns])
+        out = _mirror_mean(out, mirror_columns)
     if total_area <= 0.0:
         return out, 0.0
     return out / total_area, forward / total_area
@@ -750,9 +801,12 @@ def _finer_projection(projection, k):
 class _SplatBuffer:
     """Bilinear (tent) splats of weights into one flat accumulator; densities at the end.
 
-    One ``np.bincount`` per call into a buffer kept across calls (the projection's own
+    One ``np.add.at`` per call into a buffer kept across calls (the projection's own
     ``splat`` returns a fresh density map per call, which dominates at 4 Mpixel fine grids).
-    Equirect maps wrap in longitude; rows and pinhole columns clamp at the edges.
+    Equirect and pinhole maps accumulate on the grid padded by one pixel all round, as
+    ``projection.splat`` does, so a splat's four pixels are one base index plus fixed offsets
+    (no wrap or clamp per point); :meth:`mass` folds the border back (equirect: wrapped in
+    longitude, clamped at the poles; pinhole: clamped).
     """
 
     def __init__(self, projection):
@@ -760,44 +814,71 @@ class _SplatBuffer:
 
         self.projection = projection
         self.fast = type(projection) in (EquirectProjection, PinholeProjection)
-        self.wrap = type(projection) is EquirectProjection
         self.width, self.height = projection.width, projection.height
-        self.acc = np.zeros(self.width * self.height)
+        if self.fast:
+            pw = self.width + 2
+            self.offsets = np.array([0, 1, pw, pw + 1], dtype=np.intp)
+            self.acc = np.zeros((self.height + 2) * pw)
+        else:
+            self.acc = np.zeros(self.width * self.height)
 
     def add(self, d, w):
+        """Splat weights ``w`` (N,) at unit directions ``d`` (N, 3)."""
         if not self.fast:
             self.acc += (self.projection.splat(d, w, mode="bilinear") * self.projection.solid_angles()).ravel()
             return
-        W, H = self.width, self.height
-        x, y, valid = self.projection.to_pixel(d)
-        if not np.all(valid):
+        d = np.asarray(d)
+        self.add_components(d[:, 0], d[:, 1], d[:, 2], np.asarray(w))
+
+    def add_components(self, dx, dy, dz, w):
+        """Splat weights ``w`` (N,) at directions given by components (N,) each, in their dtype.
+
+        Pixel coordinates and tent fractions are computed in the components' dtype (float32 on
+        the lattice path); the four weights are accumulated in float64.
+        """
+        if not self.fast:
+            self.add(np.stack([dx, dy, dz], axis=-1), w)
+            return
+        x, y, valid = self.projection.component_pixels(dx, dy, dz)
+        if valid is not None:
             x, y, w = x[valid], y[valid], w[valid]
-        x = x - 0.5
-        y = y - 0.5
-        c0 = np.floor(x)
-        fx = x - c0
-        r0 = np.floor(y)
-        fy = y - r0
-        c0 = c0.astype(np.int64)
-        r0 = r0.astype(np.int64)
-        if self.wrap:
-            c1 = (c0 + 1) % W
-            c0 %= W
-        else:
-            c1 = np.clip(c0 + 1, 0, W - 1)
-            c0 = np.clip(c0, 0, W - 1)
-        r1 = np.clip(r0 + 1, 0, H - 1) * W
-        r0 = np.clip(r0, 0, H - 1) * W
-        wy1 = w * fy
+        # Pixel centres sit at half-integers: the dual cell's corner is floor(x − ½), which is
+        # ≥ −1 and ≤ W − 1 (rows: H − 1) for coordinates in [0, W) × [0, H].
+        x -= 0.5
+        y -= 0.5
+        col = np.floor(x)
+        x -= col  # the tent fraction towards the right-hand column
+        row = np.floor(y)
+        y -= row
+        base = row.astype(np.intp)
+        base += 1
+        base *= self.width + 2
+        base += col.astype(np.intp)
+        base += 1
+        # Corner by corner (four long rows, not N rows of four): numpy's broadcasting and
+        # ufunc.at run fastest on long contiguous inner loops.
+        index = base[None, :] + self.offsets[:, None]
+        wy1 = w * y
         wy0 = w - wy1
-        idx = np.concatenate([r0 + c0, r0 + c1, r1 + c0, r1 + c1])
-        ww = np.concatenate([wy0 * (1.0 - fx), wy0 * fx, wy1 * (1.0 - fx), wy1 * fx])
-        self.acc += np.bincount(idx, weights=ww, minlength=W * H)
+        wx0 = 1.0 - x
+        weights = np.empty((4, x.size))
+        np.multiply(wy0, wx0, out=weights[0])
+        np.multiply(wy0, x, out=weights[1])
+        np.multiply(wy1, wx0, out=weights[2])
+        np.multiply(wy1, x, out=weights[3])
+        # ufunc.at (numpy ≥ 1.25: an indexed fast path) adds in place: no map-sized bincount
+        # result to allocate and add per call.
+        np.add.at(self.acc, index.ravel(), weights.ravel())
+
+    def mass(self):
+        """Accumulated weight per pixel, shape (H, W)."""
+        if not self.fast:
+            return self.acc.reshape(self.height, self.width)
+        return self.projection._fold(self.acc.reshape(self.height + 2, self.width + 2).copy())
 
     def density(self):
         omega = self.projection.solid_angles()
-        mass = self.acc.reshape(self.height, self.width)
-        return np.where(omega > 0.0, mass / np.where(omega > 0.0, omega, 1.0), 0.0)
+        return np.divide(self.mass(), omega, out=np.zeros(omega.shape), where=omega > 0.0)
 
 
 def _bin_to(fine_map, fine, coarse, k):
@@ -821,6 +902,19 @@ def _equirect_mirror_columns(projection, s_world):
     if abs(twice - round(twice)) > 1e-6:
         return None
     return (int(round(twice)) - 1 - np.arange(width)) % width
+
+
+def _mirror_mean(image, mirror_columns):
+    """``(image + image[:, mirror_columns]) / 2`` for a permutation of
+    :func:`_equirect_mirror_columns`, by two reversed column slices (a fancy index along the
+    rows' axis takes 8× longer on a 4 Mpixel map)."""
+    s = int(mirror_columns[0])  # mirror_columns[j] = (s − j) mod W: reversed, then wrapped
+    out = np.empty_like(image)
+    out[:, :s + 1] = image[:, s::-1]
+    out[:, s + 1:] = image[:, :s:-1]
+    out += image
+    out *= 0.5
+    return out
 
 
 def _jitter_sun(s_world, disk_diameter_rad, u1, u2):
