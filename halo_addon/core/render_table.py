@@ -649,26 +649,29 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS):
     """
     node = table.node
     power = table.power
-    tiers, blocks = [], []
+    selected = []
     upper = np.inf
-    offset = 0
-    for lower, stride in beam_tiers:
-        sel = keep & (power >= lower) & (power < upper)
+    for lower, _ in beam_tiers:
+        selected.append(np.flatnonzero(keep & (power >= lower) & (power < upper)))  # in node order
         upper = lower
-        idx = np.nonzero(sel)[0]  # beams are stored node by node, so idx is too
+    # One array filled in place, row by row (a concatenation of per-tier blocks took 0.4 s and
+    # twice the memory on a 0.25° table's 5.7 M beams).
+    columns = np.empty((12, sum(idx.size for idx in selected)), dtype=np.float32)
+    tiers = []
+    offset = 0
+    for (_, stride), idx in zip(beam_tiers, selected):
         count = np.bincount(node[idx], minlength=table.n_nodes)
         start = offset + np.concatenate([[0], np.cumsum(count)])
-        block = np.empty((12, idx.size), dtype=np.float32)
-        block[_E] = table.direction[idx].T
-        block[_JT] = table.jacobian[idx, 0].T
-        block[_JP] = table.jacobian[idx, 1].T
-        block[_P] = power[idx]
-        block[_GT:] = table.power_grad[idx].T
-        block[_P:] *= np.float32(stride)
-        blocks.append(block)
+        end = offset + idx.size
+        columns[_E, offset:end] = table.direction[idx].T
+        columns[_JT, offset:end] = table.jacobian[idx, 0].T
+        columns[_JP, offset:end] = table.jacobian[idx, 1].T
+        columns[_P, offset:end] = power[idx]
+        columns[_GT:, offset:end] = table.power_grad[idx].T
+        columns[_P:, offset:end] *= np.float32(stride)
         tiers.append(_Tier(stride, start, count))
-        offset += idx.size
-    return tiers, np.concatenate(blocks, axis=1) if blocks else np.empty((12, 0), dtype=np.float32)
+        offset = end
+    return tiers, columns
 
 
 def _gather_columns(a, index):
