@@ -56,7 +56,10 @@ def full_plan(name, scene):
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 1.0, 1 << 19),
-                 Setting("table", 0.5, 1 << 19), Setting("table", 0.5, 1 << 20)]
+                 Setting("table", 0.5, 1 << 19), Setting("table", 0.5, 1 << 20),
+                 # The references' own table resolution: this point's figure leaves out the
+                 # 0.25° table's resolution error (0.5° against 0.25° is 0.18 % on S4).
+                 Setting("table", 0.25, 1 << 20)]
         if all(p.orientation.kind in ("plate", "column") for p in scene.populations):
             # The opt-in cone integration (no orientation count).
             table += [Setting("table", r, 1, integrator="cone") for r in (1.0, 0.5)]
