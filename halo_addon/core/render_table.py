@@ -716,7 +716,6 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     fwd_beam = table.forward_mask()
     fwd_node = np.bincount(table.node[fwd_beam], weights=table.power[fwd_beam].astype(np.float64),
                            minlength=table.n_nodes)
-    tiers, columns = _tiers(table, keep, beam_tiers)
     # Every law but `axes` has a uniform azimuth, so its map is mirror-symmetric about the
     # sun's vertical (known_values.md): average the map with its mirror image (half the
     # lattice noise, for free), or splat each beam's mirror image too.
@@ -732,7 +731,11 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     dims = 5 if (disk_in_samples and disk_diameter_rad > 0.0) else 3
     total_area = 0.0
     forward = 0.0
-    buffer = _SplatBuffer(projection)
+    # First the orientations (12 float32 and a node index each), then the beams of the nodes
+    # they reach: a narrow law reaches few (S4 at 0.25°: packing every beam of the table took
+    # half a second of a 4 s render).
+    chunks = []
+    hit = np.zeros(table.n_nodes, dtype=bool)
     for start in range(lattice_start, lattice_start + n_orientations, ORIENTATION_CHUNK):
         m = min(ORIENTATION_CHUNK, lattice_start + n_orientations - start)
         u = r3_lattice(m, dims, start=start)
@@ -752,6 +755,11 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
         orient[_DT] = dt
         orient[_DP] = dp
         orient[_AREA] = area
+        hit[k] = True
+        chunks.append((start, k.astype(np.int32), orient))
+    tiers, columns = _tiers(table, keep & hit[table.node], beam_tiers)
+    buffer = _SplatBuffer(projection)
+    for start, k, orient in chunks:
         sample, beam = _tier_samples(tiers, k, start)
         for b0 in range(0, sample.size, SAMPLE_BATCH):
             o = _gather_columns(orient, sample[b0:b0 + SAMPLE_BATCH])
