@@ -74,6 +74,10 @@ P_REF_DEG = 0.25
 #: sundog view: one replicate pair's error varied 0.5–1.0% at 2^15), so the plan takes the
 #: slowest, 1/2: it may give a view more orientations than it needs, never fewer.
 LATTICE_EXPONENT = 0.5
+#: Below the probe's own count the noise is carried up as N^-1 instead (the fastest fall
+#: measured): S2 plates in a 100° view read 6.0% at 2^14 against the 5% that √2 × the probe's
+#: 2^15 noise promised.
+LATTICE_EXPONENT_BELOW = 1.0
 #: Orientations per replicate of the noise probe: render_table gives each index at least
 #: MIN_ORIENTATIONS_PER_INDEX (2^15). (At 2^14 the difference under-read S3's noise by half:
 #: too few samples per pixel.)
@@ -456,14 +460,16 @@ def _per_index(n, count):
 def _lattice_choice(pixel, budget, e_ref=E_REF, n_ref=N_REF, p_ref=P_REF_DEG, count=1, exponent=0.5):
     """``(orientations, predicted error)``: fewest N (a power of 2) with predicted error ≤ budget.
 
-    ``E(N) = e_ref · (n_ref / N_index)^exponent · (p_ref / pixel) · spectral_noise_factor(count)``
-    with ``N_index`` the orientations each of ``count`` indices gets (:func:`_per_index`);
-    ``MAX_ORIENTATIONS`` when none is enough.
+    ``E(N) = e_ref · (n_ref / N_index)^β · (p_ref / pixel) · spectral_noise_factor(count)``
+    with ``N_index`` the orientations each of ``count`` indices gets (:func:`_per_index`),
+    β = ``exponent`` above ``n_ref`` and ``LATTICE_EXPONENT_BELOW`` below it (the safe side
+    of the measured rates both ways); ``MAX_ORIENTATIONS`` when none is enough.
     """
     factor = spectral_noise_factor(count)
     n = MIN_ORIENTATIONS
     while True:
-        predicted = e_ref * (n_ref / _per_index(n, count)) ** exponent * (p_ref / pixel) * factor
+        ratio = n_ref / _per_index(n, count)
+        predicted = e_ref * ratio ** (exponent if ratio <= 1.0 else max(exponent, LATTICE_EXPONENT_BELOW)) * (p_ref / pixel) * factor
         if predicted <= budget or n >= MAX_ORIENTATIONS:
             return n, float(predicted)
         n *= 2
