@@ -69,14 +69,19 @@ def tracer_throughput(aspect, n_directions, repeats=1, ks=THROUGHPUT_K):
     Returns a list of ``{"max_internal", "directions", "seconds", "cpu_seconds", "directions_per_s",
     "beams_per_direction", "max_truncated"}``.
     """
+    from ..core.runtime import compute_section
+
     s = domain_directions(n_directions)
     rows = []
     for k in ks:
         times = []
         for _ in range(max(1, int(repeats))):
-            t0, c0 = time.perf_counter(), time.process_time()
-            res = trace_beams(aspect, N_ICE, s, max_internal=k, prune_tol=TABLE_PRUNE_TOL, keep_paths=False)
-            times.append((time.perf_counter() - t0, time.process_time() - c0))
+            # As the bake traces: one BLAS thread (a second one spins on the small products and
+            # doubled the CPU figure, 1.41 CPU-s for 0.82 s wall at aspect 0.2).
+            with compute_section():
+                t0, c0 = time.perf_counter(), time.process_time()
+                res = trace_beams(aspect, N_ICE, s, max_internal=k, prune_tol=TABLE_PRUNE_TOL, keep_paths=False)
+                times.append((time.perf_counter() - t0, time.process_time() - c0))
         t, c = sorted(times)[len(times) // 2]
         rows.append({"max_internal": k, "directions": int(n_directions), "seconds": t, "cpu_seconds": c,
                      "directions_per_s": n_directions / t, "beams_per_direction": res.beams.power.size / n_directions,

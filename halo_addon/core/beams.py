@@ -55,7 +55,8 @@ DEFAULT_PRUNE_TOL = 1e-6
 #: cap binds for a few per cent of directions (0.25° table grids, n = 1.31, prune 1e-5: up to
 #: 0.74% untraced in 1218 (aspect 0.2), 779 (1) and 694 (3) of 43 681 directions). Measured:
 #: below 0.1% everywhere on those grids needs 268 (aspect 0.2), 289 (1) and 275 (3) reflections
-#: and costs +18% tracer CPU for the table.
+#: and cost +18% tracer CPU for the table (+28% with the faster tracer of 2026-12-15, whose deep
+#: levels keep about 1 ms each of fixed numpy overhead).
 ADAPTIVE_MAX_INTERNAL = 60
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
