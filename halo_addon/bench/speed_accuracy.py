@@ -387,6 +387,8 @@ def merge_documents(paths):
             scene.setdefault("started_utc", d["started_utc"])
             scene["part"] = i
             doc["scenes"][name] = scene
+    order = list(build_scenes())  # the DESIGN §4 order, whatever order the runs came in
+    doc["scenes"] = {k: doc["scenes"][k] for k in sorted(doc["scenes"], key=lambda k: order.index(k) if k in order else len(order))}
     for i, part in enumerate(doc["parts"]):
         part["scenes"] = [n for n, sc in doc["scenes"].items() if sc["part"] == i]
     return doc
