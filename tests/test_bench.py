@@ -189,6 +189,6 @@ def test_merged_runs_keep_every_scene_and_its_code_version(tmp_path):
         with open(paths[-1], "w") as f:
             json.dump(d, f)
     merged = speed_accuracy.merge_documents(paths)
-    assert list(merged["scenes"]) == ["S2", "S1", "S6"]
+    assert list(merged["scenes"]) == ["S1", "S2", "S6"]  # DESIGN §4's order, not the runs'
     assert merged["scenes"]["S6"]["code"]["head"] == "bbb" and merged["scenes"]["S1"]["code"]["head"] == "aaa"
     assert [p["started_utc"] for p in merged["parts"]] == ["t1", "t2"] and merged["elapsed_s"] == 2.0
