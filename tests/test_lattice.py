@@ -71,3 +71,15 @@ def test_wavelength_copies_are_independent_replicates(shared_table_cache):
     a, b, t = copies[:L].sum(axis=0), copies[L:].sum(axis=0), ref.sum(axis=0)
     assert _l1(a, b) >= REPLICATE_RATIO_MIN * _l1(a, t), (_l1(a, b), _l1(a, t))
     assert _l1(a, b) >= REPLICATE_RATIO_MIN * _l1(b, t), (_l1(a, b), _l1(b, t))
+
+
+def test_a_plan_above_its_tolerance_says_so():
+    """The one benchmarked plan that cannot meet its tolerance within the caps (S6 anthelic at
+    2%: 4.1% predicted at 2^22 orientations) tells the user instead of printing a bare figure."""
+    from halo_addon.blender.gather import describe_plan
+    from halo_addon.core.auto import AutoPlan
+
+    capped = AutoPlan(1360, 680, 0.26, 1.0, 1 << 22, 32, 0.02, 0.041, 0.0001)
+    assert "above the 2% tolerance" in describe_plan(capped, True)
+    within = AutoPlan(1360, 680, 0.26, 1.0, 1 << 17, 1, 0.02, 0.015, 0.0)
+    assert "above" not in describe_plan(within, False)

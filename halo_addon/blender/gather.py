@@ -212,4 +212,6 @@ def describe_plan(auto, spectral):
     return (
         f"auto: {auto.map_width}×{auto.map_height} map, {auto.table_resolution_deg:g}° table, "
         f"2^{int(round(math.log2(auto.orientations)))} orientations, {colours}{paths}, predicted error {100.0 * error:.1f}%"
+        + (f" — above the {100.0 * auto.tolerance:g}% tolerance: the orientation and wavelength caps bind"
+           if error > auto.tolerance else "")
     )
