@@ -83,3 +83,15 @@ def test_a_plan_above_its_tolerance_says_so():
     assert "above the 2% tolerance" in describe_plan(capped, True)
     within = AutoPlan(1360, 680, 0.26, 1.0, 1 << 17, 1, 0.02, 0.015, 0.0)
     assert "above" not in describe_plan(within, False)
+
+
+def test_splat_accumulation_is_the_same_without_numpys_fast_ufunc_at(monkeypatch, shared_table_cache):
+    """The bincount fallback (numpy < 1.25) gives the ufunc.at map to rounding."""
+    from halo_addon.core import render_table as rt
+
+    sphere = EquirectProjection(*SIZE)
+    q = TableQuality("t", TABLE_DEG, PER_INDEX)
+    fast = render_table(COLUMNS, sphere, [1.31], quality=q, cache=shared_table_cache).maps[0]
+    monkeypatch.setattr(rt, "_FAST_UFUNC_AT", False)
+    slow = render_table(COLUMNS, sphere, [1.31], quality=q, cache=shared_table_cache).maps[0]
+    np.testing.assert_allclose(slow, fast, rtol=1e-5, atol=1e-7 * float(fast.max()))  # float32 maps

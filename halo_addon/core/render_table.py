@@ -836,6 +836,10 @@ def _finer_projection(projection, k):
     return None
 
 
+#: numpy 1.25 gave ``ufunc.at`` its indexed fast path (about 10× the generic one).
+_FAST_UFUNC_AT = tuple(int(p) for p in np.__version__.split(".")[:2]) >= (1, 25)
+
+
 class _SplatBuffer:
     """Bilinear (tent) splats of weights into one flat accumulator; densities at the end.
 
@@ -905,8 +909,12 @@ class _SplatBuffer:
         np.multiply(wy1, wx0, out=weights[2])
         np.multiply(wy1, x, out=weights[3])
         # ufunc.at (numpy ≥ 1.25: an indexed fast path) adds in place: no map-sized bincount
-        # result to allocate and add per call.
-        np.add.at(self.acc, index.ravel(), weights.ravel())
+        # result to allocate and add per call. Older numpy (a Blender that bundles one) had only
+        # the slow generic ufunc.at: bincount there.
+        if _FAST_UFUNC_AT:
+            np.add.at(self.acc, index.ravel(), weights.ravel())
+        else:
+            self.acc += np.bincount(index.ravel(), weights=weights.ravel(), minlength=self.acc.size)
 
     def mass(self):
         """Accumulated weight per pixel, shape (H, W)."""
