@@ -18,8 +18,8 @@ orientations
     linear size: ``N = N_REF · (E_REF / tol)² · (P_REF / pixel)²``. Without a scene the
     reference point is the S2 plates' whole sky at the standard metric (E_REF at N_REF
     orientations, 0.25° pixels). Given the scene, the noise is measured in the camera's view
-    instead (:func:`lattice_noise`: two independently shifted lattices on a half-size equirect
-    map), since it varies tenfold between views: faint light (e.g. plates' anthelic region, beams the
+    instead (:func:`lattice_noise`: two pairs of independently shifted lattices on a half-size
+    equirect map), since it varies tenfold between views: faint light (e.g. plates' anthelic region, beams the
     renderer strides) is far noisier than the sundogs; it is carried to N orientations as
     N^−``LATTICE_EXPONENT`` (random sampling's rate, the slowest measured; the lattice falls
     faster on smooth light), and from the probe's pixel to the map's as the pixel's
@@ -364,11 +364,11 @@ def lattice_noise(scene, camera, map_width, n, quality, cache=None, copies=2):
     from .projection import EquirectProjection
     from .render_table import render_table
 
+    if copies < 2 or copies % 2:
+        raise ValueError(f"copies must be even and ≥ 2, got {copies!r}")
     width = max(180, 4 * math.ceil(map_width / 8))
     pixel = 360.0 / width
     sphere = EquirectProjection(width, width // 2)
-    if copies < 2 or copies % 2:
-        raise ValueError(f"copies must be even and ≥ 2, got {copies!r}")
     maps = np.asarray(render_table(scene, sphere, [n] * copies, quality=quality, cache=cache).maps, dtype=np.float64)
     sun = sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
     fov_deg = math.degrees(camera.fov_rad)
