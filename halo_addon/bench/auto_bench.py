@@ -45,7 +45,7 @@ from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices
 from ..core.render_table import EXACT_TIERS, QUALITY_PRESETS, TableQuality, render_table
 from .measure import _rgb_from_maps, bench_dir, scene_sun_dir, table_cache
-from .scenes import build_scenes
+from .scenes import build_scenes, is_random_only
 
 #: The full bake: the Final preset over the whole sky.
 FULL_SIZE = (1440, 720)
@@ -172,7 +172,7 @@ def converged_bake(scene, cache, root=None):
     import hashlib
 
     quality = QUALITY_PRESETS[FULL_PRESET]
-    if all(p.orientation.kind == "random" for p in scene.populations):
+    if is_random_only(scene):
         return render_map(scene, *FULL_SIZE, quality, cache)
     key = hashlib.sha256(json.dumps({"scene": repr(scene), "size": FULL_SIZE, "table": quality.table_resolution_deg,
                                      "orientations": CONVERGED_ORIENTATIONS, "version": CONVERGED_VERSION},
@@ -190,23 +190,6 @@ def converged_bake(scene, cache, root=None):
     return rgb
 
 
-def full_bake_twin(scene, cache):
-    """The full bake on a lattice independent of its own (RGB), or None for ``random`` only.
-
-    ``render_table`` gives index l of a call ``N_index = max(N / L, min(N, 2^15))`` points of
-    its own shifted lattice (``lattice_shift(l)``); every index twice with twice the
-    orientations keeps ``N_index`` and gives the second copy the shifts L … 2L − 1.
-    """
-    if all(p.orientation.kind == "random" for p in scene.populations):
-        return None
-    n_values, wavelengths = refractive_indices(scene.optics)
-    full = QUALITY_PRESETS[FULL_PRESET]
-    twice = TableQuality("twin", full.table_resolution_deg, 2 * full.orientations)
-    result = render_table(scene, EquirectProjection(*FULL_SIZE), np.concatenate([n_values, n_values]),
-                          quality=twice, cache=cache)
-    return _rgb_from_maps(result.maps[n_values.size:], wavelengths)
-
-
 def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, converged_rgb=None):
     """Plan + bake of ``auto`` for one camera and tolerance, and its error in the camera's view (dict).
 
@@ -220,7 +203,7 @@ def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, converged_rgb=
         rgb = render_map(planned_scene(scene, auto), auto.map_width, auto.map_height, planned_quality(auto), cache)
         return auto, rgb, time.perf_counter() - t0, time.process_time() - c0
 
-    if scene.optics.spectral or all(p.orientation.kind == "random" for p in scene.populations):
+    if scene.optics.spectral or is_random_only(scene):
         run()  # tables the full bake did not load (the plan's wavelengths, a 2° cell): untimed
     (auto, rgb, bake_s, bake_cpu_s), wall, cpu, all_wall = _timed(run, repeats)
     sun = scene_sun_dir(scene)

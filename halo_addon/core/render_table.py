@@ -175,7 +175,7 @@ def lattice_shift(segment, dims=3):
 def r3_lattice(n, dims=3, offset=0.5, start=0):
     """Points ``start … start + n − 1`` of the R_d low-discrepancy sequence in [0, 1)^dims.
 
-    ``x_k = frac(offset + k·α)`` with ``α_i = g^−i`` and g the real root of ``x^(d+1) = x + 1``
+    ``x_k = frac(offset + k·α)`` (``offset`` a scalar or one per dimension: a shifted lattice) with ``α_i = g^−i`` and g the real root of ``x^(d+1) = x + 1``
     (M. Roberts 2018, "The unreasonable effectiveness of quasirandom sequences").
     """
     g = {1: 1.6180339887498948482, 2: 1.32471795724474602596, 3: 1.22074408460575947536}.get(dims)
@@ -641,8 +641,6 @@ def _render_random(table, s_world, disk_diameter_rad, projection, path_filter, r
     return profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, rings), forward
 
 
-
-
 #: Beam samples (orientation, beam) per gather-and-splat batch: bounds the temporaries (about
 #: 220 bytes a sample: the two (12, S) float32 gathers, pixel coordinates, the bilinear
 #: splat's four indices and weights) at ~110 MB whatever the tiers (every beam at every
@@ -764,8 +762,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     shift = lattice_shift(lattice_segment, dims)
     for start in range(0, n_orientations, ORIENTATION_CHUNK):
         m = min(ORIENTATION_CHUNK, n_orientations - start)
-        u = r3_lattice(m, dims, offset=0.0, start=start) + shift
-        u -= np.floor(u)  # frac, exactly
+        u = r3_lattice(m, dims, offset=shift, start=start)
         rot = rotations_from_unit_cube(population.orientation, u[:, :3])
         if dims == 5:
             s = _jitter_sun(s_world, disk_diameter_rad, u[:, 3], u[:, 4])
