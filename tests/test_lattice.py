@@ -1,11 +1,12 @@
 """The orientation lattice of the ``table`` method as a randomised quasi-Monte Carlo rule
-(render_table.lattice_shift).
+(render_table.lattice_seeds, core.lattice).
 
-Two indices of one render call (two wavelengths, or the two copies the noise probes pass) must
-be independent replicates: then their difference measures the lattice noise. With consecutive
-segments of one unshifted sequence they were correlated (S6: copies 1.7% apart while both were
-3.6% from a converged map); for independent replicates ``E|a − b| ≥ E|a − T|`` (Jensen), about
-√2 times it where the noise is Gaussian, about equal where pixels see few samples.
+Renders on different lattice offsets (the copies the noise probes make) must be independent
+replicates: then their difference measures the lattice noise. With consecutive segments of one
+unshifted sequence they were correlated (S6: copies 1.7% apart while both were 3.6% from a
+converged map); for independent replicates ``E|a − b| ≥ E|a − T|`` (Jensen), about √2 times
+it where the noise is Gaussian, about equal where pixels see few samples. The wavelengths of
+one call share one lattice with a wavelength coordinate, each taking its bin.
 """
 
 import math
@@ -15,7 +16,7 @@ import pytest
 
 from halo_addon.core.ice import refractive_index_Warren2008
 from halo_addon.core.projection import EquirectProjection
-from halo_addon.core.render_table import TableQuality, lattice_shift, render_table
+from halo_addon.core.render_table import TableQuality, lattice_seeds, render_table
 from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
 from render_cache import shared_table_cache  # noqa: F401  (autouse fixture)
 
@@ -37,40 +38,59 @@ def _l1(a, b):
     return float(np.abs(a - b).sum() / np.abs(b).sum())
 
 
-def test_lattice_shifts_are_seeded_distinct_and_in_the_unit_cube():
-    a, b = lattice_shift(0), lattice_shift(1)
-    assert np.array_equal(a, lattice_shift(0))  # deterministic renders
-    assert not np.allclose(a, b)
-    assert a.shape == (3,) and lattice_shift(7, dims=5).shape == (5,)
-    assert np.all((a >= 0.0) & (a < 1.0))
+def test_lattice_seeds_are_seeded_and_distinct():
+    a, b = lattice_seeds(0), lattice_seeds(1)
+    assert np.array_equal(a, lattice_seeds(0))  # deterministic renders
+    assert not np.array_equal(a, b)
+    assert a.shape == (3,) and a.dtype == np.uint32 and lattice_seeds(7, dims=5).shape == (5,)
 
 
-def test_lattice_offset_gives_the_copy_of_a_multi_index_call(shared_table_cache):
-    """Index l of a call and index 0 of a call with ``lattice_offset = l`` are the same render."""
+def test_the_wavelengths_of_a_call_partition_one_joint_lattice(shared_table_cache, monkeypatch):
+    """A spectral call's wavelengths take disjoint bins of one lattice (its last coordinate)
+    that together are all its points, each about 1/L of them; the bins of one index are the
+    same orientations whatever the refractive index (only the bin number picks them)."""
+    from halo_addon.core import orientation
+    from halo_addon.core import render_table as rt
+
+    taken = []
+    real = orientation.rotations_from_unit_cube
+
+    def spy(law, u):  # _render_oriented imports it at call time, so it finds the spy
+        taken.append(u.copy())
+        return real(law, u)
+
+    monkeypatch.setattr(orientation, "rotations_from_unit_cube", spy)
     sphere = EquirectProjection(*SIZE)
-    q = TableQuality("t", TABLE_DEG, 2 * PER_INDEX)
-    both = render_table(COLUMNS, sphere, [1.31, 1.31], quality=q, cache=shared_table_cache).maps
-    second = render_table(COLUMNS, sphere, [1.31], quality=TableQuality("t", TABLE_DEG, PER_INDEX, lattice_offset=1),
-                          cache=shared_table_cache).maps[0]
-    np.testing.assert_array_equal(both[1], second)
-    assert _l1(both[0], both[1]) > 0.0  # the copies differ: their own shifts
-    with pytest.raises(ValueError, match="lattice_offset"):
-        TableQuality("t", TABLE_DEG, PER_INDEX, lattice_offset=-1)
+    L = 3
+    q = TableQuality("t", TABLE_DEG, L * PER_INDEX)
+    render_table(COLUMNS, sphere, [1.31, 1.312, 1.314], quality=q, cache=shared_table_cache)
+    points = taken
+    assert len(points) == L  # one chunk per wavelength at this size
+    counts = [p.shape[0] for p in points]
+    assert sum(counts) == L * PER_INDEX
+    assert max(abs(c - PER_INDEX) for c in counts) < 0.01 * PER_INDEX  # the bins are balanced
+    full = rt.scrambled_sobol(0, L * PER_INDEX, 4, lattice_seeds(0, 4))[:, :3]
+    union = np.concatenate(points)
+    order = np.lexsort(union.T)
+    np.testing.assert_array_equal(union[order], full[np.lexsort(full.T)])
 
 
-def test_wavelength_copies_are_independent_replicates(shared_table_cache):
-    """A spectral call's wavelengths, and a second copy of them, on lattices of their own: the
-    copies' difference is at least about each copy's error against a 4× larger lattice."""
+def test_calls_with_different_lattice_offsets_are_independent_replicates(shared_table_cache):
+    """Two spectral renders on lattice offsets 0 and 1: their difference is at least about each
+    one's error against a 4× larger lattice (offset 100)."""
     n_values = refractive_index_Warren2008(np.array([450.0, 620.0]))
     sphere = EquirectProjection(*SIZE)
     L = n_values.size
-    copies = render_table(COLUMNS, sphere, np.concatenate([n_values, n_values]),
-                          quality=TableQuality("t", TABLE_DEG, 2 * L * PER_INDEX), cache=shared_table_cache).maps
-    ref = render_table(COLUMNS, sphere, n_values, quality=TableQuality("ref", TABLE_DEG, 4 * L * PER_INDEX,
-                       lattice_offset=100), cache=shared_table_cache).maps
-    a, b, t = copies[:L].sum(axis=0), copies[L:].sum(axis=0), ref.sum(axis=0)
+
+    def render(offset, scale):
+        q = TableQuality("t", TABLE_DEG, scale * L * PER_INDEX, lattice_offset=offset)
+        return render_table(COLUMNS, sphere, n_values, quality=q, cache=shared_table_cache).maps.sum(axis=0)
+
+    a, b, t = render(0, 1), render(1, 1), render(100, 4)
     assert _l1(a, b) >= REPLICATE_RATIO_MIN * _l1(a, t), (_l1(a, b), _l1(a, t))
     assert _l1(a, b) >= REPLICATE_RATIO_MIN * _l1(b, t), (_l1(a, b), _l1(b, t))
+    with pytest.raises(ValueError, match="lattice_offset"):
+        TableQuality("t", TABLE_DEG, PER_INDEX, lattice_offset=-1)
 
 
 def test_a_plan_above_its_tolerance_says_so():
@@ -95,3 +115,26 @@ def test_splat_accumulation_is_the_same_without_numpys_fast_ufunc_at(monkeypatch
     monkeypatch.setattr(rt, "_FAST_UFUNC_AT", False)
     slow = render_table(COLUMNS, sphere, [1.31], quality=q, cache=shared_table_cache).maps[0]
     np.testing.assert_allclose(slow, fast, rtol=1e-5, atol=1e-7 * float(fast.max()))  # float32 maps
+
+
+def test_a_spectral_pinhole_render_still_samples_the_solar_disk(shared_table_cache, monkeypatch):
+    """Off equirect the sun's disk is two lattice coordinates; the wavelength's comes after them."""
+    from halo_addon.core import render_table as rt
+    from halo_addon.core.projection import PinholeProjection
+
+    seen = []
+    real = rt._jitter_sun
+
+    def spy(s_world, disk, u1, u2):
+        seen.append((u1.copy(), u2.copy()))
+        return real(s_world, disk, u1, u2)
+
+    monkeypatch.setattr(rt, "_jitter_sun", spy)
+    s = COLUMNS.sun
+    view = PinholeProjection(np.array([0.0, math.cos(s.elevation_rad), math.sin(s.elevation_rad)]),
+                             np.array([0.0, 0.0, 1.0]), math.radians(60.0), 64, 48)
+    render_table(COLUMNS, view, [1.31, 1.312], quality=TableQuality("t", TABLE_DEG, 2 * PER_INDEX),
+                 cache=shared_table_cache)
+    assert len(seen) == 2  # one chunk per wavelength, each jittered
+    for u1, u2 in seen:  # the disk coordinates are uniform, not the wavelength's bin
+        assert u1.min() < 0.05 and u1.max() > 0.95 and u2.min() < 0.05 and u2.max() > 0.95

@@ -30,6 +30,9 @@ SUNDOG_RAYS = 300_000
 ENERGY_TOL = 1e-9
 #: Significance multiple for statistical checks (4σ: fails by chance once in ~16 000 runs).
 N_SIGMA = 4.0
+#: Inside a sundog's inner edge only the parhelic circle: its bins' largest over the peak's
+#: (0.091 with 3M rays at sun 40°; noise of a 300k-ray bin ±0.005, so up to ~0.10 seen).
+PARHELIC_INSIDE_MAX = 0.15
 #: Angular slack for geometric edges seen with finite rays: one 0.05° profile bin.
 EDGE_BIN_DEG = 0.05
 #: Caustic edges are hard limits of the ray geometry: only round-off may cross them.
@@ -269,7 +272,9 @@ def test_sundog_azimuth_offset_matches_bravais(h_deg, bravais_deg):
     assert abs(inner_edge - closed) <= SUNDOG_EDGE_TOL_DEG
     assert abs(peak - closed) <= SUNDOG_EDGE_TOL_DEG
     inside = (edges[:-1] > closed - 1.0) & (edges[:-1] < closed - 2 * EDGE_BIN_DEG)
-    assert hist[inside].max() < 0.1 * hist.max()  # only the faint parhelic circle inside the edge
+    # Only the faint parhelic circle inside the edge: 0.091 of the peak (3M rays, sun 40°), and
+    # the largest of ~15 bins at 300k rays reads up to ~0.10; sundog light there would be ≳ 0.5.
+    assert hist[inside].max() < PARHELIC_INSIDE_MAX * hist.max()
 
 
 @pytest.fixture(scope="module")

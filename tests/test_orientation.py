@@ -109,6 +109,20 @@ def test_plate_tilt_is_half_normal():
     assert _ks_statistic(tilt, lambda t: erf(t / (sigma * math.sqrt(2.0)))) < KS_TOL
 
 
+def test_plate_spin_is_uniform_and_independent_of_the_tilt_direction():
+    """The spin s = 2π(u₂ − u₁) (so that u₂ alone sets ψ + s, the turn about the vertical a
+    small tilt hardly changes): uniform, and uniform within each half of the tilt directions."""
+    sigma = math.radians(4.0)
+    u = _rng(8).random((N_SAMPLES, 3))
+    r = rotations_from_unit_cube(Orientation("plate", sigma), u)
+    psi = np.arctan2(r[:, 1, 2], r[:, 0, 2])  # direction the c-axis tilts towards
+    spin = np.arctan2(r[:, 2, 1], -r[:, 2, 0])  # Rz(ψ)·Ry(τ)·Rz(s): R[2] = (−sin τ cos s, sin τ sin s, cos τ)
+    cdf = lambda a: (a + np.pi) / (2 * np.pi)  # noqa: E731
+    assert _ks_statistic(spin, cdf) < KS_TOL
+    for half in (psi < 0.0, psi >= 0.0):
+        assert _ks_statistic(spin[half], cdf) < KS_TOL * math.sqrt(2.0)
+
+
 def test_column_c_axis_horizontal_and_elevation_normal():
     r0 = sample_rotations(Orientation("column", 0.0), 1000, _rng(8))
     assert np.allclose(r0[:, 2, 2], 0.0, atol=ORTHO_TOL)
@@ -223,7 +237,7 @@ def test_laws_equal_the_products_in_the_docstring_table():
     nrm = sigma * normal_quantile(u)
     half = sigma * normal_quantile(0.5 * (1 + u[:, 0]))
     expected = {
-        "plate": rotation_z(uni[:, 1]) @ rotation_y(half) @ rotation_z(uni[:, 2]),
+        "plate": rotation_z(uni[:, 1]) @ rotation_y(half) @ rotation_z(uni[:, 2] - uni[:, 1]),
         "column": rotation_z(uni[:, 1]) @ rotation_y(-nrm[:, 0]) @ R_REST @ rotation_z(uni[:, 2]),
         "parry": rotation_z(uni[:, 1]) @ rotation_y(-nrm[:, 0]) @ R_REST @ rotation_z(nrm[:, 2]),
         "lowitz": rotation_z(uni[:, 1]) @ rotation_about(LOWITZ_AXIS, nrm[:, 0]),

@@ -518,20 +518,21 @@ def test_r3_lattice_is_the_fractional_part_of_k_alpha():
 
 
 def test_tier_samples_are_each_strided_orientation_times_its_nodes_beams(shared_table_cache):
-    """Brute force: tier t pairs every orientation with lattice index ≡ 0 (mod stride) with
-    each beam its node holds in that tier, once."""
+    """Brute force: tier t pairs every orientation whose lattice index is below N / stride (a
+    prefix of the sequence) with each beam its node holds in that tier, once."""
     table, _ = shared_table_cache.get(TableSpec(2.0, N_ICE, TABLE_DEG))
     keep = render_table._beam_mask(table, None)
     tiers, columns = render_table._tiers(table, keep, render_table.BEAM_TIERS)
     assert columns.shape == (12, int(keep.sum())) and columns.dtype == np.float32
     rng = np.random.default_rng(2)
     k = rng.integers(0, table.n_nodes, 3000)
-    start = 123
-    sample, beam = render_table._tier_samples(tiers, k, start)
+    index = np.sort(rng.choice(20000, k.size, replace=False))  # a wavelength bin's points: not contiguous
+    n_total = 20000
+    sample, beam = render_table._tier_samples(tiers, k, index, n_total)
     expected = []
     for tier in tiers:
         for i in range(k.size):
-            if (start + i) % tier.stride == 0:
+            if index[i] < -(-n_total // tier.stride):
                 expected += [(i, b) for b in range(tier.start[k[i]], tier.start[k[i]] + tier.count[k[i]])]
     assert sorted(zip(sample.tolist(), beam.tolist())) == sorted(expected)
     # the packed powers are the table's times the stride, tier by tier

@@ -47,6 +47,7 @@ class Setting:
     rays: int | None = None
     integrator: str | None = None  # table: render_table.INTEGRATORS (None = "lattice")
     beam_tiers: tuple | None = None  # table lattice: render_table.BEAM_TIERS when None
+    lattice_offset: int | None = None  # table lattice: its shift (render_table.TableQuality), 0 when None
 
     def label(self, random_only=False):
         if self.method == "table":
@@ -69,11 +70,13 @@ class Setting:
                 d[key] = value
         if self.beam_tiers is not None:
             d["beam_tiers"] = [[float(lo), int(st)] for lo, st in self.beam_tiers]
+        if self.lattice_offset is not None:
+            d["lattice_offset"] = int(self.lattice_offset)
         return d
 
     def quality(self):
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
-                            self.integrator or "lattice", self.beam_tiers)
+                            self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0))
 
 
 def _rgb_from_maps(maps, wavelengths):

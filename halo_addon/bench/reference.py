@@ -45,6 +45,8 @@ INDEPENDENT_DIR = os.environ.get(
 #: the 2^22 references (S4 at 2^19: 0.75 % with the default tiers, 0.55 % with strides 1/1/4);
 #: S2–S5 references on 0.25° tables (keyed by their setting, no version bump needed).
 REFERENCE_MAP_VERSION = 5
+#: Lattice offset of the references built on the shifted lattice (S3, S6); their check is offset + 1.
+REFERENCE_LATTICE_OFFSET = 1000
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
 CROSSCHECK_RAYS = 1 << 22
 #: … and for the 16-wavelength S6 (every ray is traced once per wavelength).
@@ -75,23 +77,33 @@ class ReferenceSpec:
 def full_reference_specs():
     """The full run's references.
 
-    S1 (random): a 0.25° table, checked against 0.5°. S2–S4: (0.25°, 2^22), checked against
+    S1 (random): a 0.25° table, checked against 0.5°. S2, S4: (0.25°, 2^22), checked against
     half the orientations, so that the benchmarked 0.5° and 1° tables carry their
-    table-resolution error into the figures. S5 (a one-parameter law, ξx only): (0.25°, 2^21)
-    against 2^20. S6
-    needs 48 tables (3 aspects × 16 wavelengths), so on this machine its reference is a 2° table,
-    (2°, 2^22) against 2^21; ``table`` splits a spectral scene's orientations over its
-    wavelengths (at least ``MIN_ORIENTATIONS_PER_INDEX`` each), so that is 2^18 per wavelength.
-    Oriented references evaluate every beam at every orientation (``EXACT_TIERS``).
+    table-resolution error into the figures. S3, whose columns converge slowest: (0.25°, 2^24)
+    on lattice offset 1000, checked against an independent replicate at 2^22 (offset 1001).
+    S5 (a one-parameter law, ξx only): (0.25°, 2^21) against 2^20. S6 needs 48 tables
+    (3 aspects × 16 wavelengths), so on this machine its reference is a 2° table, (2°, 2^23)
+    on offset 1000 (the wavelengths share the lattice, 2^19 points each), checked against an
+    independent replicate at 2^22. Oriented references evaluate every beam at every
+    orientation (``EXACT_TIERS``).
     """
     specs = {}
     x = EXACT_TIERS  # oriented references thin no beams
+    # Lattice offsets of the rebuilt references (S3, S6): no benchmark point shares them, and
+    # the check is an independent replicate, so the difference bounds the reference's own error
+    # (against its own first half it over-read: S3 1.03 % where a replicate differed by 0.65 %).
+    ref_offset, check_offset = REFERENCE_LATTICE_OFFSET, REFERENCE_LATTICE_OFFSET + 1
     for name, (scene, _) in build_scenes().items():
         if is_random_only(scene):
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS)
         elif scene.optics.spectral:
-            specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 22, beam_tiers=x),
-                                        Setting("table", 2.0, 1 << 21, beam_tiers=x), CROSSCHECK_RAYS_SPECTRAL)
+            specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 23, beam_tiers=x, lattice_offset=ref_offset),
+                                        Setting("table", 2.0, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
+                                        CROSSCHECK_RAYS_SPECTRAL)
+        elif name == "S3":
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=ref_offset),
+                                        Setting("table", 0.25, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
+                                        CROSSCHECK_RAYS)
         elif name in PAPER_SCENES:
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x),
                                         Setting("table", 0.25, 1 << 20, beam_tiers=x), CROSSCHECK_RAYS)

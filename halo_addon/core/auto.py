@@ -342,8 +342,8 @@ def lattice_noise(scene, camera, map_width, n, quality, cache=None, copies=2):
     """Lattice noise of an equirect bake as the camera sees it, measured on a half-size map.
 
     ``copies`` (even) maps of ``scene`` at index ``n`` on independently shifted lattices (one
-    ``render_table`` call with the index ``copies`` times: ``quality.orientations / copies``
-    each, at least 2^15 with the per-index floor) on an equirect of half ``map_width`` (at least
+    ``render_table`` call each, lattice offsets ``quality.lattice_offset + i``:
+    ``quality.orientations / copies`` each) on an equirect of half ``map_width`` (at least
     180 wide), looked at through the camera (:meth:`PinholeProjection.resample`, pixels no
     wider than half a map pixel unless the camera's are) or over the whole sphere, in disjoint
     pairs: ``E = mean over pairs of Σ |m₂ − m₁| Ω / Σ m₁ Ω``, outside ``SUN_EXCLUDE_RAD`` of the
@@ -369,7 +369,10 @@ def lattice_noise(scene, camera, map_width, n, quality, cache=None, copies=2):
     width = max(180, 4 * math.ceil(map_width / 8))
     pixel = 360.0 / width
     sphere = EquirectProjection(width, width // 2)
-    maps = np.asarray(render_table(scene, sphere, [n] * copies, quality=quality, cache=cache).maps, dtype=np.float64)
+    per_copy = replace(quality, orientations=max(1, quality.orientations // copies))
+    maps = [np.asarray(render_table(scene, sphere, [n], cache=cache,
+                                    quality=replace(per_copy, lattice_offset=quality.lattice_offset + i)).maps[0],
+                       dtype=np.float64) for i in range(copies)]
     sun = sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
     fov_deg = math.degrees(camera.fov_rad)
     view = camera.projection(max_width=max(PROBE_MIN_WIDTH, math.ceil(fov_deg / (0.5 * pixel))))
@@ -438,10 +441,15 @@ def _wavelength_choice(pixel, tolerance, one_wavelength_error=None):
 def spectral_noise_factor(count):
     """Lattice noise of an RGB map over that of one index map, at equal orientations per index.
 
-    Each wavelength takes its own shifted lattice (render_table.lattice_shift), so channel k's noise is
-    ``sqrt(Σ_i w_ik²)`` times one map's; the mean over R, G, B: 1.06 at 4 wavelengths, 0.63 at
-    16, 0.45 at 32 (equal positive weights would give 1/sqrt(count); the colour-matching
-    weights' negative lobes make it larger).
+    The model of independent lattices per wavelength: channel k's noise is ``sqrt(Σ_i w_ik²)``
+    times one map's; the mean over R, G, B: 1.06 at 4 wavelengths, 0.63 at 16, 0.45 at 32
+    (equal positive weights would give 1/sqrt(count); the colour-matching weights' negative
+    lobes make it larger). The wavelengths now share one lattice (each its bin of a wavelength
+    coordinate), which measured about the same: on S6 (2° tables, standard metric, replicate
+    differences, 2026-12-15) 2.33% at 2^20 where separate lattices per wavelength gave 2.43%.
+    With the probe's N^−½ this predicts S6 at 2^20 as ≈ 2.8% (measured 2.35%); the spectral
+    noise falls slowly (3.49% at 2^18: as N^−0.29, faint light in sparse pixels), so near the
+    2^22 cap the prediction may read about 10% low.
     """
     if count <= 1:
         return 1.0

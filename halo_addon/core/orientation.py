@@ -20,7 +20,9 @@ plate       ``Rz(ψ)·Ry(τ)·Rz(s)``                                  ``u₀``:
                                                                    ``σ·Φ⁻¹((1 + u₀)/2)``) of the c-axis from the
                                                                    vertical; ``u₁``: direction ``ψ`` it tilts
                                                                    towards (uniform, = the azimuth);
-                                                                   ``u₂``: spin ``s`` about the c-axis (uniform)
+                                                                   ``u₂``: ``ψ + s`` (uniform), i.e. the spin
+                                                                   ``s = 2π(u₂ − u₁)`` about the c-axis
+                                                                   (uniform, independent of ψ)
 column      ``Rz(φ)·Ry(−ε)·R_rest·Rz(ρ)``                          ``u₀``: c-axis elevation ``ε = N(0, σ)``;
                                                                    ``u₁``: c-axis azimuth ``φ`` (uniform);
                                                                    ``u₂``: roll ``ρ`` about the c-axis (uniform)
@@ -192,7 +194,12 @@ def _euler_zyx_rest(a, b, c):
 
 
 def _plate(u, sigma_rad):
-    return _euler_zyz(_uniform_angle(u[:, 1]), _half_normal(u[:, 0], sigma_rad), _uniform_angle(u[:, 2]))
+    # Rz(a)·Ry(τ)·Rz(c) ≈ Rz(a + c) for a small tilt τ, so the halo depends mostly on a + c: give
+    # that sum its own coordinate, c = 2π(u₂ − u₁) (a shear of the cube mod 1 keeps the uniform
+    # density: the law is unchanged). A digital net's coordinates are well spread, their sums
+    # are not: with a = 2πu₁, c = 2πu₂, scrambled Sobol' points gave S2 plates 2.2× the error.
+    a = _uniform_angle(u[:, 1])
+    return _euler_zyz(a, _half_normal(u[:, 0], sigma_rad), _uniform_angle(u[:, 2]) - a)
 
 
 def _column(u, sigma_rad, parry):

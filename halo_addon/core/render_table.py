@@ -17,9 +17,10 @@ linear in (θ, φ): this is the paper's intensity ratio carried to first order i
     is a 1-D convolution with the disk's chord profile; pixels take the profile averaged over
     their angular extent.
 every other law
-    A rank-1 (R3, Roberts 2018) lattice in the unit cube, shifted by a seeded random vector
-    per refractive index of a call (a Cranley–Patterson rotation: randomised quasi-Monte Carlo,
-    see :func:`lattice_shift`), is sent through the law's inverse CDFs (:func:`orientation.rotations_from_unit_cube`); each orientation looks up the
+    A scrambled Sobol' net in the unit cube (:mod:`.lattice`: randomised quasi-Monte Carlo,
+    seeded per call, see :func:`lattice_seeds`; a spectral call's wavelengths share it through
+    one more coordinate) is sent through the law's inverse CDFs
+    (:func:`orientation.rotations_from_unit_cube`); each orientation looks up the
     table cell of ``s_c`` (reduced by the D6h symmetry), evaluates all its beams to first order,
     and splats them bilinearly into the projection, weighted by the cross-section. The solar
     disk is an exact spherical convolution on equirect maps and a jitter of the sun direction
@@ -39,6 +40,7 @@ import numpy as np
 
 from .conventions import sun_direction
 from .crystal import HexPrism
+from .lattice import scrambled_sobol
 from .runtime import computes
 from .scene import PATH_CLASSES
 from .table3d import TableCache, TableSpec, forward_from_dots, reduce_to_domain
@@ -47,9 +49,7 @@ from .table3d import TableCache, TableSpec, forward_from_dots, reduce_to_domain
 PROFILE_STEP_RAD = math.radians(0.005)
 #: Largest deviation spread one table cell may have in the linear model (grazing exits).
 MAX_CELL_SPREAD_RAD = math.radians(20.0)
-#: Golden-ratio generalisation for the R3 lattice (Roberts 2018): the real root of x⁴ = x + 1.
-_R3_PHI = 1.2207440846057594753616853491088319144324890862486
-#: Seed of the lattice shifts (:func:`lattice_shift`): renders are deterministic.
+#: Seed of the lattice scrambles (:func:`lattice_seeds`): renders are deterministic.
 LATTICE_SEED = 20261214
 #: Fewest lattice orientations one refractive index of a spectral scene gets.
 MIN_ORIENTATIONS_PER_INDEX = 1 << 15
@@ -96,8 +96,9 @@ class TableQuality:
         down, the last with lower bound 0 (see :data:`BEAM_TIERS`, the default when None);
         :data:`EXACT_TIERS` evaluates every beam at every orientation (the references).
     lattice_offset : int
-        Index l of a call uses the lattice shift ``lattice_shift(lattice_offset + l)``: renders
-        with different offsets are independent replicates (a yardstick that must not share the
+        A call's lattice is scrambled with ``lattice_seeds(lattice_offset)`` (its wavelengths
+        share it, each taking its bin of the lattice's wavelength coordinate): renders with
+        different offsets are independent replicates (a yardstick that must not share the
         lattice of what it judges).
     """
 
@@ -157,26 +158,25 @@ def resolve_quality(quality):
     raise ValueError(f"quality must be a preset name or TableQuality, got {quality!r}")
 
 
-def lattice_shift(segment, dims=3):
-    """The lattice shift of index ``segment`` of a render call: a seeded uniform vector in [0, 1)^dims.
+def lattice_seeds(segment, dims=3):
+    """The scramble seeds of lattice ``segment``: ``dims`` seeded uint32, one per coordinate.
 
-    Every refractive index of a call (and every copy of one, as the noise probes pass them)
-    gets its own Cranley–Patterson rotation of the R3 lattice, so two indices' maps are
-    independent randomised-QMC replicates: their difference measures the lattice noise. With
-    consecutive segments of one unshifted sequence instead, neighbouring segments' errors were
-    correlated: on S6 (16 wavelengths, 2^15 orientations each) a second copy of the render
-    differed from the first by 1.7% (relative L1, 100° view) while both differed from a
-    2^18-per-index render by 3.6%; with the shifts the copies differ by 4.7% and each from the
-    2^18 map by 2.9% and 3.8% (measured 2026-12-14 with bench.auto_bench's camera metric).
+    A render call's lattice (all its wavelengths) is the scrambled Sobol' sequence of
+    :mod:`.lattice` with these seeds, ``segment`` = ``TableQuality.lattice_offset``: calls with
+    different offsets are independent randomised-QMC replicates, and their difference
+    measures the lattice noise. (Before, consecutive segments of one unshifted R3 sequence were
+    used, and neighbouring segments' errors were correlated: on S6 a second copy of a render
+    differed from the first by 1.7% while both were 3.6% from a converged map.)
     """
-    return np.random.default_rng([LATTICE_SEED, int(segment)]).random(dims)
+    return np.random.default_rng([LATTICE_SEED, int(segment)]).integers(0, 1 << 32, int(dims), dtype=np.uint32)
 
 
 def r3_lattice(n, dims=3, offset=0.5, start=0):
     """Points ``start … start + n − 1`` of the R_d low-discrepancy sequence in [0, 1)^dims.
 
     ``x_k = frac(offset + k·α)`` (``offset`` a scalar or one per dimension: a shifted lattice) with ``α_i = g^−i`` and g the real root of ``x^(d+1) = x + 1``
-    (M. Roberts 2018, "The unreasonable effectiveness of quasirandom sequences").
+    (M. Roberts 2018, "The unreasonable effectiveness of quasirandom sequences"). The cone
+    integration's kernels use it; the orientation lattice is scrambled Sobol' (:mod:`.lattice`).
     """
     g = {1: 1.6180339887498948482, 2: 1.32471795724474602596, 3: 1.22074408460575947536}.get(dims)
     if g is None:
@@ -272,9 +272,13 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
             "tables": [], "timings": {}}
     t_tables = t_render = 0.0
     is_equirect = type(projection).__name__ == "EquirectProjection"
-    # Spectral scenes split one lattice budget: wavelength l takes N / L orientations (at least
-    # MIN_ORIENTATIONS_PER_INDEX) of its own shifted lattice (lattice_shift(l)), so colour costs
-    # about what one monochrome map does while every wavelength stays an unbiased quadrature.
+    # Spectral scenes share one lattice budget: the lattice gets a wavelength coordinate and
+    # wavelength l takes its points in bin l of L (about N / L, at least
+    # MIN_ORIENTATIONS_PER_INDEX), so colour costs about what one monochrome map does, every
+    # wavelength stays an unbiased quadrature, and the wavelengths' points interleave: the RGB
+    # map is about as smooth as one lattice of all N points. Measured on S6 (2° tables,
+    # replicate differences, standard metric): 2.60% at 2^20 where 16 separately shifted
+    # lattices of 2^16 gave 5.11% (one wavelength alone, 2^20: 0.96%).
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, SUPERSAMPLE) or projection
@@ -303,9 +307,11 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
                 m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter, rings)
                 acc += w * m
             else:
-                m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine,
-                                          scene.path_filter, per_index, disk_in_samples=not is_equirect,
-                                          lattice_segment=q.lattice_offset + li, beam_tiers=q.tiers)
+                joint = (li, n_values.size) if n_values.size > 1 else None
+                m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter,
+                                          per_index * n_values.size, disk_in_samples=not is_equirect,
+                                          lattice_segment=q.lattice_offset, beam_tiers=q.tiers,
+                                          wavelength_bin=joint)
                 oriented += w * m
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
@@ -702,11 +708,12 @@ def _gather_columns(a, index):
     return np.take(a, index, axis=1)
 
 
-def _tier_samples(tiers, k, start):
+def _tier_samples(tiers, k, index, n_total):
     """(orientation, beam column) of every sample of one lattice chunk, over all tiers.
 
-    Tier ``t`` evaluates its beams at the chunk's orientations whose lattice index
-    ``start + i`` is a multiple of its stride; ``k`` is each orientation's table node.
+    Tier ``t`` evaluates its beams at the chunk's orientations whose lattice index (``index``,
+    one per orientation) is below ``n_total / stride``: a prefix of the sequence, itself a net
+    (:mod:`.lattice`); ``k`` is each orientation's table node.
     """
     # Orientations in one node send each beam to nearby pixels: taken node by node, the
     # splat's scatter more often hits cache lines the previous orientation brought in
@@ -714,7 +721,7 @@ def _tier_samples(tiers, k, start):
     by_node = np.argsort(k, kind="stable")
     samples, beams = [], []
     for tier in tiers:
-        sub = by_node if tier.stride == 1 else by_node[(by_node + start) % tier.stride == 0]
+        sub = by_node if tier.stride == 1 else by_node[index[by_node] < -(-n_total // tier.stride)]
         node = k[sub]
         counts = tier.count[node]
         total = int(counts.sum())
@@ -731,7 +738,14 @@ def _tier_samples(tiers, k, start):
 
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
-                     n_orientations, disk_in_samples, lattice_segment=0, beam_tiers=BEAM_TIERS):
+                     n_orientations, disk_in_samples, lattice_segment=0, beam_tiers=BEAM_TIERS,
+                     wavelength_bin=None):
+    """One oriented population's map on ``projection``: the lattice quadrature.
+
+    ``n_orientations`` points of the scrambled lattice; with ``wavelength_bin = (l, L)`` the
+    lattice has one more dimension, the wavelength's, and only its points in bin l of L are
+    used (about n / L): the L wavelengths of a spectral render share one joint lattice.
+    """
     from .orientation import rotations_from_unit_cube
 
     crystal = HexPrism(population.aspect)
@@ -751,7 +765,11 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
 
     # Lattice dimensions: three for the orientation, two more for the sun's position on its
     # disk when the disk is sampled (non-equirect views).
-    dims = 5 if (disk_in_samples and disk_diameter_rad > 0.0) else 3
+    jitter = disk_in_samples and disk_diameter_rad > 0.0
+    dims = 5 if jitter else 3
+    if wavelength_bin is not None:
+        bin_index, n_bins = wavelength_bin
+        dims += 1  # the last coordinate picks the wavelength
     total_area = 0.0
     forward = 0.0
     # First the orientations (12 float32 and a node index each), then the beams of the nodes
@@ -759,12 +777,20 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     # half a second of a 4 s render).
     chunks = []
     hit = np.zeros(table.n_nodes, dtype=bool)
-    shift = lattice_shift(lattice_segment, dims)
-    for start in range(0, n_orientations, ORIENTATION_CHUNK):
-        m = min(ORIENTATION_CHUNK, n_orientations - start)
-        u = r3_lattice(m, dims, offset=shift, start=start)
+    seeds = lattice_seeds(lattice_segment, dims)
+    # A wavelength's bin holds about 1/L of the points: draw L chunks' worth at a time.
+    step = ORIENTATION_CHUNK if wavelength_bin is None else ORIENTATION_CHUNK * n_bins
+    for start in range(0, n_orientations, step):
+        m = min(step, n_orientations - start)
+        index = np.arange(start, start + m)
+        u = scrambled_sobol(start, m, dims, seeds)
+        if wavelength_bin is not None:
+            mine = np.flatnonzero(np.floor(u[:, -1] * n_bins) == bin_index)
+            u, index, m = u[mine], index[mine], mine.size
+            if m == 0:
+                continue
         rot = rotations_from_unit_cube(population.orientation, u[:, :3])
-        if dims == 5:
+        if jitter:
             s = _jitter_sun(s_world, disk_diameter_rad, u[:, 3], u[:, 4])
         else:
             s = np.broadcast_to(s_world, (m, 3))
@@ -780,11 +806,11 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
         orient[_DP] = dp
         orient[_AREA] = area
         hit[k] = True
-        chunks.append((start, k.astype(np.int32), orient))
+        chunks.append((index, k.astype(np.int32), orient))
     tiers, columns = _tiers(table, keep & hit[table.node], beam_tiers)
     buffer = _SplatBuffer(projection)
-    for start, k, orient in chunks:
-        sample, beam = _tier_samples(tiers, k, start)
+    for index, k, orient in chunks:
+        sample, beam = _tier_samples(tiers, k, index, n_orientations)
         for b0 in range(0, sample.size, SAMPLE_BATCH):
             o = _gather_columns(orient, sample[b0:b0 + SAMPLE_BATCH])
             c = _gather_columns(columns, beam[b0:b0 + SAMPLE_BATCH])
