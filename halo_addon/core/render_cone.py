@@ -479,6 +479,18 @@ def _alpha_impulses(i0, f, amp4, x_alpha, n_alpha, tent=True):
     return idx, w
 
 
+def _scatter_add(target, idx, w):
+    """``target[idx] += w`` with repeats summed: ``np.add.at`` (fast from numpy 1.25), else
+    a bincount over the touched span."""
+    from .render_table import _FAST_UFUNC_AT
+
+    if _FAST_UFUNC_AT:
+        np.add.at(target, idx, w)
+        return
+    lo, hi = int(idx.min()), int(idx.max()) + 1
+    target[lo:hi] += np.bincount(idx - lo, weights=w, minlength=hi - lo)
+
+
 # --- the renderer --------------------------------------------------------------------------------
 
 def render_cone(table, population, s_world, disk_diameter_rad, projection, path_filter, settings=None):
@@ -654,8 +666,11 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                     if not np.any(sh):
                         continue
                     g = int(gk[a0])
-                    m = np.bincount(idx[per * a0:per * a1], weights=w[per * a0:per * a1] * sh, minlength=size)
-                    pending[g] = pending[g] + m if g in pending else m
+                    if g not in pending:
+                        pending[g] = np.zeros(size)
+                    # in place, cost ∝ impulses (a bincount of the whole map per group, and the
+                    # sum of two whole maps, cost ∝ map: 8 of S3's 26 CPU s at 1°)
+                    _scatter_add(pending[g], idx[per * a0:per * a1], w[per * a0:per * a1] * sh)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
             accum.add_raw(pending.pop(g), shapes[g])
