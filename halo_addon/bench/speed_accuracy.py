@@ -51,7 +51,8 @@ def full_plan(name, scene):
         table = [Setting("table", r, 1) for r in (4.0, 2.0, 1.0, 0.75, 0.65, 0.5)]
     elif scene.optics.spectral:
         # Orientations are split over the 16 wavelengths, at least 2^15 each (render_table).
-        table = [Setting("table", 4.0, 1 << 19), Setting("table", 2.0, 1 << 19), Setting("table", 2.0, 1 << 20)]
+        table = [Setting("table", 4.0, 1 << 19), Setting("table", 2.0, 1 << 19), Setting("table", 2.0, 1 << 20),
+                 Setting("table", 2.0, 1 << 21)]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:
