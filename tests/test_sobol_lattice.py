@@ -97,3 +97,16 @@ def test_bad_arguments_are_named():
         scrambled_sobol(0, 4, 3, [1, 2])
     with pytest.raises(ValueError, match="outside"):
         sobol_digits(-1, 4, 3)
+
+
+def test_points_at_scattered_indices_and_single_coordinates_are_the_runs():
+    from halo_addon.core.lattice import sobol_digits_at
+
+    run = sobol_digits(0, 5000, 5)
+    idx = np.array([0, 1, 2, 17, 1023, 1024, 4095, 4999])
+    np.testing.assert_array_equal(sobol_digits_at(idx, 5), run[idx])
+    np.testing.assert_array_equal(sobol_digits_at(idx, 5, axes=[4, 1]), run[idx][:, [4, 1]])
+    seeds = [11, 22, 33, 44, 55]
+    full = scrambled_sobol(0, 5000, 5, seeds)
+    np.testing.assert_array_equal(scrambled_sobol(0, 0, 5, seeds, axes=[0, 2], index=idx), full[idx][:, [0, 2]])
+    np.testing.assert_array_equal(scrambled_sobol(0, 5000, 5, seeds, axes=[4])[:, 0], full[:, 4])

@@ -87,6 +87,27 @@ def sobol_digits(start, n, dims):
     return out
 
 
+def sobol_digits_at(index, dims, axes=None):
+    """Points number ``index`` (an int array, Gray-code order as :func:`sobol_digits`) of the
+    unscrambled sequence, coordinates ``axes`` (default all): (n, len(axes)) uint32.
+
+    For scattered indices (a wavelength's bin): one pass per digit of the largest index.
+    """
+    v = direction_numbers(dims)
+    if axes is not None:
+        v = v[list(axes)]
+    i = np.asarray(index, dtype=np.int64)
+    if i.size and (i.min() < 0 or i.max() >= 1 << BITS):
+        raise ValueError(f"indices must be in 0 … 2^{BITS} − 1")
+    g = i ^ (i >> 1)
+    out = np.zeros((i.size, v.shape[0]), dtype=np.uint32)
+    top = int(g.max()).bit_length() if g.size else 0
+    for j in range(top):
+        on = ((g >> j) & 1).astype(np.uint32)
+        out ^= on[:, None] * v[None, :, j]
+    return out
+
+
 def _reverse_bits(x):
     x = ((x >> 1) & np.uint32(0x55555555)) | ((x & np.uint32(0x55555555)) << 1)
     x = ((x >> 2) & np.uint32(0x33333333)) | ((x & np.uint32(0x33333333)) << 2)
@@ -107,18 +128,24 @@ def owen_scramble(x, seed):
     return _reverse_bits(x)
 
 
-def scrambled_sobol(start, n, dims, seeds):
+def scrambled_sobol(start, n, dims, seeds, axes=None, index=None):
     """Points ``start … start + n − 1`` of the scrambled sequence in [0, 1)^dims, (n, dims) float64.
 
     ``seeds``: one integer per coordinate (its scramble); equal seeds give equal points.
+    ``axes``: only these coordinates (columns in that order). ``index``: these point numbers
+    instead of the run from ``start`` (``n`` is then ignored).
     """
     seeds = np.asarray(seeds, dtype=np.uint64).reshape(-1)
     if seeds.size != dims:
         raise ValueError(f"seeds must have one entry per coordinate ({dims}), got {seeds.size}")
-    digits = sobol_digits(start, n, dims)
-    out = np.empty((int(n), dims), dtype=np.float64)
-    for d in range(dims):
-        out[:, d] = owen_scramble(digits[:, d], int(seeds[d]) & 0xFFFFFFFF)
+    axes = list(range(dims)) if axes is None else list(axes)
+    if index is None:
+        digits = sobol_digits(start, n, dims)[:, axes]
+    else:
+        digits = sobol_digits_at(index, dims, axes)
+    out = np.empty(digits.shape, dtype=np.float64)
+    for c, d in enumerate(axes):
+        out[:, c] = owen_scramble(digits[:, c], int(seeds[d]) & 0xFFFFFFFF)
     out += 0.5
     out *= 2.0 ** -BITS
     return out

@@ -782,13 +782,17 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     step = ORIENTATION_CHUNK if wavelength_bin is None else ORIENTATION_CHUNK * n_bins
     for start in range(0, n_orientations, step):
         m = min(step, n_orientations - start)
-        index = np.arange(start, start + m)
-        u = scrambled_sobol(start, m, dims, seeds)
-        if wavelength_bin is not None:
-            mine = np.flatnonzero(np.floor(u[:, -1] * n_bins) == bin_index)
-            u, index, m = u[mine], index[mine], mine.size
+        if wavelength_bin is None:
+            index = np.arange(start, start + m)
+            u = scrambled_sobol(start, m, dims, seeds)
+        else:
+            # The wavelength coordinate of the run, then the others only at this bin's points.
+            lam = scrambled_sobol(start, m, dims, seeds, axes=[dims - 1])[:, 0]
+            index = start + np.flatnonzero(np.floor(lam * n_bins) == bin_index)
+            m = index.size
             if m == 0:
                 continue
+            u = scrambled_sobol(0, 0, dims, seeds, axes=range(dims - 1), index=index)
         rot = rotations_from_unit_cube(population.orientation, u[:, :3])
         if jitter:
             s = _jitter_sun(s_world, disk_diameter_rad, u[:, 3], u[:, 4])
