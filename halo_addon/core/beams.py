@@ -65,6 +65,9 @@ GRAZING_COS = 1e-12
 #: alongside) for one 94 000-beam level: one run 0.112 s, runs of 6 000 beams 0.085 s; whole
 #: table blocks are flat from 4 000 to 12 000.
 HIT_CHUNK_BEAMS = 6000
+#: :func:`trace_blocks` sets a block's internal beams aside for the joint tail once fewer than
+#: this many are left.
+TAIL_BEAMS = 4000
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,7 @@ class _FaceFrames:
     cand_const: np.ndarray  # (9, 4, 96): per case, the coef_t rows of its candidates
     cand_half: np.ndarray  # (3, 4, 1): the candidates' largest half-widths over the cases (for the cull)
     normals_t: np.ndarray  # (3, 8) face normals as columns
+    normals: np.ndarray  # (8, 3) face normals as rows (the crystal's array)
 
 
 def _face_frames(crystal):
@@ -211,7 +215,7 @@ def _face_frames(crystal):
     cand_half = half[cand].max(axis=1).T[:, :, None].copy()
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
                        to_face_rows=to_face_rows, coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
-                       normals_t=np.ascontiguousarray(normals.T))
+                       normals_t=np.ascontiguousarray(normals.T), normals=normals)
 
 
 def _candidate_case(face, cos_t):
@@ -314,7 +318,30 @@ def _affine(a, b, c, x, y):
     return out
 
 
-def _hit_faces(frames, groups, face, t, aperp, cos_t):
+def _segment_columns(seg):
+    """The columns of each segment's beams, in order, for :func:`_product` (a list of index
+    arrays), or None when one segment holds them all."""
+    if seg is None or seg.size == 0 or seg.min() == seg.max():
+        return None
+    order = np.argsort(seg, kind="stable")
+    ends = np.flatnonzero(np.diff(seg.take(order))) + 1
+    return np.split(order, ends)
+
+
+def _product(a, t, cols):
+    """``a @ t`` for component-major ``t`` (3, B); with ``cols`` (:func:`_segment_columns`)
+    each segment's columns are multiplied on their own, as in a trace of that segment alone
+    (BLAS may round a column differently with the product's shape: a lone column goes through
+    its matrix-vector kernel, and very wide products tile their last columns differently)."""
+    if cols is None:
+        return a @ t
+    out = np.empty((a.shape[0], t.shape[1]))
+    for c in cols:
+        out[:, c] = a @ t.take(c, axis=1)
+    return out
+
+
+def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
     """Every (beam, face) pair where an internal beam reaches a face it travels towards.
 
     ``groups`` lists ``(start, x (m, G), y (m, G))``: the polygons of beams ``start`` to
@@ -327,6 +354,11 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     ``HIT_CHUNK_BEAMS`` (:func:`_hit_chunk`), whose temporaries stay in the core's cache; the
     pairs, their order and their bits are those of one pass over all beams.
 
+    ``seg`` (B,) and ``cols`` (:func:`_segment_columns`), given when the batch joins the beams
+    of several traces (:func:`trace_blocks`), make every bit that of each trace alone: the
+    travel directions go through :func:`_product` per trace, and each clipped part's area is
+    summed over as many slots as its own trace's widest clipped part of the level has.
+
     Returns
     -------
     _Hits
@@ -334,7 +366,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
     nb = face.size
     # Travel directions in every face's axes (16, B), in one product for the whole batch: a
     # matrix product's rounding may depend on its shape.
-    tf = frames.to_face_rows @ t
+    tf = _product(frames.to_face_rows, t, cols)
     n_chunks = max(1, -(-nb // HIT_CHUNK_BEAMS))
     cuts = [nb * k // n_chunks for k in range(n_chunks + 1)]
     chunks = []
@@ -350,14 +382,29 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
         chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], np.ascontiguousarray(cos_t[:, lo:hi]),
                                  np.ascontiguousarray(tf[:, lo:hi])))
     # The clipped parts' areas: the shoelace sum runs over the slots of the widest clipped part
-    # of the batch (a padding slot adds and subtracts one product, which can round).
+    # of the batch (a padding slot adds and subtracts one product, which can round), which is
+    # the most slots any of them held while being clipped.
     width = max((c[5][1].shape[0] for c in chunks if c[5] is not None), default=0)
+    seg_width = None
+    if seg is not None:
+        seg_width = np.zeros(int(seg.max()) + 1, dtype=np.int64)
+        for lo, c in zip(cuts, chunks):
+            if c[5] is not None:
+                np.maximum.at(seg_width, seg.take(c[0].take(c[5][0]) + lo), c[5][4])
     beam, hit_face, cos, area, full, part = [], [], [], [], [], []
     pair_at = 0
     for lo, (b, jk, ck, ar, pieces, clipped) in zip(cuts, chunks):
         if clipped is not None:
-            pair, px, py, pc = clipped
-            a2 = np.abs(polygon_area_2d(pad_rows(px, width), pad_rows(py, width)))
+            pair, px, py, pc, _ = clipped
+            if seg_width is None:
+                a2 = np.abs(polygon_area_2d(pad_rows(px, width), pad_rows(py, width)))
+            else:
+                a2 = np.empty(pair.size)
+                w = seg_width.take(seg.take(b.take(pair) + lo))
+                for wk in np.unique(w):
+                    sel = np.flatnonzero(w == wk)
+                    qx, qy = px[:wk].take(sel, axis=1), py[:wk].take(sel, axis=1)
+                    a2[sel] = np.abs(polygon_area_2d(pad_rows(qx, wk), pad_rows(qy, wk)))
             a2 *= frames.area_scale.take(jk.take(pair))
             a2 *= pc >= 3
             ar[pair] = a2
@@ -377,7 +424,9 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t):
 def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
     """The pairs of one run of beams for :func:`_hit_faces` (``tf`` (16, B): their travel
     directions in every face's axes), returned as ``(beam, face, cos, area, full, part)`` in
-    :class:`_Hits`' terms, the clipped parts' ``area`` not yet filled in."""
+    :class:`_Hits`' terms, the clipped parts' ``area`` not yet filled in; ``part`` also gives
+    the most slots each clipped part held while being clipped (the clip widens the batch's
+    arrays to that)."""
     nb = face.size
     # Dense over (candidate face, beam) first: cheap elementwise work settles most pairs. All
     # per-pair arrays are candidate-major (C, B): numpy broadcasts a per-beam (B,) array over
@@ -484,6 +533,7 @@ def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
             pad = pc <= k  # padding slots repeat vertex 0
             np.copyto(px[k], px[0], where=pad)
             np.copyto(py[k], py[0], where=pad)
+        held = pc.copy()
         ph = half.take(near_idx, axis=1)
         pcross = crosses.take(near_idx, axis=1)
         for e, (coord, sign) in enumerate(_EDGE_TESTS):
@@ -497,7 +547,8 @@ def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
                 np.negative(f, out=f)
             f -= ph[coord].take(sel)
             px, py = clip_columns(px, py, pc, sel, f)
-        part = (renumber.take(near_idx), px, py, pc)
+            np.maximum(held, pc, out=held)
+        part = (renumber.take(near_idx), px, py, pc, held)
     return b, jk, ck, area, full_pieces, part
 
 
@@ -592,6 +643,21 @@ def _append_face(code, face):
     return y.astype(np.int64)
 
 
+def _check_trace_args(crystal, refractive_index, max_internal, remainder_tol, prune_tol):
+    if not isinstance(crystal, HexPrism):
+        crystal = HexPrism(crystal)
+    n = check_refractive_index(refractive_index)
+    for name, value in (("remainder_tol", remainder_tol), ("prune_tol", prune_tol)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value < 1.0):
+            raise ValueError(f"{name} must be a number in [0, 1), got {value!r}")
+    if max_internal is not None:
+        ok = isinstance(max_internal, (int, float, np.integer, np.floating)) and not isinstance(max_internal, bool)
+        if not ok or not math.isfinite(max_internal) or int(max_internal) != max_internal or max_internal < 0:
+            raise ValueError(f"max_internal must be a non-negative integer, got {max_internal!r}")
+        max_internal = int(max_internal)
+    return crystal, n, max_internal
+
+
 def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
                 remainder_tol=DEFAULT_REMAINDER_TOL, prune_tol=DEFAULT_PRUNE_TOL,
                 keep_paths=True, tangents=None):
@@ -622,22 +688,111 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
     -------
     TraceResult
     """
-    if not isinstance(crystal, HexPrism):
-        crystal = HexPrism(crystal)
-    n = check_refractive_index(refractive_index)
+    crystal, n, max_internal = _check_trace_args(crystal, refractive_index, max_internal, remainder_tol, prune_tol)
     s = check_directions(towards_light)
-    for name, value in (("remainder_tol", remainder_tol), ("prune_tol", prune_tol)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value < 1.0):
-            raise ValueError(f"{name} must be a number in [0, 1), got {value!r}")
-    if max_internal is not None:
-        ok = isinstance(max_internal, (int, float, np.integer, np.floating)) and not isinstance(max_internal, bool)
-        if not ok or not math.isfinite(max_internal) or int(max_internal) != max_internal or max_internal < 0:
-            raise ValueError(f"max_internal must be a non-negative integer, got {max_internal!r}")
-        max_internal = int(max_internal)
+    frames = _face_frames(crystal)
+    rule = _Rule(n, max_internal, remainder_tol, prune_tol, ADAPTIVE_MAX_INTERNAL)
+    trace = _start_trace(crystal, frames, n, s, tangents, keep_paths)
+    _advance(trace, frames, rule)
+    return _finish_trace(trace)
+
+
+def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder_tol=DEFAULT_REMAINDER_TOL,
+                 prune_tol=DEFAULT_PRUNE_TOL, tail_beams=TAIL_BEAMS):
+    """:func:`trace_beams` of several blocks of incident directions, their deep levels traced
+    together; the results are bit for bit those of one :func:`trace_beams` call per block.
+
+    Each block is traced alone while it has at least ``tail_beams`` internal beams (a level
+    then fills the cache), and its remaining internal beams — the long tail of light that
+    total internal reflection keeps inside — are set aside. The tails of all blocks are then
+    traced together, each level in one batch, which pays numpy's fixed cost per level once
+    for all of them instead of once per block.
+
+    Parameters
+    ----------
+    crystal, refractive_index, max_internal, remainder_tol, prune_tol
+        As :func:`trace_beams` (paths are not kept: ``keep_paths=False``).
+    blocks : iterable of (towards_light (N_k, 3), tangents (N_k, 2, 3) or None)
+        The blocks, read one at a time as the previous one's head is done (a generator may
+        hand out work as it goes).
+    tail_beams : int
+        A block's internal beams are set aside once fewer than this are left.
+
+    Returns
+    -------
+    list of TraceResult
+        One per block, in the order read.
+    """
+    crystal, n, max_internal = _check_trace_args(crystal, refractive_index, max_internal, remainder_tol, prune_tol)
+    frames = _face_frames(crystal)
+    rule = _Rule(n, max_internal, remainder_tol, prune_tol, ADAPTIVE_MAX_INTERNAL)
+    traces = []
+    for towards_light, tangents in blocks:
+        trace = _start_trace(crystal, frames, n, check_directions(towards_light), tangents, False)
+        _advance(trace, frames, rule, min_beams=tail_beams)
+        traces.append(trace)
+    tails = [tr for tr in traces if tr.src.size]
+    if len(tails) == 1:
+        _advance(tails[0], frames, rule)
+    elif tails:
+        merged = _merge_traces(tails)
+        _advance(merged, frames, rule)
+        _hand_back(merged, tails)
+    return [_finish_trace(tr) for tr in traces]
+
+
+@dataclass(frozen=True)
+class _Rule:
+    """When tracing stops, and what is pruned (:func:`trace_beams`' arguments)."""
+
+    n: float
+    max_internal: int | None
+    remainder_tol: float
+    prune_tol: float
+    adaptive_cap: int
+
+
+@dataclass
+class _Trace:
+    """A trace in progress: the outgoing beams so far (per level, in ``out``), the per-direction
+    bookkeeping, and the internal beams of the next level, grouped by vertex count (``groups``
+    as in :func:`_hit_faces`), with per-beam arrays in that order.
+
+    ``seg`` (N,) is set on a trace that joins several (:func:`_merge_traces`): the trace each
+    direction came from. ``levels`` (N,): levels traced per direction (1 + the deepest level
+    at which it had internal beams).
+    """
+
+    n_dir: int
+    cross: np.ndarray
+    truncated: np.ndarray
+    pruned: np.ndarray
+    levels: np.ndarray
+    out: dict
+    out_path: list | None
+    src: np.ndarray
+    face: np.ndarray
+    power: np.ndarray
+    aperp: np.ndarray
+    code: np.ndarray
+    entry: np.ndarray
+    level: np.ndarray  # (B,) internal reflections undergone by each internal beam
+    t: np.ndarray  # (3, B) travel directions
+    dt: np.ndarray  # (2, 3, B) their derivatives
+    groups: list
+    path: np.ndarray | None
+    seg: np.ndarray | None = None
+
+
+_OUT_KEYS = ("source", "direction", "jacobian", "power", "code", "length", "entry", "exit")
+
+
+def _start_trace(crystal, frames, n, s, tangents, keep_paths):
+    """Set up a trace of unit directions ``s`` (N, 3): external reflections, and the beams
+    refracted in at every lit face (level 0)."""
     n_dir = s.shape[0]
     tan = angle_tangents(s) if tangents is None else np.asarray(tangents, dtype=float).reshape(n_dir, 2, 3)
     normals = crystal.normals
-    frames = _face_frames(crystal)
 
     cos_in = s @ normals.T  # (N, 8)
     proj = crystal.face_areas * np.maximum(cos_in, 0.0)
@@ -677,16 +832,31 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         g = face[start:start + np.count_nonzero(sizes[face] == m)]
         groups.append((start, np.ascontiguousarray(by_face[g, :, 0].T), np.ascontiguousarray(by_face[g, :, 1].T)))
         start += g.size
-    entry = face.astype(np.int8)
-    path = face[:, None].astype(np.int8) if keep_paths else None
+    return _Trace(n_dir=n_dir, cross=cross, truncated=np.zeros(n_dir), pruned=np.zeros(n_dir),
+                  levels=np.zeros(n_dir, dtype=np.int64), out=out, out_path=out_path, src=src, face=face,
+                  power=power, aperp=aperp, code=code, entry=face.astype(np.int8),
+                  level=np.zeros(src.size, dtype=np.int16), t=t, dt=dt, groups=groups,
+                  path=face[:, None].astype(np.int8) if keep_paths else None)
 
-    truncated = np.zeros(n_dir)
-    pruned = np.zeros(n_dir)
-    level = 0  # internal reflections undergone by the current internal beams
-    while src.size:
+
+def _advance(tr, frames, rule, min_beams=0):
+    """Trace ``tr`` level by level while it has internal beams, and at least ``min_beams``."""
+    n = rule.n
+    prune_tol = rule.prune_tol
+    normals_t = frames.normals_t
+    n_dir = tr.n_dir
+    truncated, pruned, out, out_path = tr.truncated, tr.pruned, tr.out, tr.out_path
+    keep_paths = out_path is not None
+    src, face, power, aperp, code, entry, level = tr.src, tr.face, tr.power, tr.aperp, tr.code, tr.entry, tr.level
+    t, dt, groups, path = tr.t, tr.dt, tr.groups, tr.path
+    while src.size and src.size >= min_beams:
+        tr.levels[src] = level + 1
+        seg = None if tr.seg is None else tr.seg.take(src)
+        seg_cols = _segment_columns(seg)
         # Pair each internal beam with every face it travels towards (all faces in one batch).
-        cos_t = normals @ t  # (8, B)
-        hits = _hit_faces(frames, groups, face, t, aperp, cos_t)
+        cos_t = _product(frames.normals, t, seg_cols)  # (8, B)
+        hits = _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None if seg_cols is None else seg,
+                          cols=seg_cols)
         b, j, cj, area = hits.beam, hits.face, hits.cos, hits.area
         sub_power = power.take(b) * (area * cj / aperp.take(b))
         bsrc = src.take(b)
@@ -704,7 +874,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         # Refract only the beams that are kept.
         bs = b.take(sel)
         exit_dir, exit_jac, tir = _refract_jac(t.take(bs, axis=1), dt.take(bs, axis=2),
-                                               frames.normals_t.take(j.take(sel), axis=1), 1.0 / n)
+                                               normals_t.take(j.take(sel), axis=1), 1.0 / n)
         if tir.any():
             # Rounding at the critical angle (R < 1 in Fresnel, sin > 1 in Snell): the sliver
             # of power goes to `pruned`.
@@ -718,21 +888,21 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         out["jacobian"].append(exit_jac)
         out["power"].append(exit_pow.take(sel))
         out["code"].append(new_code.take(sel))
-        out["length"].append(np.full(sel.size, level + 2, dtype=np.int16))
+        out["length"].append(level.take(bs) + np.int16(2))
         out["entry"].append(entry.take(bs))
         out["exit"].append(j.take(sel).astype(np.int8))
         if keep_paths:
             out_path.append(new_path[sel])
 
         # Reflected beams continue inside.
-        level += 1
+        new_level = level.take(b) + np.int16(1)
         ref_pow = sub_power * r_int
-        if max_internal is not None:
-            stop = np.full(bsrc.size, level > max_internal)
+        if rule.max_internal is not None:
+            stop = new_level > rule.max_internal
         else:
             remaining = np.bincount(bsrc, weights=ref_pow, minlength=n_dir)
-            stop_dir = (remaining < remainder_tol) | (level > ADAPTIVE_MAX_INTERNAL)
-            stop = stop_dir.take(bsrc)
+            stop = (remaining < rule.remainder_tol).take(bsrc)
+            stop |= new_level > rule.adaptive_cap
         if stop.any():
             truncated += np.bincount(bsrc.compress(stop), weights=ref_pow.compress(stop), minlength=n_dir)
         small = ~stop & (ref_pow < prune_tol)
@@ -759,21 +929,11 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
                 if cols.size:
                     by_count.setdefault(cnt, []).append((pair.take(cols), x[:cnt].take(cols, axis=1),
                                                          y[:cnt].take(cols, axis=1)))
-        groups = []
-        order = []
-        start = 0
-        for cnt in sorted(by_count):
-            lst = by_count[cnt]
-            order += [q[0] for q in lst]
-            x = np.concatenate([q[1] for q in lst], axis=1) if len(lst) > 1 else lst[0][1]
-            y = np.concatenate([q[2] for q in lst], axis=1) if len(lst) > 1 else lst[0][2]
-            groups.append((start, x, y))
-            start += x.shape[1]
-        order = np.concatenate(order) if order else np.zeros(0, dtype=np.int64)
+        groups, order = _join_groups(by_count)
         src = bsrc.take(order)
         bo = b.take(order)
         # Reflection in face j: t' = t − 2 (t·n_j) n_j, and t·n_j is the hit's cosine.
-        nj = frames.normals_t.take(j.take(order), axis=1)
+        nj = normals_t.take(j.take(order), axis=1)
         dt = dt.take(bo, axis=2)
         dn = dt[:, 0] * nj[0]
         dn += dt[:, 1] * nj[1]
@@ -787,18 +947,89 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
         aperp = area.take(order) * cj.take(order)
         code = new_code.take(order)
         entry = entry.take(bo)
+        level = new_level.take(order)
         if keep_paths:
             path = new_path[order]
+    tr.src, tr.face, tr.power, tr.aperp, tr.code, tr.entry, tr.level = src, face, power, aperp, code, entry, level
+    tr.t, tr.dt, tr.groups, tr.path = t, dt, groups, path
 
+
+def _join_groups(by_count):
+    """Groups ``(start, x, y)`` of consecutive beams by vertex count from ``by_count`` (count →
+    list of ``(beam indices, x (count, k), y (count, k))``), and the beams' order (indices)."""
+    groups = []
+    order = []
+    start = 0
+    for cnt in sorted(by_count):
+        lst = by_count[cnt]
+        order += [q[0] for q in lst]
+        x = np.concatenate([q[1] for q in lst], axis=1) if len(lst) > 1 else lst[0][1]
+        y = np.concatenate([q[2] for q in lst], axis=1) if len(lst) > 1 else lst[0][2]
+        groups.append((start, x, y))
+        start += x.shape[1]
+    order = np.concatenate(order) if order else np.zeros(0, dtype=np.int64)
+    return groups, order
+
+
+def _merge_traces(traces):
+    """One trace holding the internal beams and bookkeeping of several (paths not kept): each
+    trace's beams keep their order within every vertex count, so the per-direction sums of
+    later levels add the same terms in the same order as each trace alone."""
+    if any(tr.out_path is not None for tr in traces):
+        raise ValueError("traces can be merged only without paths")
+    n_dirs = [tr.n_dir for tr in traces]
+    dir_at = np.concatenate([[0], np.cumsum(n_dirs)])
+    beam_at = np.concatenate([[0], np.cumsum([tr.src.size for tr in traces])])
+    by_count = {}
+    for k, tr in enumerate(traces):
+        for start, x, y in tr.groups:
+            by_count.setdefault(x.shape[0], []).append((beam_at[k] + np.arange(start, start + x.shape[1]), x, y))
+    groups, order = _join_groups(by_count)
+
+    def cat(name, axis=-1):
+        return np.concatenate([getattr(tr, name) for tr in traces], axis=axis).take(order, axis=axis)
+
+    src = np.concatenate([tr.src + dir_at[k] for k, tr in enumerate(traces)]).take(order)
+    return _Trace(n_dir=int(dir_at[-1]), cross=np.concatenate([tr.cross for tr in traces]),
+                  truncated=np.concatenate([tr.truncated for tr in traces]),
+                  pruned=np.concatenate([tr.pruned for tr in traces]),
+                  levels=np.concatenate([tr.levels for tr in traces]),
+                  out={k: [] for k in _OUT_KEYS}, out_path=None, src=src, face=cat("face"), power=cat("power"),
+                  aperp=cat("aperp"), code=cat("code"), entry=cat("entry"), level=cat("level"), t=cat("t"),
+                  dt=cat("dt"), groups=groups, path=None, seg=np.repeat(np.arange(len(traces)), n_dirs))
+
+
+def _hand_back(merged, traces):
+    """Give each trace merged by :func:`_merge_traces` its outgoing beams (level by level) and
+    bookkeeping from ``merged``, traced to the end."""
+    dir_at = np.concatenate([[0], np.cumsum([tr.n_dir for tr in traces])])
+    for step in range(len(merged.out["source"])):
+        seg = merged.seg.take(merged.out["source"][step])
+        by_seg = np.argsort(seg, kind="stable")
+        ends = np.searchsorted(seg.take(by_seg), np.arange(len(traces) + 1))
+        for k, tr in enumerate(traces):
+            idx = by_seg[ends[k]:ends[k + 1]]
+            for key in _OUT_KEYS:
+                tr.out[key].append(merged.out[key][step].take(idx, axis=-1))
+            tr.out["source"][-1] -= dir_at[k]
+    for k, tr in enumerate(traces):
+        sl = slice(dir_at[k], dir_at[k + 1])
+        tr.truncated, tr.pruned, tr.levels = merged.truncated[sl], merged.pruned[sl], merged.levels[sl]
+        tr.src = merged.src[:0]
+
+
+def _finish_trace(tr):
+    """The :class:`TraceResult` of a trace traced to the end."""
+    out, out_path = tr.out, tr.out_path
     # Internal exits were collected component-major, (3, k) and (2, 3, k): joined that way
     # (contiguous copies) and transposed once, after the final gather.
-    dirs, jacs = out.pop("direction"), out.pop("jacobian")
+    dirs, jacs = out["direction"], out["jacobian"]
     direction_cm = np.concatenate([dirs[0].T] + dirs[1:], axis=1)
     jacobian_cm = np.concatenate([jacs[0].transpose(1, 2, 0)] + jacs[1:], axis=2)
     del dirs, jacs
-    cat = {k: np.concatenate(vals) for k, vals in out.items()}
+    cat = {k: np.concatenate(out[k]) for k in _OUT_KEYS if k not in ("direction", "jacobian")}
     paths = None
-    if keep_paths:
+    if out_path is not None:
         width = max(p.shape[1] for p in out_path)
         paths = np.full((cat["power"].size, width), -1, dtype=np.int8)
         row = 0
@@ -812,13 +1043,13 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
     cat["direction"] = direction_cm.take(order, axis=1).T
     cat["jacobian"] = jacobian_cm.take(order, axis=2).transpose(2, 0, 1)
     del direction_cm, jacobian_cm
-    if keep_paths:
+    if paths is not None:
         paths = paths[order]
     beams = Beams(source=cat["source"], direction=cat["direction"], power=cat["power"], path=paths,
                   jacobian=cat["jacobian"], code=cat["code"], length=cat["length"],
                   entry_face=cat["entry"], exit_face=cat["exit"])
-    return TraceResult(cross_section=cross, beams=beams, truncated=truncated, pruned=pruned,
-                       internal_reflections=level)
+    return TraceResult(cross_section=tr.cross, beams=beams, truncated=tr.truncated, pruned=tr.pruned,
+                       internal_reflections=int(tr.levels.max(initial=0)))
 
 
 def deviation_rad(towards_light, direction):
