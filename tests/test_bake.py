@@ -49,6 +49,36 @@ def test_table_independent_of_how_rows_are_split(monkeypatch, workers):
             np.testing.assert_array_equal(got, ref, err_msg=name)
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_table_independent_of_joining_the_blocks_tails(monkeypatch, workers):
+    """Each worker traces the deep tails of all the blocks it takes together (trace_blocks):
+    every array, energy sums included, equals that of blocks traced alone (no joining), bit for
+    bit, however the blocks fall to the workers."""
+    from halo_addon.core import beams
+
+    spec = TableSpec(2.0, N_ICE, 3.0, None)
+    monkeypatch.setattr(table3d, "BAKE_DIRECTIONS_PER_CALL", 33)  # 3 rows of 11 nodes a block
+    monkeypatch.setattr(beams, "TAIL_BEAMS", 1)
+    alone = _fields(bake_table(spec, workers=1))
+    monkeypatch.setattr(beams, "TAIL_BEAMS", 10**9)  # every block's beams join the pool at once
+    joined = _fields(bake_table(spec, workers=workers))
+    for name, ref in alone.items():
+        assert joined[name].dtype == ref.dtype, name
+        np.testing.assert_array_equal(joined[name], ref, err_msg=name)
+
+
+def test_cache_key_follows_the_adaptive_cap(monkeypatch):
+    """A table traced by the default rule depends on the tracer's safety cap: changing the cap
+    changes the key (stale cached tables are not reused); a fixed K does not depend on it."""
+    from halo_addon.core import beams
+
+    adaptive, fixed = TableSpec(1.0, N_ICE, 1.0, None), TableSpec(1.0, N_ICE, 1.0, 7)
+    keys = adaptive.key(), fixed.key()
+    monkeypatch.setattr(beams, "ADAPTIVE_MAX_INTERNAL", beams.ADAPTIVE_MAX_INTERNAL + 1)
+    assert adaptive.key() != keys[0]
+    assert fixed.key() == keys[1]
+
+
 def test_external_reflection_power_gradient_is_the_closed_form_difference():
     """The externally reflected beam of face k carries A_k cos i_k / A_cross · R(cos i_k): its
     stored ∂P/∂θ, ∂P/∂φ are central differences of that formula over one node step (one-sided

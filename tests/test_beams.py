@@ -658,3 +658,59 @@ def test_clip_of_straddling_polygons_matches_general_sutherland_hodgman(n_vert, 
         a = {(round(float(px), 12), round(float(py), 12)) for px, py in zip(ox[:oc[i], i], oy[:oc[i], i])}
         b = {(round(float(px), 12), round(float(py), 12)) for px, py in zip(gx[:gc[i], i], gy[:gc[i], i])}
         assert a == b
+
+
+@pytest.mark.parametrize("aspect", [0.2, 1.0, 3.0])
+@pytest.mark.parametrize("max_internal", [None, 3])
+def test_joint_tails_give_the_bits_of_each_block_alone(aspect, max_internal):
+    """trace_blocks traces the deep tails of several blocks in one batch per level: every
+    array of every block equals trace_beams of that block alone, bit for bit, whether the
+    blocks join the pool from level 0 on (tail_beams huge), late, or never (tail_beams 1).
+    Blocks of one and two directions take BLAS's matrix-vector path when alone."""
+    from halo_addon.core.beams import trace_blocks
+
+    rng = np.random.default_rng(11)
+    blocks = [rng.normal(size=(m, 3)) for m in (1, 2, 40, 300, 1, 150)]
+    alone = [trace_beams(aspect, N_ICE, s, max_internal=max_internal, prune_tol=1e-5, keep_paths=False)
+             for s in blocks]
+    for tail_beams in (10**9, 400, 1):
+        joint = trace_blocks(aspect, N_ICE, ((s, None) for s in blocks), max_internal=max_internal,
+                             prune_tol=1e-5, tail_beams=tail_beams)
+        assert len(joint) == len(blocks)
+        for one, got in zip(alone, joint):
+            for name in ("source", "direction", "power", "jacobian", "code", "length", "entry_face", "exit_face"):
+                assert np.array_equal(getattr(one.beams, name), getattr(got.beams, name)), (tail_beams, name)
+            for name in ("cross_section", "truncated", "pruned"):
+                assert np.array_equal(getattr(one, name), getattr(got, name)), (tail_beams, name)
+            assert one.internal_reflections == got.internal_reflections
+
+
+#: Nodes of the 0.25° table grids (n = 1.31, prune 1e-5) whose untraced remainder exceeded the
+#: 0.1 % rule under the former cap of 60 internal reflections (1218, 779 and 694 of 43 681
+#: nodes for aspects 0.2, 1, 3; all at φ ≤ 1.25°, θ from 32° to 90°: light that total internal
+#: reflection keeps circulating near the hexagon's periodic orbits). Found by baking those
+#: tables with that cap; per aspect the three worst nodes (up to 0.78 % untraced) and three
+#: drawn at random from the rest. (θ, φ) in degrees.
+_SLOW_TO_LEAVE_DEG = {
+    0.2: [(87.5, 0.75), (87.25, 0.75), (87.0, 0.75), (55.75, 0.75), (61.0, 0.75), (78.5, 1.0)],
+    1.0: [(78.25, 0.75), (77.75, 0.75), (78.0, 0.75), (37.75, 1.25), (58.5, 0.5), (34.0, 0.5)],
+    3.0: [(72.25, 0.75), (71.75, 0.75), (72.0, 0.75), (33.75, 0.5), (32.5, 0.75), (56.25, 0.25)],
+}
+#: The table's pruning threshold (table3d.TABLE_PRUNE_TOL), under which those nodes were found.
+TABLE_PRUNE = 1e-5
+
+
+@pytest.mark.parametrize("aspect", sorted(_SLOW_TO_LEAVE_DEG))
+def test_default_rule_traces_light_circulating_by_tir_below_the_remainder_tol(aspect):
+    """DESIGN §1: by default every direction is traced until its untraced remainder is below
+    0.1 % — also where the light leaves slowly (above). 60 internal reflections leave more
+    than that there (the case is a real one); the default stays inside its safety cap, and
+    the bookkeeping still closes."""
+    theta, phi = np.radians(np.array(_SLOW_TO_LEAVE_DEG[aspect])).T
+    s = direction_from_angles(theta, phi)
+    capped = trace_beams(aspect, N_ICE, s, max_internal=60, prune_tol=TABLE_PRUNE, keep_paths=False)
+    assert np.all(capped.truncated > DEFAULT_REMAINDER_TOL)
+    res = trace_beams(aspect, N_ICE, s, prune_tol=TABLE_PRUNE, keep_paths=False)
+    assert np.all(res.truncated < DEFAULT_REMAINDER_TOL)
+    assert res.internal_reflections <= ADAPTIVE_MAX_INTERNAL
+    assert np.max(np.abs(res.energy_residual())) < ENERGY_TOL

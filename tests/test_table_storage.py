@@ -158,6 +158,21 @@ def test_faces_stored_per_beam_when_paths_do_not_fix_them(table, tmp_path):
         _assert_same(getattr(back, f), getattr(odd, f))
 
 
+def test_paths_longer_than_255_faces_round_trip(table, tmp_path):
+    """The default rule traces up to ADAPTIVE_MAX_INTERNAL (400) internal reflections: path
+    lengths past one byte survive the file, per path and per beam."""
+    from halo_addon.core.beams import ADAPTIVE_MAX_INTERNAL
+
+    length = table.length.copy()
+    length[::7] = ADAPTIVE_MAX_INTERNAL + 2 - np.arange(length[::7].size) % 300
+    long_ = dataclasses.replace(table, length=length)
+    save_table(tmp_path / "long.exr", long_)
+    back = load_table(tmp_path / "long.exr")
+    for f in ("length", "entry_face", "exit_face"):
+        _assert_same(getattr(back, f), getattr(long_, f))
+    assert back.length.max() == ADAPTIVE_MAX_INTERNAL + 2
+
+
 def _rewrite_header(path, **changes):
     channels, header = exr_io.read_exr(path)
     exr_io.write_exr(path, channels, {**header, **changes}, compression="none")

@@ -57,7 +57,7 @@ DEFAULT_PRUNE_TOL = 1e-6
 #: below 0.1% everywhere on those grids needs 268 (aspect 0.2), 289 (1) and 275 (3) reflections
 #: and cost +18% tracer CPU for the table (+28% with the faster tracer of 2026-12-15, whose deep
 #: levels keep about 1 ms each of fixed numpy overhead).
-ADAPTIVE_MAX_INTERNAL = 60
+ADAPTIVE_MAX_INTERNAL = 400
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
 #: Beams per run in which a reflection level's hits are found: the run's temporaries (a few
@@ -698,15 +698,17 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
 
 
 def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder_tol=DEFAULT_REMAINDER_TOL,
-                 prune_tol=DEFAULT_PRUNE_TOL, tail_beams=TAIL_BEAMS):
+                 prune_tol=DEFAULT_PRUNE_TOL, tail_beams=None):
     """:func:`trace_beams` of several blocks of incident directions, their deep levels traced
     together; the results are bit for bit those of one :func:`trace_beams` call per block.
 
-    Each block is traced alone while it has at least ``tail_beams`` internal beams (a level
-    then fills the cache), and its remaining internal beams — the long tail of light that
-    total internal reflection keeps inside — are set aside. The tails of all blocks are then
-    traced together, each level in one batch, which pays numpy's fixed cost per level once
-    for all of them instead of once per block.
+    Each block is traced alone while it has at least ``tail_beams`` internal beams, and its
+    remaining internal beams — the long tail of light that total internal reflection keeps
+    inside — join a pool of the earlier blocks' tails. The pool is traced on, a level in one
+    batch, whenever it holds at least ``tail_beams``, and to the end after the last block: a
+    level's fixed cost in numpy calls (≈ 0.6 ms) is paid once for many blocks' tails, and
+    every batch stays about as small as a block's level that fills the cache (a pool of many
+    whole tails would not: per beam a 16 000-beam level costs more than a 4 000-beam one).
 
     Parameters
     ----------
@@ -715,8 +717,9 @@ def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder
     blocks : iterable of (towards_light (N_k, 3), tangents (N_k, 2, 3) or None)
         The blocks, read one at a time as the previous one's head is done (a generator may
         hand out work as it goes).
-    tail_beams : int
-        A block's internal beams are set aside once fewer than this are left.
+    tail_beams : int, optional
+        A block's internal beams join the pool once fewer than this are left (default
+        :data:`TAIL_BEAMS`).
 
     Returns
     -------
@@ -724,20 +727,21 @@ def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder
         One per block, in the order read.
     """
     crystal, n, max_internal = _check_trace_args(crystal, refractive_index, max_internal, remainder_tol, prune_tol)
+    tail_beams = TAIL_BEAMS if tail_beams is None else int(tail_beams)
     frames = _face_frames(crystal)
     rule = _Rule(n, max_internal, remainder_tol, prune_tol, ADAPTIVE_MAX_INTERNAL)
-    traces = []
+    traces, tails, pool = [], [], None
     for towards_light, tangents in blocks:
         trace = _start_trace(crystal, frames, n, check_directions(towards_light), tangents, False)
         _advance(trace, frames, rule, min_beams=tail_beams)
         traces.append(trace)
-    tails = [tr for tr in traces if tr.src.size]
-    if len(tails) == 1:
-        _advance(tails[0], frames, rule)
-    elif tails:
-        merged = _merge_traces(tails)
-        _advance(merged, frames, rule)
-        _hand_back(merged, tails)
+        if trace.src.size:
+            tails.append(trace)
+            pool = _merge_traces(pool, trace)
+            _advance(pool, frames, rule, min_beams=tail_beams)
+    if pool is not None:
+        _advance(pool, frames, rule)
+        _hand_back(pool, tails)
     return [_finish_trace(tr) for tr in traces]
 
 
@@ -971,32 +975,44 @@ def _join_groups(by_count):
     return groups, order
 
 
-def _merge_traces(traces):
-    """One trace holding the internal beams and bookkeeping of several (paths not kept): each
-    trace's beams keep their order within every vertex count, so the per-direction sums of
-    later levels add the same terms in the same order as each trace alone."""
-    if any(tr.out_path is not None for tr in traces):
-        raise ValueError("traces can be merged only without paths")
-    n_dirs = [tr.n_dir for tr in traces]
-    dir_at = np.concatenate([[0], np.cumsum(n_dirs)])
-    beam_at = np.concatenate([[0], np.cumsum([tr.src.size for tr in traces])])
+def _merge_traces(pool, trace):
+    """A pool of traces (paths not kept) with ``trace``'s directions and internal beams added
+    after the pool's (``pool`` None: a pool of ``trace`` alone). The pool's outgoing beams so
+    far stay; ``seg`` says which trace each direction came from. Within every vertex count the
+    pool's beams come first, then the trace's, each in their own order: so the per-direction
+    sums of later levels add the same terms in the same order as each trace alone."""
+    if trace.out_path is not None:
+        raise ValueError("traces can be pooled only without paths")
+    if pool is None:
+        pool = _Trace(n_dir=0, cross=trace.cross[:0], truncated=trace.truncated[:0], pruned=trace.pruned[:0],
+                      levels=trace.levels[:0], out={k: [] for k in _OUT_KEYS}, out_path=None, src=trace.src[:0],
+                      face=trace.face[:0], power=trace.power[:0], aperp=trace.aperp[:0], code=trace.code[:0],
+                      entry=trace.entry[:0], level=trace.level[:0], t=trace.t[:, :0], dt=trace.dt[:, :, :0],
+                      groups=[], path=None, seg=np.zeros(0, dtype=np.int64))
+    members = [pool, trace]
+    beam_at = (0, pool.src.size)
     by_count = {}
-    for k, tr in enumerate(traces):
+    for k, tr in enumerate(members):
         for start, x, y in tr.groups:
             by_count.setdefault(x.shape[0], []).append((beam_at[k] + np.arange(start, start + x.shape[1]), x, y))
     groups, order = _join_groups(by_count)
 
-    def cat(name, axis=-1):
-        return np.concatenate([getattr(tr, name) for tr in traces], axis=axis).take(order, axis=axis)
+    def cat(name):
+        return np.concatenate([getattr(tr, name) for tr in members], axis=-1).take(order, axis=-1)
 
-    src = np.concatenate([tr.src + dir_at[k] for k, tr in enumerate(traces)]).take(order)
-    return _Trace(n_dir=int(dir_at[-1]), cross=np.concatenate([tr.cross for tr in traces]),
-                  truncated=np.concatenate([tr.truncated for tr in traces]),
-                  pruned=np.concatenate([tr.pruned for tr in traces]),
-                  levels=np.concatenate([tr.levels for tr in traces]),
-                  out={k: [] for k in _OUT_KEYS}, out_path=None, src=src, face=cat("face"), power=cat("power"),
-                  aperp=cat("aperp"), code=cat("code"), entry=cat("entry"), level=cat("level"), t=cat("t"),
-                  dt=cat("dt"), groups=groups, path=None, seg=np.repeat(np.arange(len(traces)), n_dirs))
+    def per_dir(name):
+        return np.concatenate([getattr(pool, name), getattr(trace, name)])
+
+    n_members = int(pool.seg.max(initial=-1)) + 1
+    pool.src = np.concatenate([pool.src, trace.src + pool.n_dir]).take(order)
+    for name in ("face", "power", "aperp", "code", "entry", "level", "t", "dt"):
+        setattr(pool, name, cat(name))
+    for name in ("cross", "truncated", "pruned", "levels"):
+        setattr(pool, name, per_dir(name))
+    pool.seg = np.concatenate([pool.seg, np.full(trace.n_dir, n_members)])
+    pool.n_dir += trace.n_dir
+    pool.groups = groups
+    return pool
 
 
 def _hand_back(merged, traces):

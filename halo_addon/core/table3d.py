@@ -40,7 +40,8 @@ import time
 
 import numpy as np
 
-from .beams import ADAPTIVE_MAX_INTERNAL, DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_beams
+from . import beams
+from .beams import DEFAULT_REMAINDER_TOL, angle_tangents, direction_from_angles, trace_blocks
 from .crystal import check_aspect
 from .ice import check_refractive_index
 from .runtime import computes, limit_blas_threads, small_pages
@@ -48,7 +49,7 @@ from .runtime import computes, limit_blas_threads, small_pages
 #: Beams below this power fraction are not stored (their power is reported as ``pruned``).
 TABLE_PRUNE_TOL = 1e-5
 #: Bump when the stored layout or the physics changes: cached tables are keyed by it.
-TABLE_FORMAT_VERSION = 5
+TABLE_FORMAT_VERSION = 6
 #: A beam whose direction is within this angle of the incident travel direction is the forward
 #: beam (through parallel faces): left out of maps, reported as ``forward_fraction``. Far above
 #: the float32 storage error of directions (~1e-7) and far below any real deviation.
@@ -95,7 +96,7 @@ class TableSpec:
         payload = {**asdict(self), "format": TABLE_FORMAT_VERSION}
         if self.max_internal is None:
             # The adaptive rule stops at this many internal reflections: part of the input.
-            payload["adaptive_cap"] = ADAPTIVE_MAX_INTERNAL
+            payload["adaptive_cap"] = beams.ADAPTIVE_MAX_INTERNAL
         payload = json.dumps(payload, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:24]
 
@@ -130,7 +131,8 @@ class IncidenceTable:
         read by :func:`load_table` these are views (jacobian and power_grad of per-derivative
         blocks, so not C-contiguous) and jacobian, power_grad carry half-precision values.
     path_id : uint32 (B,) into ``path_codes`` (int64, base-9 face digits);
-    length, entry_face, exit_face : uint8 (B,); forward : bool (B,)
+    length : uint16 (B,) (the adaptive rule traces paths longer than 255 faces);
+    entry_face, exit_face : uint8 (B,); forward : bool (B,)
     """
 
     spec: TableSpec
@@ -267,14 +269,61 @@ _ARRAY_FIELDS = ("theta_rad", "phi_rad", "node_start", "cross_section", "truncat
                  "path_codes")
 
 
-def _trace_rows(args):
-    """Trace the nodes of a block of θ rows; beams in node order, by path code within a node."""
-    spec, theta_rad, phi_rad = args
+def _block_directions(theta_rad, phi_rad):
+    """Directions towards the light at the nodes of θ rows ``theta_rad`` (row-major) and their
+    (θ, φ) tangents."""
     t, p = np.meshgrid(theta_rad, phi_rad, indexing="ij")
     s = direction_from_angles(t.ravel(), p.ravel())
-    res = trace_beams(spec.aspect, spec.refractive_index, s, max_internal=spec.max_internal,
-                      remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol, keep_paths=False,
-                      tangents=angle_tangents(s))
+    return s, angle_tangents(s)
+
+
+def _trace_row_blocks(spec, blocks, phi_rad):
+    """Trace blocks of θ rows (an iterable of θ arrays, read lazily) with their deep tails joined
+    (:func:`~halo_addon.core.beams.trace_blocks`); one :func:`_block_result` per block."""
+    rows = []
+
+    def directions():
+        for theta_rad in blocks:
+            rows.append(theta_rad)
+            yield _block_directions(theta_rad, phi_rad)
+
+    traced = trace_blocks(spec.aspect, spec.refractive_index, directions(), max_internal=spec.max_internal,
+                          remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol)
+    return [_block_result(spec, theta_rad, phi_rad, res) for theta_rad, res in zip(rows, traced)]
+
+
+#: The next block a bake worker takes (a shared counter, set in each worker process).
+_claim = {}
+
+
+def _init_worker(counter):
+    limit_blas_threads()
+    _claim["next"] = counter
+
+
+def _trace_claimed(args):
+    """A bake worker's job: take blocks of θ rows off the shared counter until none are left,
+    tracing them as they come; ``(block index, result)`` per block taken."""
+    spec, row_blocks, phi_rad = args
+    counter = _claim["next"]
+    taken = []
+
+    def blocks():
+        while True:
+            with counter.get_lock():
+                k = counter.value
+                counter.value += 1
+            if k >= len(row_blocks):
+                return
+            taken.append(k)
+            yield row_blocks[k]
+
+    return list(zip(taken, _trace_row_blocks(spec, blocks(), phi_rad)))
+
+
+def _block_result(spec, theta_rad, phi_rad, res):
+    """The arrays a block of θ rows adds to the table: beams in node order, by path code within
+    a node (see :func:`bake_table`)."""
     b = res.beams
     resid = res.energy_residual()
     # The tracer returns beams grouped by direction and by path code within one; sort only if
@@ -299,7 +348,7 @@ def _trace_rows(args):
         "source": src.astype(np.int32), "power": power, "power_grad": grad,
         "direction": b.direction[order].astype(np.float32, order="C"),
         "jacobian": b.jacobian[order].astype(np.float32, order="C"),
-        "codes": codes, "local_id": local_id.astype(np.int32), "length": b.length[order].astype(np.uint8),
+        "codes": codes, "local_id": local_id.astype(np.int32), "length": b.length[order].astype(np.uint16),
         "entry": b.entry_face[order].astype(np.uint8), "exit": b.exit_face[order].astype(np.uint8),
         "cross": res.cross_section, "truncated": res.truncated, "pruned": res.pruned,
         "resid": float(np.abs(resid).max()), "levels": res.internal_reflections,
@@ -337,21 +386,28 @@ def bake_table(spec, workers=None):
     theta, phi = _grid(n_t, n_p)
     workers = default_workers() if workers is None else max(1, int(workers))
     # Blocks of whole θ rows, about BAKE_DIRECTIONS_PER_CALL directions each and at least one
-    # per worker: a trace call pays a fixed cost per reflection level (≈ 1 ms, in full even
-    # for its long tail), while a call much larger than this runs out of cache and slows down
-    # more than linearly (one 22 000-direction call took 1.7× as long as eight of 2 800).
-    # Contiguous blocks come back in node order, so the parent only concatenates them.
+    # per worker: a level much larger than a block's runs out of cache and slows down more
+    # than linearly (one 22 000-direction call took 1.7× as long as eight of 2 800). Each
+    # worker takes the next block off a shared counter as it gets free (the blocks' costs
+    # differ by 4×) and traces the deep tails of all its blocks together (trace_blocks: bit for
+    # bit the blocks traced alone, so the table does not depend on who took which block).
     rows_per_call = max(1, BAKE_DIRECTIONS_PER_CALL // n_p)
     n_chunks = max(min(workers, n_t), -(-n_t // rows_per_call))
     row_sets = np.array_split(np.arange(n_t), n_chunks)
-    jobs = [(spec, theta[rows], phi) for rows in row_sets]
+    row_blocks = [theta[rows] for rows in row_sets]
     if workers > 1:
         ctx = multiprocessing.get_context("fork")
+        counter = ctx.Value("l", 0)
         # One BLAS thread per worker: the workers already fill the cores.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=limit_blas_threads) as pool:
-            results = list(pool.map(_trace_rows, jobs))
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(counter,)) as pool:
+            done = [pool.submit(_trace_claimed, (spec, row_blocks, phi)) for _ in range(workers)]
+            results = [None] * len(row_blocks)
+            for job in done:
+                for k, res in job.result():
+                    results[k] = res
     else:
-        results = [_trace_rows(job) for job in jobs]
+        results = _trace_row_blocks(spec, row_blocks, phi)
 
     n_nodes = n_t * n_p
     cross = np.concatenate([r["cross"] for r in results])
@@ -543,7 +599,7 @@ def save_table(path, table, compression=None):
     ``beam.power_grad_phi`` (HALF, or FLOAT when a value is out of half's range). Part
     ``index``: ``node.start`` (int64), ``node.cross_section``, ``node.truncated``,
     ``node.pruned`` (float64), ``path.code`` (int64), ``path.faces`` (uint32, length | entry
-    << 8 | exit << 16), each as little-endian 32-bit words in a FLOAT channel, so they
+    << 16 | exit << 24), each as little-endian 32-bit words in a FLOAT channel, so they
     round-trip exactly. A beam's length and faces come from its path; a table whose paths do
     not fix them also stores ``beam.faces``. The header records the spec (inputs), grid,
     layout, normalisation, units, precision and the code version.
@@ -552,8 +608,8 @@ def save_table(path, table, compression=None):
     from .. import __version__
 
     n_beams, n_nodes, n_paths = int(table.power.size), int(table.n_nodes), int(table.path_codes.size)
-    faces = (table.length.astype(np.uint32) | (table.entry_face.astype(np.uint32) << 8)
-             | (table.exit_face.astype(np.uint32) << 16))
+    faces = (table.length.astype(np.uint32) | (table.entry_face.astype(np.uint32) << 16)
+             | (table.exit_face.astype(np.uint32) << 24))
     path_id = table.path_id.astype(np.uint32)
     path_faces = np.zeros(n_paths, dtype=np.uint32)
     path_faces[path_id] = faces
@@ -609,7 +665,7 @@ def save_table(path, table, compression=None):
         "halo.table.integers": "beam.path_id, beam.faces and every channel of part 'index': little-endian "
                                "uint32 words as bit patterns in FLOAT channels (int64/float64: two words per "
                                "value; dtype and count in halo.table.layout 'index'); faces = length | "
-                               "entry << 8 | exit << 16; element i at row i // width, column i % width",
+                               "entry << 16 | exit << 24; element i at row i // width, column i % width",
         "halo.table.stats": json.dumps({"bake_seconds": table.bake_seconds, **table.stats}),
         "halo.code_version": __version__,
     }
@@ -678,15 +734,18 @@ def _read_table(path):
     power_grad = np.empty((2, n_beams), dtype=np.float32)
     power_grad[0] = beam("beam.power_grad_theta")
     power_grad[1] = beam("beam.power_grad_phi")
-    length, entry, exit_ = (np.empty(n_beams, dtype=np.uint8) for _ in range(3))
+    length = np.empty(n_beams, dtype=np.uint16)
+    entry, exit_ = (np.empty(n_beams, dtype=np.uint8) for _ in range(2))
     per_beam = layout["faces"] == "beam.faces"
     faces = beam("beam.faces").view(np.uint32) if per_beam else index("path.faces")
     # Blocks of beams keep the lookup's temporaries small (fresh memory is slow to touch here).
     for lo in range(0, n_beams, _FACE_BLOCK):
         sl = slice(lo, lo + _FACE_BLOCK)
         f = faces[sl] if per_beam else np.take(faces, path_id[sl])
-        f = f.astype("<u4", copy=False).view(np.uint8).reshape(-1, 4)
-        length[sl], entry[sl], exit_[sl] = f[:, 0], f[:, 1], f[:, 2]
+        f = f.astype("<u4", copy=False)
+        length[sl] = f.view("<u2")[0::2]
+        f = f.view(np.uint8).reshape(-1, 4)
+        entry[sl], exit_[sl] = f[:, 2], f[:, 3]
     theta, phi = _grid(n_t, n_p)
     stats = json.loads(header.get("halo.table.stats", "{}"))
     return IncidenceTable(
