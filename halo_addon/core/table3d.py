@@ -468,15 +468,45 @@ def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
     Central differences where both neighbours carry the path, one-sided where one does (the
     path switches off between), zero where neither does; at the domain's edges one-sided.
     Beams must be sorted by (node, path id): neighbours are found by binary search of the
-    (sorted) shifted keys.
+    (sorted) shifted keys, once per axis: a beam is the minus neighbour of its plus neighbour.
     """
     key = node.astype(np.int64) * n_paths + path_id
     i, j = np.divmod(node, n_p)
     power = np.asarray(power, dtype=np.float32)
     grad = np.empty((power.size, 2), dtype=np.float32)
-    grad[:, 0] = _axis_gradient(key, power, slice(None), n_p * n_paths, d_theta, i > 0, i < n_t - 1)
-    grad[:, 1] = _axis_gradient(key, power, slice(None), n_paths, d_phi, j > 0, j < n_p - 1)
+    for axis, (shift, h, has_plus) in enumerate(((n_p * n_paths, d_theta, i < n_t - 1),
+                                                 (n_paths, d_phi, j < n_p - 1))):
+        pos, fp = _neighbours(key, np.arange(key.size), shift, has_plus)
+        pp = np.where(fp, power.take(pos), power)
+        fm = np.zeros(key.size, dtype=bool)
+        pm = power.copy()
+        linked = pos.compress(fp)
+        fm[linked] = True
+        pm[linked] = power.compress(fp)
+        grad[:, axis] = _difference(pm, fm, pp, fp, h)
     return grad
+
+
+def _neighbours(key, sel, shift, exists):
+    """Positions in the sorted ``key`` of the keys ``key[sel] + shift``, and whether found
+    (and ``exists``)."""
+    nb = key[sel] + shift
+    pos = np.searchsorted(key, nb)
+    np.minimum(pos, key.size - 1, out=pos)
+    found = key.take(pos) == nb
+    found &= exists
+    return pos, found
+
+
+def _difference(pm, fm, pp, fp, h):
+    """``(pp − pm) / (h · (fm + fp))``, 0 where neither neighbour was found (float32)."""
+    span = fm.astype(np.float32)
+    span += fp
+    span *= np.float32(h)
+    g = np.subtract(pp, pm)
+    np.divide(g, span, out=g, where=span > 0)
+    g[span == 0] = 0.0
+    return g
 
 
 def _axis_gradient(key, power, sel, shift, h, has_minus, has_plus):
@@ -485,26 +515,15 @@ def _axis_gradient(key, power, sel, shift, h, has_minus, has_plus):
     The neighbours of a beam along the axis have keys ``key ± shift``; ``has_minus``,
     ``has_plus`` (per selected beam) say whether those nodes exist.
     """
-    k = key[sel]
     own = power[sel]
     vals = []
     for sgn, exists in ((-1, has_minus), (1, has_plus)):
-        nb = k + sgn * shift
-        pos = np.searchsorted(key, nb)
-        np.minimum(pos, key.size - 1, out=pos)
-        found = key.take(pos) == nb
-        found &= exists
+        pos, found = _neighbours(key, sel, sgn * shift, exists)
         # The neighbour's power, or the beam's own where the neighbour lacks the path: the
         # difference over the nodes actually used is then central, one-sided or zero.
         vals.append((np.where(found, power.take(pos), own), found))
     (pm, fm), (pp, fp) = vals
-    span = fm.astype(np.float32)
-    span += fp
-    span *= np.float32(h)
-    g = np.subtract(pp, pm)
-    np.divide(g, span, out=g, where=span > 0)
-    g[span == 0] = 0.0
-    return g
+    return _difference(pm, fm, pp, fp, h)
 
 
 # --- symmetry ---------------------------------------------------------------------------
