@@ -161,12 +161,13 @@ def format_report(rows, throughput):
     out = ["3-D incidence tables (n = 1.31, one wavelength, default reflections: until the untraced remainder < "
            f"{rows[0]['remainder_tol'] if rows else 1e-3:g}; beams below TABLE_PRUNE_TOL = {TABLE_PRUNE_TOL:g} pruned; "
            f"stored as table format {TABLE_FORMAT_VERSION}, EXR compression {rows[0]['compression'] if rows else '-'})",
+           "n>tol: directions whose untraced remainder is not below it (the adaptive cap binds there)",
            "times: wall/CPU seconds (bake CPU includes its worker processes); reload: median of "
            f"{RELOAD_REPEATS} in this process, and in fresh processes; targets judged on wall/CPU (the slower reload)",
            ""]
     head = (f"{'aspect':>6} {'res':>6} {'dirs':>7} {'beams/dir':>9} {'memory':>9} {'disk':>9} {'bake s':>13} "
             f"{'(≤10)':>9} {'reload s':>11} {'fresh reload':>12} {'(≤0.5)':>9} {'max trunc':>9} {'mean trunc':>10} "
-            f"{'max pruned':>10} {'K max':>5} {'load':>9}")
+            f"{'n>tol':>6} {'max pruned':>10} {'K max':>5} {'load':>9}")
     out.append(head)
     for r in rows:
         ok_b = _flags((r["bake_seconds"], r["bake_cpu_seconds"]), BAKE_TARGET_S)
@@ -181,7 +182,7 @@ def format_report(rows, throughput):
         out.append(f"{r['aspect']:>6g} {r['resolution_deg']:>5g}° {r['directions']:>7d} {r['beams_per_direction']:>9.1f} "
                    f"{_mb(r['bytes_in_memory']):>9} {_mb(r['bytes_on_disk']):>9} {bake:>13} {ok_b:>9} "
                    f"{reload:>11} {fresh:>12} {ok_r:>9} {r['max_truncated']:>9.2e} {r['mean_truncated']:>10.2e} "
-                   f"{r['max_pruned']:>10.2e} {r['max_internal_traced']:>5d} {load:>9}")
+                   f"{r['directions_over_remainder_tol']:>6d} {r['max_pruned']:>10.2e} {r['max_internal_traced']:>5d} {load:>9}")
     if throughput:
         out += ["", "beam tracer throughput (one process, directions spread over the fundamental domain)",
                 f"{'aspect':>6} {'K':>8} {'dirs':>6} {'seconds':>8} {'CPU s':>7} {'dirs/s':>9} {'beams/dir':>9} {'max trunc':>9}"]

@@ -254,6 +254,7 @@ class IncidenceTable:
             "bake_seconds": float(self.bake_seconds),
             "max_energy_residual": float(np.abs(self.stats.get("energy_residual_max", np.nan))),
             "max_truncated": float(self.truncated.max()),
+            "directions_over_remainder_tol": int(np.count_nonzero(self.truncated >= self.spec.remainder_tol)),
             "mean_truncated": float(self.truncated.mean()),
             "max_pruned": float(self.pruned.max()),
             "mean_pruned": float(self.pruned.mean()),
