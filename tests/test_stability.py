@@ -514,9 +514,10 @@ def test_sun_below_horizon_mirror_paper_exact():
 
 #: Per-node bookkeeping Σ power + truncated + pruned = 1 of a table (float32 powers).
 TABLE_ENERGY_TOL = 1e-6
-#: Trapped light of the extreme shapes: the adaptive cap of 60 internal reflections leaves up to
-#: 1.1 % untraced (measured at 2°: 1.14 % aspect 0.01, 1.11 % aspect 100); reported, not lost.
-EXTREME_TRUNCATED_MAX = 0.02
+#: Trapped light of the extreme shapes: the default rule traces it until less than 0.1 % is left
+#: (DESIGN §1), within the adaptive cap (measured at 5° and 2°: 204–211 internal reflections; the
+#: former cap of 60 left 1.1 %).
+EXTREME_TRUNCATED_MAX = 1e-3
 
 
 @pytest.mark.parametrize("aspect", [0.01, 100.0])

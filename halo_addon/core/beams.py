@@ -24,6 +24,12 @@ so that each vertex count is one contiguous group; directions are component-majo
 contiguous last axis: per-beam factors broadcast without numpy's buffered iteration, and
 reductions over the few vertices are elementwise over rows.
 
+A trace is a state (:class:`_Trace`) advanced level by level, so :func:`trace_blocks` can trace
+several blocks of directions — a table bake's rows — each alone while its levels are large, and
+the long tails of all of them together: light that total internal reflection keeps circulating
+needs up to ≈ 300 levels of a few thousand beams per block, where numpy's fixed cost per level
+would otherwise be paid once per block. Every bit is that of each block traced alone.
+
 Bookkeeping per incident direction (fractions of the intercepted power)::
 
     sum(outgoing beam powers) + truncated + pruned = 1     (to rounding, ~1e-12)

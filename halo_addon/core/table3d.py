@@ -376,7 +376,10 @@ def bake_table(spec, workers=None):
     ----------
     spec : TableSpec
     workers : int, optional
-        Processes to trace in (default :func:`default_workers`); rows of θ are split among them.
+        Processes to trace in (default :func:`default_workers`): each takes the next block of θ
+        rows as it gets free and traces the deep tails of all its blocks together
+        (:func:`~halo_addon.core.beams.trace_blocks`); the table is the same bit for bit
+        whoever takes which block.
 
     Returns
     -------
