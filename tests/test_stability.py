@@ -518,6 +518,10 @@ TABLE_ENERGY_TOL = 1e-6
 #: (DESIGN §1), within the adaptive cap (measured at 5° and 2°: 204–211 internal reflections; the
 #: former cap of 60 left 1.1 %).
 EXTREME_TRUNCATED_MAX = 1e-3
+#: That light reaches the map through paths of up to 211 faces, whose first-order power model
+#: (clamped at 0) on these coarse cells adds a little: measured +0.12 % (aspect-100 columns
+#: σ 1° at 5° cells; below 1 again at 2.5° and 1.25°: 0.99987, 0.99965).
+EXTREME_ENERGY_GAIN_TOL = 2e-3
 
 
 @pytest.mark.parametrize("aspect", [0.01, 100.0])
@@ -533,7 +537,7 @@ def test_extreme_aspect_tables_bake_and_render(table_cache, aspect):
         res = _table(_scene(20.0, pop), size=(360, 180), table_deg=EXTREME_ASPECT_DEG, orientations=1 << 13)
         _assert_clean(res)
         total = _integral(res.rgb) + res.forward_fraction
-        assert 1.0 - loss - ENERGY_GAIN_TOL <= total <= 1.0 + ENERGY_GAIN_TOL, (kind, total, loss)
+        assert 1.0 - loss - EXTREME_ENERGY_GAIN_TOL <= total <= 1.0 + EXTREME_ENERGY_GAIN_TOL, (kind, total, loss)
 
 
 # --- wavelengths outside the data -------------------------------------------------------------
