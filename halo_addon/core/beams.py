@@ -57,12 +57,14 @@ DEFAULT_REMAINDER_TOL = 1e-3
 #: Default: drop beams carrying less than this fraction of the intercepted power.
 DEFAULT_PRUNE_TOL = 1e-6
 #: Safety cap on internal reflections in the adaptive (default) mode. Light that total
-#: internal reflection keeps circulating near the hexagon's periodic orbits leaves slowly, so the
-#: cap binds for a few per cent of directions (0.25° table grids, n = 1.31, prune 1e-5: up to
-#: 0.74% untraced in 1218 (aspect 0.2), 779 (1) and 694 (3) of 43 681 directions). Measured:
-#: below 0.1% everywhere on those grids needs 268 (aspect 0.2), 289 (1) and 275 (3) reflections
-#: and cost +18% tracer CPU for the table (+28% with the faster tracer of 2026-12-15, whose deep
-#: levels keep about 1 ms each of fixed numpy overhead).
+#: internal reflection keeps circulating near the hexagon's periodic orbits leaves slowly: on
+#: the 0.25° table grids (n = 1.31, prune 1e-5) the 0.1 % rule needs up to 268 (aspect 0.2),
+#: 289 (1) and 275 (3) reflections, at 2° 206 (aspect 0.01) and 211 (100); 60, the former cap,
+#: left up to 0.78 % untraced in 1218, 779 and 694 of the grids' 43 681 directions. 400 leaves
+#: margin for other shapes and indices; where it binds, the remainder is ``truncated``.
+#: Cost on those grids: +20–30 % bake CPU over a cap of 60 (2026-12-15, shared 2-core VM under
+#: other agents' load 1–4, interleaved, medians: 22.0 → 24.1, 17.4 → 22.0 and 25.6 → 31.2
+#: CPU-s for aspects 0.2, 1, 3), −25 % directions per CPU-second for the default rule.
 ADAPTIVE_MAX_INTERNAL = 400
 #: Faces whose |cos| with a travel direction is below this are treated as parallel to it.
 GRAZING_COS = 1e-12
@@ -74,6 +76,8 @@ HIT_CHUNK_BEAMS = 6000
 #: :func:`trace_blocks` sets a block's internal beams aside for the joint tail once fewer than
 #: this many are left.
 TAIL_BEAMS = 4000
+#: ... and traces a pool to the end once this many blocks' tails have joined it.
+POOL_BLOCKS = 4
 
 
 @dataclass(frozen=True)
@@ -704,7 +708,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
 
 
 def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder_tol=DEFAULT_REMAINDER_TOL,
-                 prune_tol=DEFAULT_PRUNE_TOL, tail_beams=None):
+                 prune_tol=DEFAULT_PRUNE_TOL, tail_beams=None, finish=None):
     """:func:`trace_beams` of several blocks of incident directions, their deep levels traced
     together; the results are bit for bit those of one :func:`trace_beams` call per block.
 
@@ -726,29 +730,48 @@ def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder
     tail_beams : int, optional
         A block's internal beams join the pool once fewer than this are left (default
         :data:`TAIL_BEAMS`).
+    finish : callable, optional
+        ``finish(k, result)`` is called on block k's TraceResult as soon as it is complete and
+        its return value kept instead (a bake turns the result into its compact table rows,
+        so the blocks' float64 beams need not all be held at once).
 
     Returns
     -------
-    list of TraceResult
-        One per block, in the order read.
+    list
+        One TraceResult (or ``finish``'s value) per block, in the order read.
     """
     crystal, n, max_internal = _check_trace_args(crystal, refractive_index, max_internal, remainder_tol, prune_tol)
     tail_beams = TAIL_BEAMS if tail_beams is None else int(tail_beams)
     frames = _face_frames(crystal)
     rule = _Rule(n, max_internal, remainder_tol, prune_tol, ADAPTIVE_MAX_INTERNAL)
-    traces, tails, pool = [], [], None
-    for towards_light, tangents in blocks:
+    finish = (lambda k, result: result) if finish is None else finish
+    results, tails, pool = [], [], None
+
+    def drain():
+        _advance(pool, frames, rule)
+        _hand_back(pool, [tr for _, tr in tails])
+        for k, tr in tails:
+            results[k] = finish(k, _finish_trace(tr))
+        tails.clear()
+
+    for k, (towards_light, tangents) in enumerate(blocks):
         trace = _start_trace(crystal, frames, n, check_directions(towards_light), tangents, False)
         _advance(trace, frames, rule, min_beams=tail_beams)
-        traces.append(trace)
-        if trace.src.size:
-            tails.append(trace)
-            pool = _merge_traces(pool, trace)
-            _advance(pool, frames, rule, min_beams=tail_beams)
-    if pool is not None:
-        _advance(pool, frames, rule)
-        _hand_back(pool, tails)
-    return [_finish_trace(tr) for tr in traces]
+        results.append(None)
+        if not trace.src.size:
+            results[k] = finish(k, _finish_trace(trace))
+            continue
+        tails.append((k, trace))
+        pool = _merge_traces(pool, trace)
+        _advance(pool, frames, rule, min_beams=tail_beams)
+        if len(tails) == POOL_BLOCKS:
+            # A pool of many blocks would hold all their outgoing beams meanwhile (fresh
+            # memory is slow to touch on the project machine): trace this one to the end.
+            drain()
+            pool = None
+    if tails:
+        drain()
+    return results
 
 
 @dataclass(frozen=True)

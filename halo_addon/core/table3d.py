@@ -288,9 +288,9 @@ def _trace_row_blocks(spec, blocks, phi_rad):
             rows.append(theta_rad)
             yield _block_directions(theta_rad, phi_rad)
 
-    traced = trace_blocks(spec.aspect, spec.refractive_index, directions(), max_internal=spec.max_internal,
-                          remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol)
-    return [_block_result(spec, theta_rad, phi_rad, res) for theta_rad, res in zip(rows, traced)]
+    return trace_blocks(spec.aspect, spec.refractive_index, directions(), max_internal=spec.max_internal,
+                        remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol,
+                        finish=lambda k, res: _block_result(spec, rows[k], phi_rad, res))
 
 
 #: The next block a bake worker takes (a shared counter, set in each worker process).
