@@ -514,9 +514,14 @@ def test_sun_below_horizon_mirror_paper_exact():
 
 #: Per-node bookkeeping Σ power + truncated + pruned = 1 of a table (float32 powers).
 TABLE_ENERGY_TOL = 1e-6
-#: Trapped light of the extreme shapes: the adaptive cap of 60 internal reflections leaves up to
-#: 1.1 % untraced (measured at 2°: 1.14 % aspect 0.01, 1.11 % aspect 100); reported, not lost.
-EXTREME_TRUNCATED_MAX = 0.02
+#: Trapped light of the extreme shapes: the default rule traces it until less than 0.1 % is left
+#: (DESIGN §1), within the adaptive cap (measured at 5° and 2°: 204–211 internal reflections; the
+#: former cap of 60 left 1.1 %).
+EXTREME_TRUNCATED_MAX = 1e-3
+#: That light reaches the map through paths of up to 211 faces, whose first-order power model
+#: (clamped at 0) on these coarse cells adds a little: measured +0.12 % (aspect-100 columns
+#: σ 1° at 5° cells; below 1 again at 2.5° and 1.25°: 0.99987, 0.99965).
+EXTREME_ENERGY_GAIN_TOL = 2e-3
 
 
 @pytest.mark.parametrize("aspect", [0.01, 100.0])
@@ -532,7 +537,7 @@ def test_extreme_aspect_tables_bake_and_render(table_cache, aspect):
         res = _table(_scene(20.0, pop), size=(360, 180), table_deg=EXTREME_ASPECT_DEG, orientations=1 << 13)
         _assert_clean(res)
         total = _integral(res.rgb) + res.forward_fraction
-        assert 1.0 - loss - ENERGY_GAIN_TOL <= total <= 1.0 + ENERGY_GAIN_TOL, (kind, total, loss)
+        assert 1.0 - loss - EXTREME_ENERGY_GAIN_TOL <= total <= 1.0 + EXTREME_ENERGY_GAIN_TOL, (kind, total, loss)
 
 
 # --- wavelengths outside the data -------------------------------------------------------------
