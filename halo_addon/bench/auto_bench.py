@@ -63,7 +63,7 @@ MAX_SUPERSAMPLE = 8
 #: are both measured against it (the full bake's own error reached 3.6% in S6's wide view and
 #: 6.8% in its anthelic one: no yardstick for a 2% tolerance).
 CONVERGED_ORIENTATIONS = 1 << 22
-#: Its lattice shifts are none that a bake of up to 64 indices uses (auto's renders start at 0):
+#: Its lattice offset is none that a bake or a noise probe uses (they take offsets 0 … 3):
 #: a yardstick sharing the lattice points of what it judges reads that lattice's noise as 0.
 CONVERGED_LATTICE_OFFSET = 1000
 #: Bump when the lattice or the renderer changes what the converged map is (cached on disk).

@@ -18,7 +18,7 @@ orientations
     linear size: ``N = N_REF · (E_REF / tol)² · (P_REF / pixel)²``. Without a scene the
     reference point is the S2 plates' whole sky at the standard metric (E_REF at N_REF
     orientations, 0.25° pixels). Given the scene, the noise is measured in the camera's view
-    instead (:func:`lattice_noise`: two pairs of independently shifted lattices on a half-size
+    instead (:func:`lattice_noise`: two pairs of independently scrambled lattices on a half-size
     equirect map), since it varies tenfold between views: faint light (e.g. plates' anthelic region, beams the
     renderer strides) is far noisier than the sundogs; it is carried to N orientations as
     N^−``LATTICE_EXPONENT`` (random sampling's rate, the slowest measured; the lattice falls
@@ -82,7 +82,7 @@ LATTICE_EXPONENT_BELOW = 1.0
 #: MIN_ORIENTATIONS_PER_INDEX (2^15). (At 2^14 the difference under-read S3's noise by half:
 #: too few samples per pixel.)
 NOISE_PROBE_ORIENTATIONS = 1 << 15
-#: Independently shifted replicates of the noise probe, taken in disjoint pairs: one pair's
+#: Independently scrambled replicates of the noise probe, taken in disjoint pairs: one pair's
 #: difference is a few coherent modes (a sundog a little too bright in both), so it varied by
 #: 2× between pairs in the view above; two pairs halve that spread.
 NOISE_PROBE_COPIES = 4
@@ -341,7 +341,7 @@ def probe_view(scene, camera, table_resolution_deg=1.0, cache=None, orientations
 def lattice_noise(scene, camera, map_width, n, quality, cache=None, copies=2):
     """Lattice noise of an equirect bake as the camera sees it, measured on a half-size map.
 
-    ``copies`` (even) maps of ``scene`` at index ``n`` on independently shifted lattices (one
+    ``copies`` (even) maps of ``scene`` at index ``n`` on independently scrambled lattices (one
     ``render_table`` call each, lattice offsets ``quality.lattice_offset + i``:
     ``quality.orientations / copies`` each) on an equirect of half ``map_width`` (at least
     180 wide), looked at through the camera (:meth:`PinholeProjection.resample`, pixels no

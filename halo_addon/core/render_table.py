@@ -275,10 +275,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
     # Spectral scenes share one lattice budget: the lattice gets a wavelength coordinate and
     # wavelength l takes its points in bin l of L (about N / L, at least
     # MIN_ORIENTATIONS_PER_INDEX), so colour costs about what one monochrome map does, every
-    # wavelength stays an unbiased quadrature, and the wavelengths' points interleave: the RGB
-    # map is about as smooth as one lattice of all N points. Measured on S6 (2° tables,
-    # replicate differences, standard metric): 2.60% at 2^20 where 16 separately shifted
-    # lattices of 2^16 gave 5.11% (one wavelength alone, 2^20: 0.96%).
+    # wavelength stays an unbiased quadrature, and the wavelengths' points interleave. Measured
+    # on S6 (2° tables, replicate differences, standard metric, scrambled Sobol'): 2.33% at
+    # 2^20 where 16 separately scrambled lattices of 2^16 gave 2.43%; one wavelength alone at
+    # 2^20: 0.72% — the colour weights' lobes leave each bin's own noise in the RGB map.
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, SUPERSAMPLE) or projection
