@@ -322,3 +322,18 @@ def test_preview_png_of_a_halo_map(tmp_path):
     write_preview_png(tmp_path / "p.png", m)
     img = read_png_rgb(tmp_path / "p.png")
     assert img.shape == (H, W, 3) and img[0, 0].max() == 0 and img.max() > 200
+
+
+@pytest.mark.parametrize("band", [(40, 120), (170, 180), (0, 3)])
+def test_disk_convolution_of_a_band_of_rows_equals_the_whole_sphere_computation(band):
+    """Rows without light are skipped (and outputs beyond the disk's reach left 0): the same
+    map as convolving every row, here forced by a 1e-300 speck at both poles."""
+    rng = np.random.default_rng(5)
+    p = np.zeros((180, 360, 2))
+    p[band[0]:band[1]] = rng.random((band[1] - band[0], 360, 2))
+    banded = convolve_solar_disk(p, np.radians(2.0))
+    whole = p.copy()
+    whole[0] += 1e-300
+    whole[-1] += 1e-300
+    np.testing.assert_allclose(banded, convolve_solar_disk(whole, np.radians(2.0)), rtol=0, atol=1e-12)
+    assert not np.any(convolve_solar_disk(np.zeros((90, 180)), 0.01))

@@ -83,21 +83,30 @@ def _apply(p, spectra, offsets, omega_row):
     H, W = p.shape[:2]
     # Channels first so every FFT runs along contiguous memory.
     pc = np.ascontiguousarray(np.moveaxis(p, -1, 0)) if p.ndim == 3 else p[None]
-    P = np.fft.rfft(pc, axis=-1)
-    Q = np.zeros_like(P)
-    Pf, Qf = P.view(np.float64), Q.view(np.float64)
-    tmp = np.empty(Qf.shape[1:])
-    for c in range(P.shape[0]):
-        for k, off in enumerate(offsets):
-            lo, hi = max(0, -off), min(H, H - off)
-            if hi <= lo:
-                continue
-            t = tmp[: hi - lo]
-            np.multiply(Pf[c, lo + off : hi + off], spectra[lo:hi, k], out=t)
-            Qf[c, lo:hi] += t
-    del P, Pf, tmp
-    q = np.fft.irfft(Q, n=W, axis=-1)
-    q /= omega_row[None, :, None]
+    # Only the rows that hold light, and the output rows within the kernel's reach of them
+    # (an oriented halo map is often empty over whole bands of latitude).
+    filled = np.flatnonzero(np.any(pc != 0.0, axis=(0, 2)))
+    q = np.zeros(pc.shape)
+    if filled.size:
+        reach = max(abs(off) for off in offsets)
+        r0, r1 = int(filled[0]), int(filled[-1]) + 1
+        o0, o1 = max(0, r0 - reach), min(H, r1 + reach)
+        P = np.zeros((pc.shape[0], H, W // 2 + 1), dtype=np.complex128)
+        P[:, r0:r1] = np.fft.rfft(pc[:, r0:r1], axis=-1)
+        Q = np.zeros((pc.shape[0], o1 - o0, W // 2 + 1), dtype=np.complex128)
+        Pf, Qf = P.view(np.float64), Q.view(np.float64)
+        tmp = np.empty(Qf.shape[1:])
+        for c in range(P.shape[0]):
+            for k, off in enumerate(offsets):
+                lo, hi = max(o0, -off), min(o1, H - off)
+                if hi <= lo:
+                    continue
+                t = tmp[: hi - lo]
+                np.multiply(Pf[c, lo + off : hi + off], spectra[lo:hi, k], out=t)
+                Qf[c, lo - o0 : hi - o0] += t
+        del P, Pf, tmp
+        q[:, o0:o1] = np.fft.irfft(Q, n=W, axis=-1)
+        q /= omega_row[None, :, None]
     return np.moveaxis(q, 0, -1).copy() if p.ndim == 3 else q[0]
 
 
