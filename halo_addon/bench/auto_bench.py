@@ -66,7 +66,9 @@ CONVERGED_ORIENTATIONS = 1 << 22
 #: Its lattice offset is none that a bake or a noise probe uses (they take offsets 0 … 3):
 #: a yardstick sharing the lattice points of what it judges reads that lattice's noise as 0.
 CONVERGED_LATTICE_OFFSET = 1000
-#: Bump when the lattice or the renderer changes what the converged map is (cached on disk).
+#: Bump when the renderer changes the integral the converged map stands for (cached on disk).
+#: A new quadrature rule alone leaves a cached one a valid, independent yardstick: the run of
+#: 2026-12-15 02:40 judged Sobol'-lattice plans against yardsticks built on the R3 lattice.
 CONVERGED_VERSION = 2
 
 
