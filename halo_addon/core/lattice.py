@@ -72,12 +72,7 @@ def sobol_digits(start, n, dims):
     out = np.empty((n, dims), dtype=np.uint32)
     if n == 0:
         return out
-    g = start ^ (start >> 1)
-    first = np.zeros(dims, dtype=np.uint32)
-    for j in range(BITS):
-        if (g >> j) & 1:
-            first ^= v[:, j]
-    out[0] = first
+    out[0] = sobol_digits_at([start], dims)[0]
     if n > 1:
         # Point k+1 = point k XOR v[ctz(k+1)]: one accumulated XOR per coordinate.
         k = np.arange(start + 1, start + n, dtype=np.int64)

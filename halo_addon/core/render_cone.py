@@ -60,7 +60,7 @@ import numpy as np
 
 from .beams import angle_tangents, direction_from_angles
 from .crystal import HexPrism
-from .render_table import MAX_CELL_SPREAD_RAD, _beam_mask, r3_lattice
+from .render_table import MAX_CELL_SPREAD_RAD, _beam_mask, r3_lattice, scatter_add
 
 #: Laws the cone integration covers (density a function of the world c-axis, spin uniform).
 CONE_KINDS = ("random", "plate", "column")
@@ -479,18 +479,6 @@ def _alpha_impulses(i0, f, amp4, x_alpha, n_alpha, tent=True):
     return idx, w
 
 
-def _scatter_add(target, idx, w):
-    """``target[idx] += w`` with repeats summed: ``np.add.at`` (fast from numpy 1.25), else
-    a bincount over the touched span."""
-    from .render_table import _FAST_UFUNC_AT
-
-    if _FAST_UFUNC_AT:
-        np.add.at(target, idx, w)
-        return
-    lo, hi = int(idx.min()), int(idx.max()) + 1
-    target[lo:hi] += np.bincount(idx - lo, weights=w, minlength=hi - lo)
-
-
 # --- the renderer --------------------------------------------------------------------------------
 
 def render_cone(table, population, s_world, disk_diameter_rad, projection, path_filter, settings=None):
@@ -670,7 +658,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                         pending[g] = np.zeros(size)
                     # in place, cost ∝ impulses (a bincount of the whole map per group, and the
                     # sum of two whole maps, cost ∝ map: 8 of S3's 26 CPU s at 1°)
-                    _scatter_add(pending[g], idx[per * a0:per * a1], w[per * a0:per * a1] * sh)
+                    scatter_add(pending[g], idx[per * a0:per * a1], w[per * a0:per * a1] * sh)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
             accum.add_raw(pending.pop(g), shapes[g])

@@ -867,10 +867,26 @@ def _finer_projection(projection, k):
 _FAST_UFUNC_AT = tuple(int(p) for p in np.__version__.split(".")[:2]) >= (1, 25)
 
 
+def scatter_add(target, idx, w):
+    """``target[idx] += w`` in place, repeated indices summed (``target`` flat float64).
+
+    ``ufunc.at`` (numpy ≥ 1.25: an indexed fast path) costs in proportion to the points, with no
+    map-sized result to allocate and add per call. Older numpy (a Blender that bundles one) has
+    only the slow generic ``ufunc.at``: a bincount over the span of indices touched there.
+    """
+    if _FAST_UFUNC_AT:
+        np.add.at(target, idx, w)
+        return
+    if idx.size == 0:
+        return
+    lo, hi = int(idx.min()), int(idx.max()) + 1
+    target[lo:hi] += np.bincount(idx - lo, weights=w, minlength=hi - lo)
+
+
 class _SplatBuffer:
     """Bilinear (tent) splats of weights into one flat accumulator; densities at the end.
 
-    One ``np.add.at`` per call into a buffer kept across calls (the projection's own
+    One :func:`scatter_add` per call into a buffer kept across calls (the projection's own
     ``splat`` returns a fresh density map per call, which dominates at 4 Mpixel fine grids).
     Equirect and pinhole maps accumulate on the grid padded by one pixel all round, as
     ``projection.splat`` does, so a splat's four pixels are one base index plus fixed offsets
@@ -935,13 +951,7 @@ class _SplatBuffer:
         np.multiply(wy0, x, out=weights[1])
         np.multiply(wy1, wx0, out=weights[2])
         np.multiply(wy1, x, out=weights[3])
-        # ufunc.at (numpy ≥ 1.25: an indexed fast path) adds in place: no map-sized bincount
-        # result to allocate and add per call. Older numpy (a Blender that bundles one) had only
-        # the slow generic ufunc.at: bincount there.
-        if _FAST_UFUNC_AT:
-            np.add.at(self.acc, index.ravel(), weights.ravel())
-        else:
-            self.acc += np.bincount(index.ravel(), weights=weights.ravel(), minlength=self.acc.size)
+        scatter_add(self.acc, index.ravel(), weights.ravel())
 
     def mass(self):
         """Accumulated weight per pixel, shape (H, W)."""
