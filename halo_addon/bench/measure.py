@@ -47,7 +47,7 @@ class Setting:
     rays: int | None = None
     integrator: str | None = None  # table: render_table.INTEGRATORS (None = "lattice")
     beam_tiers: tuple | None = None  # table lattice: render_table.BEAM_TIERS when None
-    lattice_offset: int | None = None  # table lattice: its shift (render_table.TableQuality), 0 when None
+    lattice_offset: int | None = None  # table lattice: TableQuality.lattice_offset (its scramble), 0 when None
 
     def label(self, random_only=False):
         if self.method == "table":

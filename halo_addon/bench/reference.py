@@ -45,7 +45,7 @@ INDEPENDENT_DIR = os.environ.get(
 #: the 2^22 references (S4 at 2^19: 0.75 % with the default tiers, 0.55 % with strides 1/1/4);
 #: S2–S5 references on 0.25° tables (keyed by their setting, no version bump needed).
 REFERENCE_MAP_VERSION = 5
-#: Lattice offset of the references built on the shifted lattice (S3, S6); their check is offset + 1.
+#: Lattice offset of the references built on the scrambled lattice (S3, S6); their check is offset + 1.
 REFERENCE_LATTICE_OFFSET = 1000
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
 CROSSCHECK_RAYS = 1 << 22
