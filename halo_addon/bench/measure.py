@@ -48,6 +48,7 @@ class Setting:
     integrator: str | None = None  # table: render_table.INTEGRATORS (None = "lattice")
     beam_tiers: tuple | None = None  # table lattice: render_table.BEAM_TIERS when None
     lattice_offset: int | None = None  # table lattice: TableQuality.lattice_offset (its scramble), 0 when None
+    exit_model: str | None = None  # table lattice: render_table.EXIT_MODELS, the renderer's default when None
 
     def label(self, random_only=False):
         if self.method == "table":
@@ -57,7 +58,8 @@ class Setting:
                 return f"table cone {self.table_resolution_deg:g}°"
             tiers = "" if self.beam_tiers is None else (" exact" if tuple(self.beam_tiers) == EXACT_TIERS else
                                                        " tiers " + "/".join(str(st) for _, st in self.beam_tiers))
-            return f"table {self.table_resolution_deg:g}° 2^{int(round(np.log2(self.orientations)))}{tiers}"
+            exits = "" if self.exit_model is None else f" {self.exit_model} exits"
+            return f"table {self.table_resolution_deg:g}° 2^{int(round(np.log2(self.orientations)))}{tiers}{exits}"
         if self.method == "montecarlo":
             return f"MC 2^{int(round(np.log2(self.rays)))} rays"
         return self.method
@@ -72,11 +74,14 @@ class Setting:
             d["beam_tiers"] = [[float(lo), int(st)] for lo, st in self.beam_tiers]
         if self.lattice_offset is not None:
             d["lattice_offset"] = int(self.lattice_offset)
+        if self.exit_model is not None:
+            d["exit_model"] = self.exit_model
         return d
 
     def quality(self):
+        extra = {} if self.exit_model is None else {"exit_model": self.exit_model}
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
-                            self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0))
+                            self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0), **extra)
 
 
 def _rgb_from_maps(maps, wavelengths):

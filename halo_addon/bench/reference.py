@@ -44,7 +44,9 @@ INDEPENDENT_DIR = os.environ.get(
 #: default thinning of faint beams (1/4 and 1/32 of the orientations) was the largest noise of
 #: the 2^22 references (S4 at 2^19: 0.75 % with the default tiers, 0.55 % with strides 1/1/4);
 #: S2–S5 references on 0.25° tables (keyed by their setting, no version bump needed).
-REFERENCE_MAP_VERSION = 5
+#: 6: the lattice's exit directions exact from the path (render_table.EXIT_MODELS): at 0.25°
+#: the maps moved by 0.013 / 0.028 / 0.030 % (S2 / S3 / S4, common lattice); S6 on 1° tables.
+REFERENCE_MAP_VERSION = 6
 #: Lattice offset of the references built on the scrambled lattice (S3, S6); their check is offset + 1.
 REFERENCE_LATTICE_OFFSET = 1000
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
@@ -82,10 +84,11 @@ def full_reference_specs():
     table-resolution error into the figures. S3, whose columns converge slowest: (0.25°, 2^24)
     on lattice offset 1000, checked against an independent replicate at 2^22 (offset 1001).
     S5 (a one-parameter law, ξx only): (0.25°, 2^21) against 2^20. S6 needs 48 tables
-    (3 aspects × 16 wavelengths), so on this machine its reference is a 2° table, (2°, 2^23)
+    (3 aspects × 16 wavelengths), so on this machine its reference is on 1° tables, (1°, 2^23)
     on offset 1000 (the wavelengths share the lattice, 2^19 points each), checked against an
-    independent replicate at 2^22. Oriented references evaluate every beam at every
-    orientation (``EXACT_TIERS``).
+    independent replicate at 2^22 (until version 6 it was on 2° tables, which left the 2°
+    benchmark points' table-resolution error out of their figures). Oriented references
+    evaluate every beam at every orientation (``EXACT_TIERS``).
     """
     specs = {}
     x = EXACT_TIERS  # oriented references thin no beams
@@ -97,8 +100,8 @@ def full_reference_specs():
         if is_random_only(scene):
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS)
         elif scene.optics.spectral:
-            specs[name] = ReferenceSpec(name, Setting("table", 2.0, 1 << 23, beam_tiers=x, lattice_offset=ref_offset),
-                                        Setting("table", 2.0, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
+            specs[name] = ReferenceSpec(name, Setting("table", 1.0, 1 << 23, beam_tiers=x, lattice_offset=ref_offset),
+                                        Setting("table", 1.0, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
                                         CROSSCHECK_RAYS_SPECTRAL)
         elif name == "S3":
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=ref_offset),

@@ -52,7 +52,9 @@ def full_plan(name, scene):
     elif scene.optics.spectral:
         # Orientations are split over the 16 wavelengths, at least 2^15 each (render_table).
         table = [Setting("table", 4.0, 1 << 19), Setting("table", 2.0, 1 << 19), Setting("table", 2.0, 1 << 20),
-                 Setting("table", 2.0, 1 << 21)]
+                 Setting("table", 2.0, 1 << 21), Setting("table", 1.0, 1 << 20), Setting("table", 1.0, 1 << 21),
+                 # the first-order exit directions of sessions before the exact ones
+                 Setting("table", 2.0, 1 << 21, exit_model="linear")]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:
@@ -60,7 +62,9 @@ def full_plan(name, scene):
                  Setting("table", 0.5, 1 << 19), Setting("table", 0.5, 1 << 20),
                  # The references' own table resolution: this point's figure leaves out the
                  # 0.25° table's resolution error (0.5° against 0.25° is 0.18 % on S4).
-                 Setting("table", 0.25, 1 << 20)]
+                 Setting("table", 0.25, 1 << 20),
+                 # the first-order exit directions of sessions before the exact ones
+                 Setting("table", 1.0, 1 << 19, exit_model="linear"), Setting("table", 0.5, 1 << 19, exit_model="linear")]
         if all(p.orientation.kind in ("plate", "column") for p in scene.populations):
             # The opt-in cone integration (no orientation count).
             table += [Setting("table", r, 1, integrator="cone") for r in (1.0, 0.5)]

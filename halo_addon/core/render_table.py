@@ -6,8 +6,10 @@ Per population the phase function is (DESIGN §1)
 
 with ``A`` the crystal's cross-section towards the sun and ``w_b``, ``e_b`` the power and exit
 direction of beam b at the sun direction in the crystal frame, ``s_c = Rᵀ s``. The tables give
-``w_b`` and ``e_b`` at cell centres with their first derivatives, so inside a cell both are
-linear in (θ, φ): this is the paper's intensity ratio carried to first order in 3-D.
+``w_b`` and ``e_b`` at cell centres with their first derivatives, so inside a cell both can be
+linear in (θ, φ): this is the paper's intensity ratio carried to first order in 3-D. The
+lattice goes one step further for ``e_b``, which the beam's path fixes in closed form
+(:mod:`.exit_geometry`).
 
 ``random`` crystals (uniform over SO(3))
     ``s_c`` is uniform on the sphere and the map depends on the deviation D alone. Every table
@@ -21,8 +23,9 @@ every other law
     seeded per call, see :func:`lattice_seeds`; a spectral call's wavelengths share it through
     one more coordinate) is sent through the law's inverse CDFs
     (:func:`orientation.rotations_from_unit_cube`); each orientation looks up the
-    table cell of ``s_c`` (reduced by the D6h symmetry), evaluates all its beams to first order,
-    and splats them bilinearly into the projection, weighted by the cross-section. The solar
+    table cell of ``s_c`` (reduced by the D6h symmetry), evaluates all its beams — powers to
+    first order, exit directions exactly from the path (:mod:`.exit_geometry`) — and splats
+    them bilinearly into the projection, weighted by the cross-section. The solar
     disk is an exact spherical convolution on equirect maps and a jitter of the sun direction
     over the disk (two more lattice dimensions) for other projections.
 
@@ -38,6 +41,7 @@ import time
 
 import numpy as np
 
+from .beams import direction_from_angles
 from .conventions import sun_direction
 from .crystal import HexPrism
 from .lattice import scrambled_sobol
@@ -64,6 +68,13 @@ ORIENTATION_CHUNK = 1 << 15
 #: (0.67 % at 1°, 0.20 % at 0.5° against its own 0.25°) but its polar grid blurs sharp
 #: features (subsun peak 3 % low), so it is opt-in.
 INTEGRATORS = ("lattice", "cone")
+#: How the lattice evaluates a beam's exit direction inside its table cell: ``exact`` (the
+#: path's refraction-reflection-refraction in closed form, :mod:`.exit_geometry`; the default)
+#: or ``linear`` (the table's first-order model, the paper's intensity ratio carried to first
+#: order). Measured at 1° tables against 0.25° ones on a common lattice with every beam
+#: evaluated (standard metric): S2 0.56 → 0.43 %, S3 0.64 → 0.41 %, S4 0.69 → 0.28 %; at 0.5°
+#: 0.16 → 0.12, 0.21 → 0.15, 0.19 → 0.094 %. Powers stay first order in both.
+EXIT_MODELS = ("exact", "linear")
 
 
 #: Beam tiers by power: (lower bound, stride). A beam carrying at least the bound is evaluated
@@ -100,6 +111,8 @@ class TableQuality:
         share it, each taking its bin of the lattice's wavelength coordinate): renders with
         different offsets are independent replicates (a yardstick that must not share the
         lattice of what it judges).
+    exit_model : str
+        One of :data:`EXIT_MODELS` (the lattice's exit directions).
     """
 
     name: str = "final"
@@ -108,10 +121,13 @@ class TableQuality:
     integrator: str = "lattice"
     beam_tiers: tuple | None = None
     lattice_offset: int = 0
+    exit_model: str = "exact"
 
     def __post_init__(self):
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        if self.exit_model not in EXIT_MODELS:
+            raise ValueError(f"exit_model must be one of {EXIT_MODELS}, got {self.exit_model!r}")
         if self.beam_tiers is not None:
             object.__setattr__(self, "beam_tiers", check_beam_tiers(self.beam_tiers))
         if not (isinstance(self.lattice_offset, (int, np.integer)) and self.lattice_offset >= 0):
@@ -311,7 +327,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
                 m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter,
                                           per_index * n_values.size, disk_in_samples=not is_equirect,
                                           lattice_segment=q.lattice_offset, beam_tiers=q.tiers,
-                                          wavelength_bin=joint)
+                                          wavelength_bin=joint, exit_model=q.exit_model)
                 oriented += w * m
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
@@ -653,12 +669,19 @@ def _render_random(table, s_world, disk_diameter_rad, projection, path_filter, r
 #: orientation gives 4–5 M samples a chunk). ``np.add.at`` has no per-call cost to amortise.
 SAMPLE_BATCH = 1 << 19
 
-#: Rows of the packed beam columns (:func:`_tiers`): exit direction, its θ and φ derivatives,
-#: power and its two derivatives (the powers already times the tier's stride).
-_E, _JT, _JP, _P, _GT, _GP = slice(0, 3), slice(3, 6), slice(6, 9), 9, 10, 11
+#: Rows of the packed beam columns (:func:`_tiers`). Both layouts start with the power and its
+#: θ and φ derivatives (times the tier's stride). First-order layout (``"linear"``, 12 rows):
+#: then the exit direction and its θ and φ derivatives.
+_P, _GT, _GP, _E, _JT, _JP = 0, 1, 2, slice(3, 6), slice(6, 9), slice(9, 12)
+#: Exact layout (``"exact"``, 15 rows, :mod:`.exit_geometry`): then the D6h element's nonzero
+#: entries (xx, xy, yx, yy, zz), ``g n_e``, the exit normal, and 1 for refracted beams. An
+#: external reflection stores ``−g`` and zeros for ``g n_e`` and ``n_x``: the refraction's
+#: expressions then reduce to ``e = g s`` (:func:`_exact_exits`).
+_G, _GNE, _NX, _REFRACTED = slice(3, 8), slice(8, 11), slice(11, 14), 14
 #: Rows of the packed orientation columns: the 3×3 domain-crystal → world matrix (row-major),
-#: the cell offsets (θ − θ_i, φ − φ_j) and the cross-section.
-_MAT, _DT, _DP, _AREA = slice(0, 9), 9, 10, 11
+#: the cell offsets (θ − θ_i, φ − φ_j), the cross-section and the domain direction towards the sun.
+_MAT, _DT, _DP, _AREA, _SD = slice(0, 9), 9, 10, 11, slice(12, 15)
+_ORIENT_ROWS = 15
 
 
 @dataclass
@@ -668,13 +691,15 @@ class _Tier:
     count: np.ndarray  # (nodes,)
 
 
-def _tiers(table, keep, beam_tiers=BEAM_TIERS):
-    """The tiers' beams packed as columns of one (12, B) float32 array, tier by tier, by node.
+def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
+    """The tiers' beams packed as columns of one (R, B) float32 array, tier by tier, by node.
 
-    Column layout: rows :data:`_E`, :data:`_JT`, :data:`_JP` (direction and its derivatives),
-    :data:`_P`, :data:`_GT`, :data:`_GP` (power and derivatives, times the tier's stride, so a
-    sample's weight is ``max(p + g_θ δθ + g_φ δφ, 0) × area``). Rows of a (12, ·) array gather
-    as twelve contiguous 1-D takes (:func:`_gather_columns`).
+    Rows :data:`_P`, :data:`_GT`, :data:`_GP`: power and derivatives, times the tier's stride, so
+    a sample's weight is ``max(p + g_θ δθ + g_φ δφ, 0) × area``. ``layout="linear"``: then
+    :data:`_E`, :data:`_JT`, :data:`_JP` (direction and its derivatives); R = 12.
+    ``layout="exact"``: then the exit geometry of :mod:`.exit_geometry` (rows :data:`_G`,
+    :data:`_GNE`, :data:`_NX`, :data:`_REFRACTED`); R = 15. Rows of an
+    (R, ·) array gather as R contiguous 1-D takes (:func:`_gather_columns`).
     """
     node = table.node
     power = table.power
@@ -683,24 +708,90 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS):
     for lower, _ in beam_tiers:
         selected.append(np.flatnonzero(keep & (power >= lower) & (power < upper)))  # in node order
         upper = lower
+    exact = layout == "exact"
+    if exact:
+        from .exit_geometry import D6H
+
+        g_index, _ = _group_elements(table)
+        normals = HexPrism(table.spec.aspect).normals
+        g_rows = D6H[:, [0, 0, 1, 1, 2], [0, 1, 0, 1, 2]].astype(np.float32)  # (24, 5)
     # One array filled in place, row by row (a concatenation of per-tier blocks took 0.4 s and
     # twice the memory on a 0.25° table's 5.7 M beams).
-    columns = np.empty((12, sum(idx.size for idx in selected)), dtype=np.float32)
+    columns = np.empty((15 if exact else 12, sum(idx.size for idx in selected)), dtype=np.float32)
     tiers = []
     offset = 0
     for (_, stride), idx in zip(beam_tiers, selected):
         count = np.bincount(node[idx], minlength=table.n_nodes)
         start = offset + np.concatenate([[0], np.cumsum(count)])
         end = offset + idx.size
-        columns[_E, offset:end] = table.direction[idx].T
-        columns[_JT, offset:end] = table.jacobian[idx, 0].T
-        columns[_JP, offset:end] = table.jacobian[idx, 1].T
+        if exact:
+            g = g_index[idx]
+            refracted = table.length[idx] > 1
+            columns[_G, offset:end] = np.where(refracted[:, None], g_rows[g], -g_rows[g]).T
+            gne = np.einsum("bij,bj->bi", D6H[g], normals[table.entry_face[idx]])
+            columns[_GNE, offset:end] = np.where(refracted[:, None], gne, 0.0).T
+            columns[_NX, offset:end] = np.where(refracted[:, None], normals[table.exit_face[idx]], 0.0).T
+            columns[_REFRACTED, offset:end] = refracted
+        else:
+            columns[_E, offset:end] = table.direction[idx].T
+            columns[_JT, offset:end] = table.jacobian[idx, 0].T
+            columns[_JP, offset:end] = table.jacobian[idx, 1].T
         columns[_P, offset:end] = power[idx]
-        columns[_GT:, offset:end] = table.power_grad[idx].T
-        columns[_P:, offset:end] *= np.float32(stride)
+        columns[_GT:_GP + 1, offset:end] = table.power_grad[idx].T
+        columns[_P:_GP + 1, offset:end] *= np.float32(stride)
         tiers.append(_Tier(stride, start, count))
         offset = end
     return tiers, columns
+
+
+def _group_elements(table):
+    """:func:`exit_geometry.beam_group_elements`, computed once per table object."""
+    from .exit_geometry import beam_group_elements
+
+    return table.cached("exit_group_elements", lambda: beam_group_elements(table))
+
+
+def _exact_exits(o, c, n):
+    """Exit directions (3, S) of gathered samples in the exact layout, and their validity (S,).
+
+    ``e = refract(g·refract(−s, n_e), n_x)`` in float32 (:func:`exit_geometry.exit_directions`
+    in float64 is the reference), with ``s`` the sample's domain direction towards the sun;
+    invalid where the entry face is unlit or the exit totally reflects (external reflections
+    are always valid: their power model already vanishes with the lit area).
+    """
+    sd = o[_SD]
+    g = c[_G]
+    v = np.empty_like(sd)
+    np.multiply(g[0], sd[0], out=v[0])
+    v[0] += g[1] * sd[1]
+    np.multiply(g[2], sd[0], out=v[1])
+    v[1] += g[3] * sd[1]
+    np.multiply(g[4], sd[2], out=v[2])
+    gne, nx = c[_GNE], c[_NX]
+    inv = np.float32(1.0 / n)
+    c1 = np.einsum("is,is->s", gne, v)  # n_e·s, g orthogonal
+    cos1 = 1.0 - c1 * c1
+    cos1 *= -(inv * inv)
+    cos1 += 1.0
+    np.maximum(cos1, 0.0, out=cos1)
+    np.sqrt(cos1, out=cos1)
+    a = c1 * inv
+    a -= cos1
+    t2 = v * (-inv)
+    t2 += a * gne
+    c2 = np.einsum("is,is->s", nx, t2)
+    q = 1.0 - c2 * c2
+    q *= -np.float32(n * n)
+    q += 1.0
+    valid = (c2 > 0.0) & (q > 0.0) & (c1 > 0.0)
+    np.maximum(q, 0.0, out=q)
+    np.sqrt(q, out=q)
+    q -= np.float32(n) * c2
+    e = t2
+    e *= np.float32(n)
+    e += q * nx
+    valid |= c[_REFRACTED] == 0.0
+    return e, valid
 
 
 def _gather_columns(a, index):
@@ -739,7 +830,7 @@ def _tier_samples(tiers, k, index, n_total):
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
                      n_orientations, disk_in_samples, lattice_segment=0, beam_tiers=BEAM_TIERS,
-                     wavelength_bin=None):
+                     wavelength_bin=None, exit_model="exact"):
     """One oriented population's map on ``projection``: the lattice quadrature.
 
     ``n_orientations`` points of the scrambled lattice; with ``wavelength_bin = (l, L)`` the
@@ -804,36 +895,50 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
         k, dt, dp = table.nearest_node(theta, phi)
         total_area += area.sum()
         forward += np.sum(area * fwd_node[k])
-        orient = np.empty((12, m), dtype=np.float32)
+        orient = np.empty((_ORIENT_ROWS, m), dtype=np.float32)
         orient[_MAT] = -np.matmul(rot, g).reshape(m, 9).T  # domain crystal → world, reversed
         orient[_DT] = dt
         orient[_DP] = dp
         orient[_AREA] = area
+        if exit_model == "exact":
+            orient[_SD] = direction_from_angles(theta, phi).T
         hit[k] = True
         chunks.append((index, k.astype(np.int32), orient))
-    tiers, columns = _tiers(table, keep & hit[table.node], beam_tiers)
+    reached = keep & hit[table.node]
+    layouts = [("linear", reached)]
+    if exit_model == "exact":
+        _, known = _group_elements(table)
+        layouts = [("exact", reached & known), ("linear", reached & ~known)]
     buffer = _SplatBuffer(projection)
-    for index, k, orient in chunks:
-        sample, beam = _tier_samples(tiers, k, index, n_orientations)
-        for b0 in range(0, sample.size, SAMPLE_BATCH):
-            o = _gather_columns(orient, sample[b0:b0 + SAMPLE_BATCH])
-            c = _gather_columns(columns, beam[b0:b0 + SAMPLE_BATCH])
-            a, b = o[_DT], o[_DP]
-            # First order in the cell: e + J_θ δθ + J_φ δφ, p + g_θ δθ + g_φ δφ.
-            e = c[_E]
-            e += c[_JT] * a
-            e += c[_JP] * b
-            pw = c[_P]
-            pw += c[_GT] * a
-            pw += c[_GP] * b
-            np.maximum(pw, 0.0, out=pw)
-            pw *= o[_AREA]
-            view = np.einsum("ijs,js->is", o[_MAT].reshape(3, 3, -1), e)
-            if mirror_normal is not None:
-                flipped = view - 2.0 * (mirror_normal @ view) * mirror_normal[:, None]
-                view = np.concatenate([view, flipped], axis=1)
-                pw = np.concatenate([pw, pw]) * np.float32(0.5)
-            buffer.add_components(view[0], view[1], view[2], pw)
+    n = np.float32(table.spec.refractive_index)
+    for layout, beams in layouts:
+        if not beams.any():
+            continue
+        tiers, columns = _tiers(table, beams, beam_tiers, layout)
+        for index, k, orient in chunks:
+            sample, beam = _tier_samples(tiers, k, index, n_orientations)
+            for b0 in range(0, sample.size, SAMPLE_BATCH):
+                o = _gather_columns(orient, sample[b0:b0 + SAMPLE_BATCH])
+                c = _gather_columns(columns, beam[b0:b0 + SAMPLE_BATCH])
+                a, b = o[_DT], o[_DP]
+                pw = c[_P]  # power to first order in the cell: p + g_θ δθ + g_φ δφ
+                pw += c[_GT] * a
+                pw += c[_GP] * b
+                np.maximum(pw, 0.0, out=pw)
+                pw *= o[_AREA]
+                if layout == "exact":
+                    e, valid = _exact_exits(o, c, n)
+                    pw *= valid
+                else:  # first order: e + J_θ δθ + J_φ δφ
+                    e = c[_E]
+                    e += c[_JT] * a
+                    e += c[_JP] * b
+                view = np.einsum("ijs,js->is", o[_MAT].reshape(3, 3, -1), e)
+                if mirror_normal is not None:
+                    flipped = view - 2.0 * (mirror_normal @ view) * mirror_normal[:, None]
+                    view = np.concatenate([view, flipped], axis=1)
+                    pw = np.concatenate([pw, pw]) * np.float32(0.5)
+                buffer.add_components(view[0], view[1], view[2], pw)
     out = buffer.density()
     if mirror_columns is not None:
         out = _mirror_mean(out, mirror_columns)
