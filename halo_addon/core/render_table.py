@@ -710,11 +710,7 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         upper = lower
     exact = layout == "exact"
     if exact:
-        from .exit_geometry import D6H
-
-        g_index, _ = _group_elements(table)
-        normals = HexPrism(table.spec.aspect).normals
-        g_rows = D6H[:, [0, 0, 1, 1, 2], [0, 1, 0, 1, 2]].astype(np.float32)  # (24, 5)
+        geometry = _exact_rows(table)
     # One array filled in place, row by row (a concatenation of per-tier blocks took 0.4 s and
     # twice the memory on a 0.25° table's 5.7 M beams).
     columns = np.empty((15 if exact else 12, sum(idx.size for idx in selected)), dtype=np.float32)
@@ -725,13 +721,7 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         start = offset + np.concatenate([[0], np.cumsum(count)])
         end = offset + idx.size
         if exact:
-            g = g_index[idx]
-            refracted = table.length[idx] > 1
-            columns[_G, offset:end] = np.where(refracted[:, None], g_rows[g], -g_rows[g]).T
-            gne = np.einsum("bij,bj->bi", D6H[g], normals[table.entry_face[idx]])
-            columns[_GNE, offset:end] = np.where(refracted[:, None], gne, 0.0).T
-            columns[_NX, offset:end] = np.where(refracted[:, None], normals[table.exit_face[idx]], 0.0).T
-            columns[_REFRACTED, offset:end] = refracted
+            np.take(geometry, idx, axis=1, out=columns[_G.start:_REFRACTED + 1, offset:end])
         else:
             columns[_E, offset:end] = table.direction[idx].T
             columns[_JT, offset:end] = table.jacobian[idx, 0].T
@@ -742,6 +732,27 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         tiers.append(_Tier(stride, start, count))
         offset = end
     return tiers, columns
+
+
+def _exact_rows(table):
+    """Rows :data:`_G` … :data:`_REFRACTED` of every beam of ``table``, (12, B) float32, once per table."""
+    def compute():
+        from .exit_geometry import D6H
+
+        g, _ = _group_elements(table)
+        normals = HexPrism(table.spec.aspect).normals
+        refracted = table.length > 1
+        rows = np.empty((_REFRACTED + 1 - _G.start, g.size), dtype=np.float32)
+        g_rows = D6H[:, [0, 0, 1, 1, 2], [0, 1, 0, 1, 2]]  # (24, 5): the nonzero entries
+        base = _G.start
+        rows[_G.start - base:_G.stop - base] = np.where(refracted[:, None], g_rows[g], -g_rows[g]).T
+        gne = np.einsum("bij,bj->bi", D6H[g], normals[table.entry_face])
+        rows[_GNE.start - base:_GNE.stop - base] = np.where(refracted[:, None], gne, 0.0).T
+        rows[_NX.start - base:_NX.stop - base] = np.where(refracted[:, None], normals[table.exit_face], 0.0).T
+        rows[_REFRACTED - base] = refracted
+        return rows
+
+    return table.cached("exit_rows", compute)
 
 
 def _group_elements(table):
