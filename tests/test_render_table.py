@@ -199,6 +199,28 @@ def test_no_nan_or_inf_for_any_kind_mixture_or_spectrum():
     assert np.all(np.isfinite(res.rgb)) and np.isfinite(res.forward_fraction)
 
 
+def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps():
+    """``mix``: the solar disk and binning are linear, so mixing before them changes nothing."""
+    from halo_addon.core.spectrum import spectral_rgb_weights
+
+    pops = [POPULATIONS["random"], POPULATIONS["plate"], POPULATIONS["column"]]
+    optics = Optics(None, (400.0, 550.0, 700.0))
+    scene = _scene(25.0, pops, disk_deg=0.53, optics=optics)
+    n_values = [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm]
+    q = TableQuality("test", RANDOM_TABLE_DEG, 1 << 15)
+    proj = EquirectProjection(*COARSE)
+    w = spectral_rgb_weights(np.array(optics.wavelengths_nm))
+    per = render_table.render_table(scene, proj, n_values, quality=q)
+    mixed = render_table.render_table(scene, proj, n_values, quality=q, mix=w)
+    assert mixed.maps.shape == (3,) + per.maps.shape[1:]
+    expected = np.einsum("lhw,lc->chw", per.maps.astype(np.float64), w)
+    scale = np.abs(expected).max()
+    np.testing.assert_allclose(mixed.maps, expected, atol=MIXTURE_TOL * scale)
+    np.testing.assert_array_equal(mixed.forward_fraction, per.forward_fraction)
+    with pytest.raises(ValueError, match="mix"):
+        render_table.render_table(scene, proj, n_values, quality=q, mix=w[:2])
+
+
 #: Mixing is linear in the normalised weights: only float32 rounding of the maps.
 MIXTURE_TOL = 1e-5
 

@@ -44,7 +44,7 @@ from ..core.auto import CameraView, SUN_EXCLUDE_RAD, plan, planned_quality, plan
 from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices
 from ..core.render_table import EXACT_TIERS, QUALITY_PRESETS, TableQuality, render_table
-from .measure import _rgb_from_maps, bench_dir, scene_sun_dir, table_cache
+from .measure import _mix, _rgb_from_maps, bench_dir, scene_sun_dir, table_cache
 from .scenes import build_scenes, is_random_only
 
 #: The full bake: the Final preset over the whole sky.
@@ -114,8 +114,9 @@ QUICK_CAMERAS = ("wide", "tele22")
 def render_map(scene, width, height, quality, cache):
     """``table`` render of ``scene`` on a ``width × height`` equirect: RGB (H, W, 3) in 1/sr."""
     n_values, wavelengths = refractive_indices(scene.optics)
-    result = render_table(scene, EquirectProjection(int(width), int(height)), n_values, quality=quality, cache=cache)
-    return _rgb_from_maps(result.maps, wavelengths)
+    result = render_table(scene, EquirectProjection(int(width), int(height)), n_values, quality=quality, cache=cache,
+                          mix=_mix(wavelengths))
+    return _rgb_from_maps(result.maps, wavelengths is not None)
 
 
 def camera_error(rgb, ref_rgb, camera, sun_dir):

@@ -84,13 +84,21 @@ class Setting:
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0), **extra)
 
 
-def _rgb_from_maps(maps, wavelengths):
+def _mix(wavelengths):
+    """``render_table``'s ``mix`` for these wavelengths (None: monochrome)."""
     if wavelengths is None:
-        return np.repeat(np.asarray(maps[0], dtype=np.float32)[..., None], 3, axis=-1)
+        return None
     from ..core.spectrum import spectral_rgb_weights
 
-    w = np.asarray(spectral_rgb_weights(wavelengths), dtype=float)
-    return np.einsum("lhw,lc->hwc", np.asarray(maps, dtype=np.float64), w)
+    return np.asarray(spectral_rgb_weights(wavelengths), dtype=float)
+
+
+def _rgb_from_maps(maps, spectral):
+    """(H, W, 3) from ``render_table`` maps: one monochrome map, or three already mixed by
+    ``mix=_mix(wavelengths)``."""
+    if not spectral:
+        return np.repeat(np.asarray(maps[0], dtype=np.float32)[..., None], 3, axis=-1)
+    return np.moveaxis(np.asarray(maps, dtype=np.float64), 0, -1)
 
 
 def render_rgb(scene, setting, width, height, cache=None, seed=0):
@@ -106,8 +114,9 @@ def render_rgb(scene, setting, width, height, cache=None, seed=0):
     projection = EquirectProjection(int(width), int(height))
     if setting.method == "table":
         n_values, wavelengths = refractive_indices(scene.optics)
-        result = render_table(scene, projection, n_values, quality=setting.quality(), cache=cache or table_cache())
-        rgb = np.asarray(_rgb_from_maps(result.maps, wavelengths), dtype=np.float32)
+        result = render_table(scene, projection, n_values, quality=setting.quality(), cache=cache or table_cache(),
+                              mix=_mix(wavelengths))
+        rgb = np.asarray(_rgb_from_maps(result.maps, wavelengths is not None), dtype=np.float32)
         return np.nan_to_num(rgb, copy=False, nan=0.0, posinf=0.0, neginf=0.0), dict(result.info)
     result = render_scene(scene, method=setting.method, projection=projection, rays=setting.rays, seed=seed)
     return result.rgb, dict(result.info)

@@ -169,23 +169,27 @@ def render_scene(scene, method="table", width=1440, height=720, projection=None,
 
         projection = EquirectProjection(int(width), int(height))
     n_values, wavelengths = refractive_indices(scene.optics)
+    w = None if wavelengths is None else _rgb_weights(wavelengths)
+    # ``table`` mixes the wavelengths itself (its solar disk is then convolved 3 times, not L).
+    mixed = method == "table" and w is not None
+    options = {"mix": w} if mixed else {}
     if method == "montecarlo":
         result = fn(scene, projection, n_values, n_rays=rays, seed=seed)
     elif method == "table" and quality is not None:
-        result = fn(scene, projection, n_values, quality=quality)
+        result = fn(scene, projection, n_values, quality=quality, **options)
     else:
-        result = fn(scene, projection, n_values)
+        result = fn(scene, projection, n_values, **options)
     warnings = []
     maps = _finite(np.asarray(result.maps, dtype=np.float64), "the method's maps", warnings)
-    if maps.shape != (n_values.shape[0], projection.height, projection.width):
-        raise ValueError(f"method {method!r} returned maps of shape {maps.shape}, expected {(n_values.shape[0], projection.height, projection.width)}")
+    expected = (3 if mixed else n_values.shape[0], projection.height, projection.width)
+    if maps.shape != expected:
+        raise ValueError(f"method {method!r} returned maps of shape {maps.shape}, expected {expected}")
     forward = _finite(np.atleast_1d(np.asarray(result.forward_fraction, dtype=float)), "forward_fraction", warnings)
     if wavelengths is None:
         rgb = np.repeat(maps[0][..., None], 3, axis=-1)
         forward_fraction = float(forward[0])
     else:
-        w = _rgb_weights(wavelengths)
-        rgb = np.einsum("lhw,lc->hwc", maps, w)
+        rgb = np.moveaxis(maps, 0, -1) if mixed else np.einsum("lhw,lc->hwc", maps, w)
         share = w @ REC709_LUMINANCE  # sums to 1: each column of w does
         forward_fraction = float(np.sum(forward * share))
     rgb = _finite(rgb, "the RGB map", warnings).astype(np.float32)

@@ -254,7 +254,7 @@ def _default_cache():
 
 
 @computes
-def render_table(scene, projection, n_values, quality=None, cache=None):
+def render_table(scene, projection, n_values, quality=None, cache=None, mix=None):
     """Render every population of ``scene`` for each refractive index with the tables.
 
     Parameters
@@ -267,11 +267,16 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
         ``"preview"``, ``"final"`` (default) or ``"reference"``.
     cache : TableCache, optional
         Where tables come from (default: the on-disk cache of :func:`table3d.default_cache_dir`).
+    mix : array_like, shape (L, C), optional
+        Return the C maps ``Σ_l mix[l, c] · map_l`` instead of the L maps (e.g. the RGB weights
+        of :func:`spectrum.spectral_rgb_weights`): the solar disk is then convolved C times
+        instead of L (16 wavelengths: 3.3 of S6's 14 CPU s at (2°, 2^19) went to convolutions).
 
     Returns
     -------
     MethodResult
-        Maps (L, H, W) in 1/sr with the solar disk, forward fractions (L,), info.
+        Maps (L, H, W) — or (C, H, W) with ``mix`` — in 1/sr with the solar disk, forward
+        fractions (L,), info.
     """
     from .render import MethodResult
 
@@ -300,6 +305,14 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
     fine = _finer_projection(projection, SUPERSAMPLE) or projection
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
+    if mix is not None:
+        mix = np.asarray(mix, dtype=float)
+        if mix.ndim != 2 or mix.shape[0] != n_values.size or not np.all(np.isfinite(mix)):
+            raise ValueError(f"mix must be a finite (L, C) array with L = {n_values.size} refractive indices, "
+                             f"got shape {mix.shape}")
+        maps = np.zeros((mix.shape[1], projection.height, projection.width))
+        mixed_oriented = np.zeros((mix.shape[1], fine.height, fine.width)) if any_oriented else None
+    bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
         oriented = np.zeros((fine.height, fine.width)) if any_oriented else None
@@ -327,24 +340,54 @@ def render_table(scene, projection, n_values, quality=None, cache=None):
                 m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter,
                                           per_index * n_values.size, disk_in_samples=not is_equirect,
                                           lattice_segment=q.lattice_offset, beam_tiers=q.tiers,
-                                          wavelength_bin=joint, exit_model=q.exit_model)
+                                          wavelength_bin=joint, exit_model=q.exit_model, bin_cache=bin_cache)
                 oriented += w * m
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
-        if oriented is None:
-            maps[li] = acc
+        if mix is not None:
+            # Everything after the splat is linear: mix first, convolve and bin C maps at the end.
+            for c in range(mix.shape[1]):
+                maps[c] += mix[li, c] * acc
+                if oriented is not None:
+                    mixed_oriented[c] += mix[li, c] * oriented
             continue
-        if is_equirect and sun.disk_diameter_rad > 0.0 and oriented.any():
-            from .maps import convolve_solar_disk
-
-            t1 = time.perf_counter()
-            oriented = convolve_solar_disk(oriented, sun.disk_diameter_rad)  # linear: once per index
-            t_render += time.perf_counter() - t1
-        if fine is not projection:
-            oriented = _bin_to(oriented, fine, projection, SUPERSAMPLE)
-        maps[li] = acc + oriented
+        t1 = time.perf_counter()
+        maps[li] = acc + _finish_oriented(oriented, sun, is_equirect, fine, projection)
+        t_render += time.perf_counter() - t1
+    if mix is not None and mixed_oriented is not None:
+        t1 = time.perf_counter()
+        for c in range(mix.shape[1]):
+            maps[c] += _finish_oriented(mixed_oriented[c], sun, is_equirect, fine, projection)
+        t_render += time.perf_counter() - t1
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info)
+
+
+def _wavelength_bins(cache, start, m, dims, seeds, n_bins):
+    """Wavelength bin (int16) of lattice points start … start + m − 1, kept in ``cache`` (a dict
+    or None) for the other wavelengths of the render: each would otherwise draw the whole
+    run's wavelength coordinate again (S6 at 2^21: 16 × 2^21 coordinates, ~1 CPU s)."""
+    key = (start, m, dims, tuple(seeds), n_bins)
+    if cache is not None and key in cache:
+        return cache[key]
+    lam = scrambled_sobol(start, m, dims, seeds, axes=[dims - 1])[:, 0]
+    bins = np.minimum(np.floor(lam * n_bins), n_bins - 1).astype(np.int16)
+    if cache is not None:
+        cache[key] = bins
+    return bins
+
+
+def _finish_oriented(oriented, sun, is_equirect, fine, projection):
+    """An oriented map on the fine grid → the caller's pixels: solar disk (equirect), binning."""
+    if oriented is None:
+        return 0.0
+    if is_equirect and sun.disk_diameter_rad > 0.0 and oriented.any():
+        from .maps import convolve_solar_disk
+
+        oriented = convolve_solar_disk(oriented, sun.disk_diameter_rad)  # linear: once per map
+    if fine is not projection:
+        oriented = _bin_to(oriented, fine, projection, SUPERSAMPLE)
+    return oriented
 
 
 def _use_cone(population, quality, is_equirect):
@@ -841,12 +884,13 @@ def _tier_samples(tiers, k, index, n_total):
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
                      n_orientations, disk_in_samples, lattice_segment=0, beam_tiers=BEAM_TIERS,
-                     wavelength_bin=None, exit_model="exact"):
+                     wavelength_bin=None, exit_model="exact", bin_cache=None):
     """One oriented population's map on ``projection``: the lattice quadrature.
 
     ``n_orientations`` points of the scrambled lattice; with ``wavelength_bin = (l, L)`` the
     lattice has one more dimension, the wavelength's, and only its points in bin l of L are
-    used (about n / L): the L wavelengths of a spectral render share one joint lattice.
+    used (about n / L): the L wavelengths of a spectral render share one joint lattice (and,
+    through ``bin_cache``, a dict kept by the caller, one computation of its bins).
     """
     from .orientation import rotations_from_unit_cube
 
@@ -889,8 +933,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
             u = scrambled_sobol(start, m, dims, seeds)
         else:
             # The wavelength coordinate of the run, then the others only at this bin's points.
-            lam = scrambled_sobol(start, m, dims, seeds, axes=[dims - 1])[:, 0]
-            index = start + np.flatnonzero(np.floor(lam * n_bins) == bin_index)
+            index = start + np.flatnonzero(_wavelength_bins(bin_cache, start, m, dims, seeds, n_bins) == bin_index)
             m = index.size
             if m == 0:
                 continue
