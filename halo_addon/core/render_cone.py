@@ -105,6 +105,9 @@ class ConeSettings:
         Beams carrying less than ``faint_power`` of the intercepted power at their node (at
         1° cells: 70% of the beams, 2–3% of the power, and the fastest-moving ones) may sweep
         ``faint_arc_factor`` times the arc per part.
+    exact_exits : bool
+        A part's deviation and position angle at its centre exactly from the beam's path
+        (:mod:`.exit_geometry`; its spread stays first order), else the node's first-order model.
     """
 
     d_step_deg: float = 0.1
@@ -120,6 +123,7 @@ class ConeSettings:
     faint_power: float = 1e-3
     alpha_tent: bool = True
     faint_arc_factor: float = 4.0
+    exact_exits: bool = True
 
 
 DEFAULT_SETTINGS = ConeSettings()
@@ -412,7 +416,8 @@ class _PolarAccumulator:
 PARTS_PER_CHUNK = 1 << 18
 
 
-def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, norm, d_step, pad, rows):
+def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, norm, d_step, pad, rows,
+                exact=None, keep_rows=None):
     """Every part (beam of a band's θ row × its φ parts) of ``bands``: geometry shared by the
     kernels of a band (classes and halves differ only in α and in their kernel).
 
@@ -441,13 +446,29 @@ def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, nor
     ph_w = (p_hi[nb] - p_lo[nb]) / n_rep
     ph_c = p_lo[nb] + (sub_k + 0.5) * ph_w
     dph = ph_c - table.phi_rad[nb % n_phi]
-    centre = dev[bsel] + grad_d[bsel, 0] * dth + grad_d[bsel, 1] * dph
+    if exact is not None:
+        # the part's centre exactly from the beam's path (exit_geometry); spreads stay first order
+        from .exit_geometry import exit_directions
+
+        g, ok, entry, exit_, length, n_ice = exact
+        beam = keep_rows[bsel]
+        om = direction_from_angles(th_c, ph_c)
+        e, valid = exit_directions(om, g[beam], entry[beam], exit_[beam], length[beam], n_ice, crystal)
+        use = ok[beam] & valid
+        centre = np.where(use, np.arccos(np.clip(-np.einsum("bk,bk->b", om, e), -1.0, 1.0)),
+                          dev[bsel] + grad_d[bsel, 0] * dth + grad_d[bsel, 1] * dph)
+    else:
+        centre = dev[bsel] + grad_d[bsel, 0] * dth + grad_d[bsel, 1] * dph
     wa = np.maximum(np.minimum(np.abs(grad_d[bsel, 0]) * band, MAX_CELL_SPREAD_RAD), d_step)
     wb = np.maximum(np.minimum(np.abs(grad_d[bsel, 1]) * ph_w, MAX_CELL_SPREAD_RAD), d_step)
     pw = np.maximum(power[bsel] + pgrad[bsel, 0] * dth + pgrad[bsel, 1] * dph, 0.0)
+    if exact is not None:
+        pw = np.where(ok[beam] & ~valid, 0.0, pw)  # the path does not exist at the part's centre
     # the part's own cross-section (the lattice path evaluates it exactly per orientation)
     weight = crystal.cross_section(direction_from_angles(th_c, ph_c)) * ph_w * pw / norm
     al = alpha[bsel] + grad_a[bsel, 0] * dth + grad_a[bsel, 1] * dph
+    if exact is not None:
+        al = np.where(use, position_angle(om, -e), al)
     # The trapezoid U(wa) ⊗ U(wb) as four impulses of its second derivative, tents in D.
     amp = weight / (wa * wb)
     pts = np.stack([centre - 0.5 * (wa + wb), centre - 0.5 * np.abs(wa - wb), centre + 0.5 * np.abs(wa - wb),
@@ -572,6 +593,13 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
 
     keep = _beam_mask(table, path_filter)
     node, dev, grad_d, alpha, grad_a = _beam_geometry(table, keep)
+    keep_rows = np.flatnonzero(keep)
+    exact = None
+    if q.exact_exits:
+        from .render_table import _group_elements
+
+        g, ok = _group_elements(table)
+        exact = (g, ok, table.entry_face, table.exit_face, table.length, table.spec.refractive_index)
     power = table.power[keep].astype(np.float64)
     pgrad = table.power_grad[keep].astype(np.float64)
     n_phi = table.phi_rad.size
@@ -631,7 +659,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
         if bands.size == 0:
             continue
         jb, al, th_c, i0, f, amp4 = _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal,
-                                                norm, d_step, pad, accum.rows)
+                                                norm, d_step, pad, accum.rows, exact, keep_rows)
         for v in range(n_slots):
             k = kmap[jb, v]
             sel = np.nonzero(k >= 0)[0]
