@@ -243,3 +243,72 @@ def test_merged_plans_keep_every_class_any_view_keeps(probes):
     assert merged.path_filter == ("reflection", "60", "internal")
     assert merged.orientations == max(ring.orientations, away.orientations)
     assert auto.merge_plans([ring, plan(camera, 0.05, scene=RANDOM, probe=probes["random_sky"])]).path_filter is None
+
+
+def _fake_plan(trial, n=1 << 20, budget=0.01):
+    return auto.AutoPlan(360, 180, 1.0, TABLE_DEG, n, 1, 0.02, 0.01, 0.0, trial_orientations=trial,
+                         lattice_budget=budget)
+
+
+def _fake_render(noise):
+    """Renders a flat map plus noise that depends on the lattice offset (what the check sees)."""
+    calls = []
+
+    def render(quality):
+        calls.append(quality)
+        rng = np.random.default_rng(quality.lattice_offset)
+        return np.ones((180, 360, 3), dtype=np.float32) + noise * rng.standard_normal((180, 360, 3)).astype(np.float32)
+
+    return render, calls
+
+
+def test_a_quiet_trial_is_accepted_and_averaged():
+    render, calls = _fake_render(1e-3)
+    rgb, check = auto.render_verified(render, _fake_plan(1 << 16), None, SUN)
+    assert [q.orientations for q in calls] == [1 << 16, 1 << 16] and [q.lattice_offset for q in calls] == [0, 1]
+    assert check["accepted"] and check["renders"] == 2 and check["orientations"] == 1 << 16
+    # noise of one map: E|x| = σ·√(2/π); their difference's L1 / √2 reads the same
+    assert check["measured_noise"] == pytest.approx(1e-3 * math.sqrt(2.0 / math.pi), rel=0.02)
+    np.testing.assert_allclose(rgb, 0.5 * (render(calls[0]) + render(calls[1])), atol=1e-7)
+
+
+def test_a_noisy_trial_falls_back_to_the_planned_orientations():
+    render, calls = _fake_render(0.05)
+    rgb, check = auto.render_verified(render, _fake_plan(1 << 16), None, SUN)
+    assert not check["accepted"] and check["renders"] == 3
+    assert calls[-1].orientations == 1 << 20 and calls[-1].lattice_offset == 2
+    # the same decision replayed (another map size) renders without checking
+    render2, calls2 = _fake_render(0.05)
+    _, again = auto.render_verified(render2, _fake_plan(1 << 16), None, SUN, accepted=False)
+    assert [q.orientations for q in calls2] == [1 << 20] and again["measured_noise"] is None
+
+
+def test_plans_without_a_trial_bake_as_planned():
+    render, calls = _fake_render(1e-3)
+    _, check = auto.render_verified(render, _fake_plan(None), None, SUN)
+    assert [q.orientations for q in calls] == [1 << 20] and check["renders"] == 1
+
+
+@pytest.mark.parametrize("tolerance", [0.02, 0.05])
+def test_a_verified_bake_meets_its_lattice_budget_against_a_converged_render(shared_table_cache, tolerance):
+    """Plates' sundog view: a trial at a quarter of the planned orientations is checked by its
+    own noise; whichever map results is within the lattice budget of a 2^20 render."""
+    camera = _camera(60.0, 11.0, 640, 360)
+    p = plan(camera, tolerance, scene=PLATES, cache=shared_table_cache)
+    assert p.trial_orientations is None or p.trial_orientations <= auto.VERIFY_MAX_FRACTION * p.orientations
+    assert 0.0 < p.lattice_budget <= p.tolerance
+    p = dataclasses.replace(p, trial_orientations=p.orientations // 4)  # exercise the check either way
+    sphere = EquirectProjection(p.map_width, p.map_height)
+
+    def render(quality):
+        maps = render_table(PLATES, sphere, [N_ICE], quality, shared_table_cache).maps[0]
+        return np.repeat(maps[..., None], 3, axis=-1)
+
+    rgb, check = auto.render_verified(render, p, camera, SUN)
+    assert check["measured_noise"] > 0.0
+    converged = render(TableQuality("t", p.table_resolution_deg, 1 << 20, lattice_offset=9))
+    error = auto.view_difference(converged, rgb, camera, SUN)
+    assert error <= p.lattice_budget
+    if check["accepted"]:
+        # the check bounds the mean's noise from above (the converged map's own is ~1/4 of it)
+        assert error <= check["measured_noise"] * NOISE_FACTOR

@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from ..core.auto import CameraView, SUN_EXCLUDE_RAD, plan, planned_quality, planned_scene
+from ..core.auto import CameraView, SUN_EXCLUDE_RAD, plan, planned_quality, planned_scene, render_verified
 from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices
 from ..core.render_table import EXACT_TIERS, QUALITY_PRESETS, TableQuality, render_table
@@ -199,25 +199,30 @@ def auto_case(scene, camera, tolerance, full_rgb, cache, repeats, converged_rgb=
     The error is against ``converged_rgb`` when given (and the full bake's own error beside it),
     else against the full bake."""
     view = camera.view(scene)
+    sun = scene_sun_dir(scene)
 
     def run():
         auto = plan(view, tolerance, math.degrees(scene.sun.disk_diameter_rad), scene=scene, cache=cache)
         t0, c0 = time.perf_counter(), time.process_time()
-        rgb = render_map(planned_scene(scene, auto), auto.map_width, auto.map_height, planned_quality(auto), cache)
-        return auto, rgb, time.perf_counter() - t0, time.process_time() - c0
+        planned = planned_scene(scene, auto)
+        rgb, check = render_verified(lambda q: render_map(planned, auto.map_width, auto.map_height, q, cache),
+                                     auto, view, sun)
+        return auto, rgb, check, time.perf_counter() - t0, time.process_time() - c0
 
     if scene.optics.spectral or is_random_only(scene):
         run()  # tables the full bake did not load (the plan's wavelengths, a 2° cell): untimed
-    (auto, rgb, bake_s, bake_cpu_s), wall, cpu, all_wall = _timed(run, repeats)
-    sun = scene_sun_dir(scene)
-    same_grid = render_map(planned_scene(scene, auto), *FULL_SIZE, planned_quality(auto), cache)
+    (auto, rgb, check, bake_s, bake_cpu_s), wall, cpu, all_wall = _timed(run, repeats)
+    # the same bake (the same decision) on the full bake's grid
+    same_grid, _ = render_verified(lambda q: render_map(planned_scene(scene, auto), *FULL_SIZE, q, cache),
+                                   auto, view, sun, accepted=check["accepted"])
     yardstick = full_rgb if converged_rgb is None else converged_rgb
     err = camera_error(same_grid, yardstick, view, sun)
     full_error = None if converged_rgb is None else camera_error(full_rgb, converged_rgb, view, sun)
     return {"full_error": full_error, "yardstick": "full" if converged_rgb is None else "converged",
         "map_error": camera_error(rgb, same_grid, view, sun),
         "tolerance": tolerance, "map": [auto.map_width, auto.map_height], "map_pixel_deg": auto.map_pixel_deg,
-        "table_resolution_deg": auto.table_resolution_deg, "orientations": auto.orientations,
+        "table_resolution_deg": auto.table_resolution_deg, "orientations": check["orientations"],
+        "planned_orientations": auto.orientations, "verification": check,
         "wavelengths": auto.wavelength_count, "path_filter": list(auto.path_filter) if auto.path_filter else None,
         "class_shares": dict(auto.class_shares), "predicted_lattice_error": auto.predicted_lattice_error,
         "predicted_colour_error": auto.predicted_colour_error, "predicted_path_error": auto.predicted_path_error,
@@ -269,9 +274,21 @@ def _paths(row):
     return "−" + ",".join(dropped)
 
 
+def _orientations(row):
+    """``2^k``, or ``2×2^k ✓`` for an accepted verified trial (two renders of 2^k, averaged),
+    ``2^k ✗`` when a trial failed and the plan's 2^k was rendered after it."""
+    text = f"2^{int(round(math.log2(row['orientations'])))}"
+    check = row.get("verification") or {}
+    if check.get("renders", 1) == 2:
+        return f"2×{text} ✓"
+    if check.get("renders", 1) == 3:
+        return f"{text} ✗ (trial 2×2^{int(round(math.log2(check['trial_orientations'])))})"
+    return text
+
+
 def format_row(row):
     return (f"| {row['scene']} | {row['camera']} | {100 * row['tolerance']:g}% | {row['map'][0]}×{row['map'][1]} "
-            f"{row['table_resolution_deg']:g}° 2^{int(round(math.log2(row['orientations'])))} | {row['wavelengths']} | "
+            f"{row['table_resolution_deg']:g}° {_orientations(row)} | {row['wavelengths']} | "
             f"{_paths(row)} | {row['full_wall_s']:.2f} ({row['full_cpu_s']:.2f}) | {row['auto_wall_s']:.2f} ({row['auto_cpu_s']:.2f}) | "
             f"{100 * row['saved_cpu']:.0f}% | {100 * row['error']:.2f}% | {_pct(row.get('full_error'))} | "
             f"{'yes' if row['within_tolerance'] else 'NO'} | {_pct(row['map_error'])} |")
@@ -302,7 +319,10 @@ def markdown(doc):
     ]
     lines += [format_row(r) for r in doc["rows"]]
     lines += ["", "Cameras: " + "; ".join(f"{c.name} = {c.description}" for c in CAMERAS) + ".",
-              "Paths: the classes `auto` dropped (reflection, 60 = 60° wedge, 90 = 90° wedge, internal)."]
+              "Paths: the classes `auto` dropped (reflection, 60 = 60° wedge, 90 = 90° wedge, internal).",
+              "Orientations: `2×2^k ✓` a verified trial accepted (two independently scrambled renders of 2^k, "
+              "averaged); `2^k ✗ (trial …)` a trial whose measured noise exceeded the lattice budget, then the plan's "
+              "2^k (core.auto.render_verified)."]
     return "\n".join(lines) + "\n"
 
 

@@ -143,6 +143,12 @@ def auto_plan(settings, scene, sun):
     return plan(camera_view(scene), tolerance=float(settings.tolerance), disk_diameter_deg=math.degrees(sun.disk_diameter_rad), spectral=bool(settings.spectral))
 
 
+def auto_view(scene, sun, elevations):
+    """The view an Auto plan holds its tolerance in: the camera's, with its direction when one
+    sun elevation is baked (an animation's bake is turned under the camera by the shader)."""
+    return camera_view(scene, None if len(elevations) > 1 else sun.azimuth_rad)
+
+
 def auto_bake_scene(settings, scene, sun, core_scene, elevations=None):
     """The Auto plan for the scene camera *and* the gathered crystals, and the scene it bakes.
 
@@ -169,7 +175,7 @@ def auto_bake_scene(settings, scene, sun, core_scene, elevations=None):
         The scene with the plan's path filter and wavelengths, and the plan.
     """
     elevations = list(elevations) if elevations else [sun.elevation_rad]
-    view = camera_view(scene, None if len(elevations) > 1 else sun.azimuth_rad)
+    view = auto_view(scene, sun, elevations)
     disk_deg = math.degrees(sun.disk_diameter_rad)
     plans = [plan(view, float(settings.tolerance), disk_deg, scene=dataclasses.replace(
         core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=float(h)))) for h in elevations]
@@ -177,11 +183,13 @@ def auto_bake_scene(settings, scene, sun, core_scene, elevations=None):
     return planned_scene(core_scene, auto), auto
 
 
-def quality_settings(quality, auto=None):
+def quality_settings(quality, auto=None, camera=None):
     """Bake settings (``width``, ``height``, ``rays``, ``table_quality``) of a quality key.
 
     ``auto`` (an ``AutoPlan``) gives the settings of the ``AUTO`` quality; the Monte Carlo
-    fallback then uses Final's ray count.
+    fallback then uses Final's ray count. They also carry the plan and ``camera`` (the
+    ``CameraView`` it was made for, None: the whole sphere), for the verified bake
+    (:func:`halo_addon.core.auto.render_verified`).
     """
     if quality != "AUTO":
         return QUALITY_SETTINGS[quality]
@@ -192,6 +200,8 @@ def quality_settings(quality, auto=None):
         "height": auto.map_height,
         "rays": QUALITY_SETTINGS["FINAL"]["rays"],
         "table_quality": TableQuality("auto", auto.table_resolution_deg, auto.orientations),
+        "auto": auto,
+        "camera": camera,
     }
 
 

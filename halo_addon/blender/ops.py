@@ -14,7 +14,7 @@ import bpy
 from bpy.props import EnumProperty
 
 from . import nodes
-from .gather import GatherError, auto_bake_scene, auto_plan, describe_plan, gather_scene, quality_settings
+from .gather import GatherError, auto_bake_scene, auto_plan, auto_view, describe_plan, gather_scene, quality_settings
 from .sun import SunError, find_sun, scene_sun_lamp
 
 #: The untouched defaults: random columns, aspect 1 (22° and 46° halos; DESIGN §4 scene S1).
@@ -87,7 +87,19 @@ def compute_halo(core_scene, quality):
 
     q = quality if isinstance(quality, dict) else quality_settings(quality)
     try:
-        return render_scene(core_scene, method="table", width=q["width"], height=q["height"], quality=q["table_quality"]), ""
+        def render(table_quality):
+            return render_scene(core_scene, method="table", width=q["width"], height=q["height"], quality=table_quality)
+
+        if q.get("auto") is not None:
+            # Auto: a trial with fewer orientations, kept if its measured noise is within budget.
+            from ..core.auto import render_verified
+            from ..core.conventions import sun_direction
+
+            sun_dir = sun_direction(core_scene.sun.elevation_rad, core_scene.sun.azimuth_rad)
+            result, check = render_verified(render, q["auto"], q.get("camera"), sun_dir)
+            result.info["auto_check"] = check
+            return result, ""
+        return render(q["table_quality"]), ""
     except (NotImplementedError, ImportError) as exc:
         note = f"table method unavailable ({exc}); used montecarlo with {q['rays']:,} rays per wavelength"
     return render_scene(core_scene, method="montecarlo", width=q["width"], height=q["height"], rays=q["rays"], seed=0), note
@@ -159,9 +171,10 @@ def prepare_bake(scene):
             # The camera's view is probed: path classes and wavelengths it would not show
             # within the tolerance are dropped, the lattice sized by the noise it would see.
             core_scene, auto = auto_bake_scene(settings, scene, sun, gather_scene(settings, sun), elevations)
+            quality = quality_settings(settings.quality, auto, auto_view(scene, sun, elevations))
         else:
             core_scene = gather_scene(settings, sun)
-        quality = quality_settings(settings.quality, auto)
+            quality = quality_settings(settings.quality, auto)
     except (SunError, GatherError) as exc:
         raise BakeError(str(exc)) from None
     return world, sun, [dataclasses.replace(core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=h)) for h in elevations], quality, auto

@@ -78,6 +78,12 @@ LATTICE_EXPONENT = 0.5
 #: measured): S2 plates in a 100° view read 6.0% at 2^14 against the 5% that √2 × the probe's
 #: 2^15 noise promised.
 LATTICE_EXPONENT_BELOW = 1.0
+#: Verified bakes (:func:`render_verified`): the trial lattice is sized with this exponent, the
+#: middle of the measured rates (0.47–1.06 above), and checked by two replicates before use.
+VERIFY_EXPONENT = 0.75
+#: A trial pays only when it is well below the plan's count (it costs two renders, and a
+#: failed one is followed by the plan's own): at most this fraction of the plan's orientations.
+VERIFY_MAX_FRACTION = 0.25
 #: Orientations per replicate of the noise probe: render_table gives each index at least
 #: MIN_ORIENTATIONS_PER_INDEX (2^15). (At 2^14 the difference under-read S3's noise by half:
 #: too few samples per pixel.)
@@ -184,6 +190,10 @@ class AutoPlan:
     predicted_path_error: float = 0.0
     class_shares: tuple[tuple[str, float], ...] = ()
     probe_seconds: float = 0.0
+    #: Orientations of the verified bake's trial (:func:`render_verified`), None: bake as planned.
+    trial_orientations: int | None = None
+    #: The share of the tolerance the lattice noise may take (what the trial is checked against).
+    lattice_budget: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -590,8 +600,14 @@ def plan(camera, tolerance=0.01, disk_diameter_deg=0.53, spectral=True, scene=No
         # Errors add at most linearly: the paths took theirs, colour and lattice share the rest.
         count, colour_error, n, predicted = _joint_choice(pixel, tolerance - path_error, probe,
                                                           one_error if spectral else None, pixel)
+    trial, lattice_budget = None, max(0.0, tolerance - path_error - colour_error)
+    if probe is not None and probe.lattice_error is not None and lattice_budget > 0.0:
+        t, _ = _lattice_choice(pixel, lattice_budget, probe.lattice_error, probe.orientations, probe.pixel_deg,
+                               count, VERIFY_EXPONENT)
+        if t <= VERIFY_MAX_FRACTION * n:
+            trial = t
     return AutoPlan(width, height, pixel, table_res, n, count, float(tolerance), predicted, colour_error,
-                    path_filter, path_error, shares, probe_seconds)
+                    path_filter, path_error, shares, probe_seconds, trial, lattice_budget)
 
 
 def merge_plans(plans):
@@ -616,6 +632,9 @@ def merge_plans(plans):
         predicted_path_error=max(p.predicted_path_error for p in plans),
         class_shares=plans[0].class_shares if len(plans) == 1 else (),
         probe_seconds=sum(p.probe_seconds for p in plans),
+        trial_orientations=(None if any(p.trial_orientations is None for p in plans)
+                            else max(p.trial_orientations for p in plans)),
+        lattice_budget=min(p.lattice_budget for p in plans),
     )
 
 
@@ -638,3 +657,90 @@ def planned_quality(auto):
     from .render_table import TableQuality
 
     return TableQuality("auto", auto.table_resolution_deg, auto.orientations)
+
+
+def view_difference(a, b, camera, sun_dir):
+    """``Σ |b − a| Ω / Σ a Ω`` of two equirect maps (H, W[, C]) as ``camera`` sees them.
+
+    Through the camera's pinhole at up to half a map pixel (:meth:`PinholeProjection.resample`),
+    or over the whole sphere when the camera has none (``camera`` None too); outside
+    ``SUN_EXCLUDE_RAD`` of the sun. Channels are summed.
+    """
+    from .projection import EquirectProjection
+
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    sphere = EquirectProjection(a.shape[1], a.shape[0])
+    pixel = 360.0 / a.shape[1]
+    view = None
+    if camera is not None:
+        fov_deg = math.degrees(camera.fov_rad)
+        view = camera.projection(max_width=max(PROBE_MIN_WIDTH, math.ceil(fov_deg / (0.5 * pixel))))
+    if view is None:
+        omega = view_weights(sphere, sun_dir)
+    else:
+        k = int(np.clip(math.ceil(fov_deg / view.width / pixel), 1, 8))
+        a, b, omega = view.resample(a, supersample=k), view.resample(b, supersample=k), view_weights(view, sun_dir)
+    if a.ndim == 3:
+        omega = omega[..., None]
+    total = float(np.sum(a * omega))
+    return float(np.sum(np.abs(b - a) * omega)) / total if total > 0.0 else 0.0
+
+
+def render_verified(render, auto, camera, sun_dir, accepted=None):
+    """Bake a plan, first trying fewer orientations and checking their noise.
+
+    The plan's count is sized with random sampling's N^−½ (the safe side of the lattice's
+    measured rates), which gave some views 4–16× the orientations they needed (bench auto,
+    2026-12-15). With ``auto.trial_orientations`` set (:func:`plan`), two renders on
+    independently scrambled lattices (offsets 0 and 1) at that count are made; their
+    difference in the camera's view divided by √2 bounds the noise of their mean from above
+    (independent Gaussian noise: the mean's is the difference / 2; coherent modes read
+    higher). Within ``auto.lattice_budget`` their mean is the bake (about the work of the trial
+    count × 2); otherwise the plan's own count is rendered (on offset 2).
+
+    Parameters
+    ----------
+    render : callable
+        ``render(TableQuality)`` → an object with an ``rgb`` (H, W, 3) equirect map (e.g. a
+        :class:`render.RenderResult`), or the map itself.
+    auto : AutoPlan
+    camera : CameraView or None
+        The view the tolerance holds in (None: the whole sphere).
+    sun_dir : array_like, shape (3,)
+    accepted : bool, optional
+        Skip the check and take this decision (the same bake at another map size).
+
+    Returns
+    -------
+    result, check
+        ``render``'s result (with the mean map when the trial is accepted) and a dict:
+        ``trial_orientations``, ``measured_noise`` (None if not checked), ``accepted``,
+        ``orientations`` (per render, as used), ``renders``.
+    """
+    import copy
+
+    quality = planned_quality(auto)
+    trial = auto.trial_orientations
+    if trial is None or accepted is False:
+        return render(quality), {"trial_orientations": trial, "measured_noise": None, "accepted": False,
+                                 "orientations": auto.orientations, "renders": 1}
+    first = render(replace(quality, orientations=trial, lattice_offset=0))
+    second = render(replace(quality, orientations=trial, lattice_offset=1))
+    rgb_a = first.rgb if hasattr(first, "rgb") else first
+    rgb_b = second.rgb if hasattr(second, "rgb") else second
+    noise = None
+    if accepted is None:
+        noise = view_difference(rgb_a, rgb_b, camera, sun_dir) / math.sqrt(2.0)
+        accepted = noise <= auto.lattice_budget
+    check = {"trial_orientations": trial, "measured_noise": noise, "accepted": bool(accepted),
+             "orientations": trial, "renders": 2}
+    if not accepted:
+        check.update(orientations=auto.orientations, renders=3)
+        return render(replace(quality, lattice_offset=2)), check
+    mean = (0.5 * (np.asarray(rgb_a, dtype=np.float64) + np.asarray(rgb_b, dtype=np.float64))).astype(np.float32)
+    if not hasattr(first, "rgb"):
+        return mean, check
+    result = copy.copy(first)
+    result.rgb = mean
+    return result, check
