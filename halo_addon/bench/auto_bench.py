@@ -69,7 +69,9 @@ CONVERGED_LATTICE_OFFSET = 1000
 #: Bump when the renderer changes the integral the converged map stands for (cached on disk).
 #: A new quadrature rule alone leaves a cached one a valid, independent yardstick: the run of
 #: 2026-12-15 02:40 judged Sobol'-lattice plans against yardsticks built on the R3 lattice.
-CONVERGED_VERSION = 2
+#: 3: the lattice's exit directions exact from the path (the 1° cell's integral moved by
+#: 0.4–0.6 % on the benchmark scenes' whole sky).
+CONVERGED_VERSION = 3
 
 
 @dataclass(frozen=True)
