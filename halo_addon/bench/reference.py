@@ -68,11 +68,14 @@ class ReferenceSpec:
     mc_rays: int
     width: int = 1440
     height: int = 720
+    #: REFERENCE_MAP_VERSION unless a scene's map is kept across a bump (see full_reference_specs).
+    map_version: int | None = None
 
     def key(self, scene):
+        version = REFERENCE_MAP_VERSION if self.map_version is None else self.map_version
         payload = json.dumps({"scene": scene_to_dict(scene), "setting": self.setting.as_dict(),
                               "check": self.check.as_dict(), "size": [self.width, self.height],
-                              "mc_rays": self.mc_rays, "table_format": REFERENCE_MAP_VERSION}, sort_keys=True)
+                              "mc_rays": self.mc_rays, "table_format": version}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -104,9 +107,13 @@ def full_reference_specs():
                                         Setting("table", 1.0, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
                                         CROSSCHECK_RAYS_SPECTRAL)
         elif name == "S3":
+            # Kept at version 5 (built 2026-12-15 02:16 with the first-order exit directions):
+            # the exact ones move a 0.25° S3 map by 0.028 % (common lattice, every beam), far
+            # below this map's own ≈ 0.35 %, and a rebuild takes two 2^24 renders (over an hour
+            # on this machine). A rebuild under this key makes it with the exact exits.
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=ref_offset),
                                         Setting("table", 0.25, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
-                                        CROSSCHECK_RAYS)
+                                        CROSSCHECK_RAYS, map_version=5)
         elif name in PAPER_SCENES:
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x),
                                         Setting("table", 0.25, 1 << 20, beam_tiers=x), CROSSCHECK_RAYS)

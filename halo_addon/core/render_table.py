@@ -707,7 +707,7 @@ def _render_random(table, s_world, disk_diameter_rad, projection, path_filter, r
 
 
 #: Beam samples (orientation, beam) per gather-and-splat batch: bounds the temporaries (about
-#: 220 bytes a sample: the two (12, S) float32 gathers, pixel coordinates, the bilinear
+#: 250 bytes a sample: the two (15, S) float32 gathers, pixel coordinates, the bilinear
 #: splat's four indices and weights) at ~110 MB whatever the tiers (every beam at every
 #: orientation gives 4–5 M samples a chunk). ``np.add.at`` has no per-call cost to amortise.
 SAMPLE_BATCH = 1 << 19
