@@ -462,8 +462,6 @@ def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, nor
     wa = np.maximum(np.minimum(np.abs(grad_d[bsel, 0]) * band, MAX_CELL_SPREAD_RAD), d_step)
     wb = np.maximum(np.minimum(np.abs(grad_d[bsel, 1]) * ph_w, MAX_CELL_SPREAD_RAD), d_step)
     pw = np.maximum(power[bsel] + pgrad[bsel, 0] * dth + pgrad[bsel, 1] * dph, 0.0)
-    if exact is not None:
-        pw = np.where(ok[beam] & ~valid, 0.0, pw)  # the path does not exist at the part's centre
     # the part's own cross-section (the lattice path evaluates it exactly per orientation)
     weight = crystal.cross_section(direction_from_angles(th_c, ph_c)) * ph_w * pw / norm
     al = alpha[bsel] + grad_a[bsel, 0] * dth + grad_a[bsel, 1] * dph
