@@ -221,3 +221,33 @@ def test_small_pages_restores_numpys_huge_page_advice():
         assert setter(True) is True  # back on after
     finally:
         setter(original)
+
+
+def test_workers_block_files_round_trip_and_are_removed(monkeypatch, tmp_path):
+    """A worker's block arrays reach the bake through files (table3d._spill): every dtype and
+    shape reads back exactly, and the bake leaves no file behind."""
+    import tempfile
+
+    arrays = {"a": np.arange(7, dtype=np.int32), "b": np.linspace(0.0, 1.0, 12).reshape(4, 3).astype(np.float32),
+              "c": np.array([3, 1], dtype=np.uint8)}
+    spilled = table3d._spill({**arrays, "n": 5}, str(tmp_path / "one.bin"))
+    assert spilled["n"] == 5
+    for name, ref in arrays.items():
+        back = table3d._field(spilled, name)
+        assert back.dtype == ref.dtype and back.shape == ref.shape
+        np.testing.assert_array_equal(back, ref)
+    joined = table3d._concat([spilled, arrays], "b")
+    np.testing.assert_array_equal(joined, np.concatenate([arrays["b"], arrays["b"]]))
+
+    root = tmp_path / "spill"
+    root.mkdir()
+    made = []
+
+    def spill_dir():
+        d = tempfile.TemporaryDirectory(dir=str(root))
+        made.append(d.name)
+        return d
+
+    monkeypatch.setattr(table3d, "_spill_dir", spill_dir)
+    bake_table(TableSpec(1.0, N_ICE, 6.0, None), workers=2)
+    assert made and not any(root.iterdir())

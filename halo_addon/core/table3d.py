@@ -29,14 +29,16 @@ Normalisation
 from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass, field, asdict, replace
 import hashlib
 import json
 import math
 import multiprocessing
 import os
 import sys
+import tempfile
 import time
+from contextlib import ExitStack
 
 import numpy as np
 
@@ -278,10 +280,12 @@ def _block_directions(theta_rad, phi_rad):
     return s, angle_tangents(s)
 
 
-def _trace_row_blocks(spec, blocks, phi_rad):
+def _trace_row_blocks(spec, blocks, phi_rad, then=None):
     """Trace blocks of θ rows (an iterable of θ arrays, read lazily) with their deep tails joined
-    (:func:`~halo_addon.core.beams.trace_blocks`); one :func:`_block_result` per block."""
+    (:func:`~halo_addon.core.beams.trace_blocks`); one :func:`_block_result` per block (passed
+    through ``then(k, result)`` if given)."""
     rows = []
+    then = (lambda k, result: result) if then is None else then
 
     def directions():
         for theta_rad in blocks:
@@ -290,7 +294,7 @@ def _trace_row_blocks(spec, blocks, phi_rad):
 
     return trace_blocks(spec.aspect, spec.refractive_index, directions(), max_internal=spec.max_internal,
                         remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol,
-                        finish=lambda k, res: _block_result(spec, rows[k], phi_rad, res))
+                        finish=lambda k, res: then(k, _block_result(spec, rows[k], phi_rad, res)))
 
 
 #: The next block a bake worker takes (a shared counter, set in each worker process).
@@ -304,8 +308,9 @@ def _init_worker(counter):
 
 def _trace_claimed(args):
     """A bake worker's job: take blocks of θ rows off the shared counter until none are left,
-    tracing them as they come; ``(block index, result)`` per block taken."""
-    spec, row_blocks, phi_rad = args
+    tracing them as they come; ``(block index, result)`` per block taken, each block's arrays
+    written to a file in ``spill_dir`` as soon as the block is done (:func:`_spill`)."""
+    spec, row_blocks, phi_rad, spill_dir = args
     counter = _claim["next"]
     taken = []
 
@@ -319,7 +324,92 @@ def _trace_claimed(args):
             taken.append(k)
             yield row_blocks[k]
 
-    return list(zip(taken, _trace_row_blocks(spec, blocks(), phi_rad)))
+    def spill(k, result):
+        return _spill(result, os.path.join(spill_dir, f"block_{taken[k]}.bin"))
+
+    return list(zip(taken, _trace_row_blocks(spec, blocks(), phi_rad, then=spill)))
+
+
+@dataclass(frozen=True)
+class _Spilled:
+    """An array of a block result that a worker wrote to ``path`` at byte ``offset``."""
+
+    path: str
+    offset: int
+    dtype: str
+    shape: tuple
+
+    @property
+    def size(self):
+        return math.prod(self.shape)
+
+    def read_into(self, out):
+        """Read the array into ``out`` (C-contiguous, this array's dtype and size)."""
+        with open(self.path, "rb") as fh:
+            fh.seek(self.offset)
+            view = memoryview(out.reshape(-1).view(np.uint8))
+            done = 0
+            while done < view.nbytes:
+                got = fh.readinto(view[done:])
+                if not got:
+                    raise OSError(f"{self.path}: truncated block file")
+                done += got
+
+    def load(self):
+        out = np.empty(self.shape, dtype=self.dtype)
+        self.read_into(out)
+        return out
+
+
+def _spill(result, path):
+    """Write the arrays of a block result (:func:`_block_result`) to ``path``; the result with
+    each array replaced by its :class:`_Spilled` place. A worker's results then reach the bake
+    through the file system (tmpfs where there is one) instead of being pickled through a pipe
+    at the end: measured on the project machine, that transfer of a 0.25° aspect-3 table's
+    beams took ≈ 1.6 s wall after the last block was traced."""
+    out = {}
+    offset = 0
+    with open(path, "wb") as fh:
+        for key, value in result.items():
+            if isinstance(value, np.ndarray):
+                a = np.ascontiguousarray(value)
+                fh.write(memoryview(a.reshape(-1).view(np.uint8)))
+                out[key] = _Spilled(path, offset, a.dtype.str, a.shape)
+                offset += a.nbytes
+            else:
+                out[key] = value
+    return out
+
+
+def _field(result, key):
+    """``result[key]`` as an array (read from its block file if spilled)."""
+    value = result[key]
+    return value.load() if isinstance(value, _Spilled) else value
+
+
+def _concat(results, key):
+    """The blocks' ``key`` arrays joined along the first axis (read straight into place from
+    spilled blocks)."""
+    parts = [r[key] for r in results]
+    first = parts[0]
+    shape = (sum(p.shape[0] for p in parts),) + tuple(first.shape[1:])
+    out = np.empty(shape, dtype=np.dtype(first.dtype))
+    row = 0
+    for p in parts:
+        dst = out[row:row + p.shape[0]]
+        if isinstance(p, _Spilled):
+            p.read_into(dst)
+        else:
+            dst[...] = p
+        row += p.shape[0]
+    return out
+
+
+def _spill_dir():
+    """A directory for the workers' block files: in RAM (``/dev/shm``) where there is one."""
+    shm = "/dev/shm"
+    base = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
+    return tempfile.TemporaryDirectory(prefix="halo_bake_", dir=base)
 
 
 def _block_result(spec, theta_rad, phi_rad, res):
@@ -379,16 +469,24 @@ def bake_table(spec, workers=None):
         Processes to trace in (default :func:`default_workers`): each takes the next block of θ
         rows as it gets free and traces the deep tails of all its blocks together
         (:func:`~halo_addon.core.beams.trace_blocks`); the table is the same bit for bit
-        whoever takes which block.
+        whoever takes which block. Workers hand their blocks' arrays back through files in a
+        temporary directory (``/dev/shm`` where it exists), removed before this returns.
 
     Returns
     -------
     IncidenceTable
     """
     t0 = time.perf_counter()
+    workers = default_workers() if workers is None else max(1, int(workers))
+    with ExitStack() as stack:
+        table = _bake_blocks(spec, workers, stack)
+    return replace(table, bake_seconds=time.perf_counter() - t0)
+
+
+def _bake_blocks(spec, workers, stack):
+    """:func:`bake_table`'s work; the workers' block files live as long as ``stack``."""
     n_t, n_p = spec.n_theta, spec.n_phi
     theta, phi = _grid(n_t, n_p)
-    workers = default_workers() if workers is None else max(1, int(workers))
     # Blocks of whole θ rows, about BAKE_DIRECTIONS_PER_CALL directions each and at least one
     # per worker: a level much larger than a block's runs out of cache and slows down more
     # than linearly (one 22 000-direction call took 1.7× as long as eight of 2 800). Each
@@ -402,10 +500,11 @@ def bake_table(spec, workers=None):
     if workers > 1:
         ctx = multiprocessing.get_context("fork")
         counter = ctx.Value("l", 0)
+        spill_dir = stack.enter_context(_spill_dir())
         # One BLAS thread per worker: the workers already fill the cores.
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                  initargs=(counter,)) as pool:
-            done = [pool.submit(_trace_claimed, (spec, row_blocks, phi)) for _ in range(workers)]
+            done = [pool.submit(_trace_claimed, (spec, row_blocks, phi, spill_dir)) for _ in range(workers)]
             results = [None] * len(row_blocks)
             for job in done:
                 for k, res in job.result():
@@ -414,16 +513,17 @@ def bake_table(spec, workers=None):
         results = _trace_row_blocks(spec, row_blocks, phi)
 
     n_nodes = n_t * n_p
-    cross = np.concatenate([r["cross"] for r in results])
-    truncated = np.concatenate([r["truncated"] for r in results])
-    pruned = np.concatenate([r["pruned"] for r in results])
-    path_codes = np.unique(np.concatenate([r["codes"] for r in results]))
-    node = np.concatenate([r["source"] + rows[0] * n_p for rows, r in zip(row_sets, results)])
-    path_id = np.concatenate([np.searchsorted(path_codes, r["codes"]).astype(np.uint32)[r["local_id"]]
-                              for r in results])
+    cross = _concat(results, "cross")
+    truncated = _concat(results, "truncated")
+    pruned = _concat(results, "pruned")
+    codes = [_field(r, "codes") for r in results]
+    path_codes = np.unique(np.concatenate(codes))
+    node = np.concatenate([_field(r, "source") + rows[0] * n_p for rows, r in zip(row_sets, results)])
+    path_id = np.concatenate([np.searchsorted(path_codes, c).astype(np.uint32)[_field(r, "local_id")]
+                              for c, r in zip(codes, results)])
 
     def cat(key):
-        out = np.concatenate([r[key] for r in results])
+        out = _concat(results, key)
         for r in results:
             del r[key]  # free each block's copy as soon as it is merged
         return out
@@ -448,7 +548,7 @@ def bake_table(spec, workers=None):
         truncated=truncated, pruned=pruned, power=power,
         direction=direction, jacobian=jacobian, power_grad=grad, path_id=path_id,
         length=cat("length"), entry_face=cat("entry"), exit_face=cat("exit"),
-        path_codes=path_codes.astype(np.int64), bake_seconds=time.perf_counter() - t0,
+        path_codes=path_codes.astype(np.int64),
         stats={"energy_residual_max": max(r["resid"] for r in results),
                "levels": max(r["levels"] for r in results)},
     )
