@@ -76,8 +76,12 @@ HIT_CHUNK_BEAMS = 6000
 #: :func:`trace_blocks` sets a block's internal beams aside for the joint tail once fewer than
 #: this many are left.
 TAIL_BEAMS = 4000
-#: ... and traces a pool to the end once this many blocks' tails have joined it.
-POOL_BLOCKS = 4
+#: ... and traces a pool to the end once this many blocks' tails have joined it: in a 0.25°
+#: bake (19 blocks, about 10 a worker) each worker then pools all its tails. Measured on the
+#: project machine, 0.25° aspect-3 2-worker bakes interleaved with a cap of 4 (medians of 2,
+#: load 1.7-2.5 with other agents'): CPU 27.6 -> 25.3 s, worker peak RSS 421 -> 509 MB (the
+#: finished blocks' rows go to files, so a pool holds only its own blocks' beams).
+POOL_BLOCKS = 12
 
 
 @dataclass(frozen=True)
