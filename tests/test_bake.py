@@ -251,3 +251,15 @@ def test_workers_block_files_round_trip_and_are_removed(monkeypatch, tmp_path):
     monkeypatch.setattr(table3d, "_spill_dir", spill_dir)
     bake_table(TableSpec(1.0, N_ICE, 6.0, None), workers=2)
     assert made and not any(root.iterdir())
+
+
+def test_power_gradient_lookup_equals_binary_search(monkeypatch):
+    """The dense key lookup of neighbours (table3d.DENSE_KEYS) gives the table that binary
+    search gives, bit for bit."""
+    spec = TableSpec(1.0, N_ICE, 3.0, None)
+    dense = _fields(bake_table(spec, workers=1))
+    monkeypatch.setattr(table3d, "DENSE_KEYS", 0)
+    searched = _fields(bake_table(spec, workers=1))
+    for name, ref in searched.items():
+        np.testing.assert_array_equal(dense[name], ref, err_msg=name)
+    assert np.any(dense["power_grad"] != 0.0)

@@ -714,3 +714,20 @@ def test_default_rule_traces_light_circulating_by_tir_below_the_remainder_tol(as
     assert np.all(res.truncated < DEFAULT_REMAINDER_TOL)
     assert res.internal_reflections <= ADAPTIVE_MAX_INTERNAL
     assert np.max(np.abs(res.energy_residual())) < ENERGY_TOL
+
+
+@pytest.mark.parametrize("n_dir", [5, 40000])
+def test_beam_sort_is_lexsort_and_ranks_are_unique_inverse(n_dir):
+    """_sort_beams (two stable sorts, the second a 16-bit radix sort below 2¹⁵ directions)
+    orders beams exactly as np.lexsort((code, source)), ties in both keys included, and its
+    code ranks are np.unique's inverse of the sorted codes; a traced result carries them."""
+    rng = np.random.default_rng(5)
+    source = rng.integers(0, n_dir, size=3000)
+    code = rng.integers(0, 40, size=3000) * (1 << 40) + rng.integers(0, 3, size=3000)
+    order, codes, index = beams_module._sort_beams(source, code, n_dir)
+    assert np.array_equal(order, np.lexsort((code, source)))
+    ref_codes, ref_index = np.unique(code[order], return_inverse=True)
+    assert np.array_equal(codes, ref_codes) and np.array_equal(index, ref_index)
+    res = trace_beams(1.0, N_ICE, rng.normal(size=(30, 3)), keep_paths=False)
+    assert np.array_equal(res.path_codes[res.path_index], res.beams.code)
+    assert np.all(np.diff(res.path_codes) > 0)

@@ -132,6 +132,10 @@ class TraceResult:
     truncated: np.ndarray  # (N,)
     pruned: np.ndarray  # (N,)
     internal_reflections: int  # deepest level traced
+    #: The distinct path codes, ascending, and each beam's index into them (B,): a by-product
+    #: of sorting the beams, kept for the table bake (None where a result was built otherwise).
+    path_codes: np.ndarray | None = None
+    path_index: np.ndarray | None = None
 
     def energy_residual(self):
         """``1 − (beams + truncated + pruned)`` per incident direction, shape (N,)."""
@@ -1087,7 +1091,7 @@ def _finish_trace(tr):
             row += p.shape[0]
     # A deterministic order that does not depend on how the work was batched: by incident
     # direction, then by path code.
-    order = np.lexsort((cat["code"], cat["source"]))
+    order, path_codes, path_index = _sort_beams(cat["source"], cat["code"], tr.n_dir)
     cat = {k: v.take(order) for k, v in cat.items()}
     cat["direction"] = direction_cm.take(order, axis=1).T
     cat["jacobian"] = jacobian_cm.take(order, axis=2).transpose(2, 0, 1)
@@ -1098,7 +1102,31 @@ def _finish_trace(tr):
                   jacobian=cat["jacobian"], code=cat["code"], length=cat["length"],
                   entry_face=cat["entry"], exit_face=cat["exit"])
     return TraceResult(cross_section=tr.cross, beams=beams, truncated=tr.truncated, pruned=tr.pruned,
-                       internal_reflections=int(tr.levels.max(initial=0)))
+                       internal_reflections=int(tr.levels.max(initial=0)), path_codes=path_codes,
+                       path_index=path_index)
+
+
+def _sort_beams(source, code, n_dir):
+    """The order of beams by ``(source, code)`` (that of ``np.lexsort((code, source))``), the
+    distinct codes ascending, and each sorted beam's index into them.
+
+    A stable sort by code, then a stable sort by source, which for fewer than 2¹⁵ directions
+    is numpy's radix sort of 16-bit keys: on a 0.25° aspect-3 bake block (480 000 beams)
+    14 ms for the order and the codes' ranks together, where ``lexsort`` took 20 ms and the
+    bake's ``np.unique`` of the codes 15 ms more.
+    """
+    by_code = np.argsort(code, kind="stable")
+    sorted_codes = code.take(by_code)
+    first = np.empty(code.size, dtype=bool)
+    first[:1] = True
+    np.not_equal(sorted_codes[1:], sorted_codes[:-1], out=first[1:])
+    rank = np.cumsum(first)
+    rank -= 1
+    key = source.take(by_code)
+    if n_dir <= np.iinfo(np.int16).max:
+        key = key.astype(np.int16)
+    then = np.argsort(key, kind="stable")
+    return by_code.take(then), sorted_codes[first], rank.take(then)
 
 
 def deviation_rad(towards_light, direction):

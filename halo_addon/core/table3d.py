@@ -428,7 +428,10 @@ def _block_result(spec, theta_rad, phi_rad, res):
     # Path codes as ranks into this block's own sorted codes: the parent merges the short
     # lists instead of sorting every beam's code. Stored as float32 anyway: converted here,
     # halving the data sent back to the parent.
-    codes, local_id = np.unique(code[order], return_inverse=True)
+    if res.path_codes is not None and isinstance(order, slice):
+        codes, local_id = res.path_codes, res.path_index  # the tracer's sort gave them
+    else:
+        codes, local_id = np.unique(code[order], return_inverse=True)
     power = b.power[order].astype(np.float32)
     # Power gradients within the block; the parent redoes ∂P/∂θ of its first and last rows,
     # whose θ neighbours lie in the next blocks.
@@ -571,16 +574,26 @@ def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
 
     Central differences where both neighbours carry the path, one-sided where one does (the
     path switches off between), zero where neither does; at the domain's edges one-sided.
-    Beams must be sorted by (node, path id): neighbours are found by binary search of the
-    (sorted) shifted keys, once per axis: a beam is the minus neighbour of its plus neighbour.
+    Beams must be sorted by (node, path id): a beam is the minus neighbour of its plus
+    neighbour, found once per axis by key ``node · n_paths + path id`` — in a dense table of
+    every key when it has at most :data:`DENSE_KEYS` entries, else by binary search of the
+    (sorted) shifted keys.
     """
     key = node.astype(np.int64) * n_paths + path_id
     i, j = np.divmod(node, n_p)
     power = np.asarray(power, dtype=np.float32)
     grad = np.empty((power.size, 2), dtype=np.float32)
+    n_keys = n_t * n_p * n_paths
+    at = None
+    if 0 < n_keys <= DENSE_KEYS:
+        at = np.full(n_keys, -1, dtype=np.int32 if key.size < 2**31 else np.int64)
+        at[key] = np.arange(key.size)
     for axis, (shift, h, has_plus) in enumerate(((n_p * n_paths, d_theta, i < n_t - 1),
                                                  (n_paths, d_phi, j < n_p - 1))):
-        pos, fp = _neighbours(key, np.arange(key.size), shift, has_plus)
+        if at is None:
+            pos, fp = _neighbours(key, np.arange(key.size), shift, has_plus)
+        else:
+            pos, fp = _dense_neighbours(at, key, shift, has_plus)
         pp = np.where(fp, power.take(pos), power)
         fm = np.zeros(key.size, dtype=bool)
         pm = power.copy()
@@ -589,6 +602,25 @@ def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
         pm[linked] = power.compress(fp)
         grad[:, axis] = _difference(pm, fm, pp, fp, h)
     return grad
+
+
+#: Largest key table (entries, 4 bytes each) :func:`_power_gradient` fills to find neighbours
+#: by lookup: a 0.25° bake block (2 300 nodes, 600-1 500 paths) has 1.4-3.5 million; the
+#: lookup took 5 ms where two binary searches of its 480 000 keys took 33 ms.
+DENSE_KEYS = 1 << 24
+
+
+def _dense_neighbours(at, key, shift, exists):
+    """As :func:`_neighbours` for every beam, by lookup in ``at`` (the position of each key,
+    -1 where none)."""
+    nb = key + shift
+    np.minimum(nb, at.size - 1, out=nb)
+    pos = at.take(nb)
+    found = pos >= 0
+    found &= exists
+    found &= key + shift < at.size
+    np.maximum(pos, 0, out=pos)
+    return pos, found
 
 
 def _neighbours(key, sel, shift, exists):
