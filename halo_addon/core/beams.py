@@ -183,14 +183,14 @@ class _FaceFrames:
     half: np.ndarray  # (8, 3) half-widths of p, q, q − p
     area_scale: np.ndarray  # (8,) world area per unit (p, q) area
     polygons: tuple  # face polygons in face coordinates, (4 or 6, 2) each
-    to_face_rows: np.ndarray  # (16, 3): rows p of faces 0..7, then q of faces 0..7 (C order: BLAS then
-    # multiplies without a transposed operand, twice as fast for these shapes)
     coef_t: np.ndarray  # (9, 64): K (2×2), m, k, s for the pair ``8 i + j``
     cand: np.ndarray  # (4, 96) candidate faces of the case ``(6 i + k)·2 + top``, see _candidate_case
     cand_const: np.ndarray  # (9, 4, 96): per case, the coef_t rows of its candidates
     cand_half: np.ndarray  # (3, 4, 1): the candidates' largest half-widths over the cases (for the cull)
     normals_t: np.ndarray  # (3, 8) face normals as columns
     normals: np.ndarray  # (8, 3) face normals as rows (the crystal's array)
+    prism_axes: np.ndarray  # (2, 8): x, y components of every face's p axis (prism faces' is horizontal)
+    basal_q: tuple  # x, y components of the basal faces' q axis (horizontal)
 
 
 def _face_frames(crystal):
@@ -222,7 +222,10 @@ def _face_frames(crystal):
     k = np.einsum("jck,ijk->ijc", to_face, diff)
     s = -np.einsum("jk,ijk->ij", normals, diff)
     coef = np.concatenate([K.reshape(64, 4), m.reshape(64, 2), k.reshape(64, 2), s.reshape(64, 1)], axis=1)
-    to_face_rows = np.ascontiguousarray(np.concatenate([to_face[:, 0, :], to_face[:, 1, :]], axis=0))
+    # _transfer_maps uses only the axes' non-zero components: check the zeros it relies on.
+    assert np.all(to_face[:6, 0, 2] == 0.0) and np.all(to_face[:6, 1] == [0.0, 0.0, 1.0])
+    assert np.all(to_face[6:, 0] == [1.0, 0.0, 0.0]) and np.all(to_face[6:, 1, 2] == 0.0)
+    assert np.all(to_face[6, 1] == to_face[7, 1])
     coef_t = np.ascontiguousarray(coef.T)
     cases = np.arange(96)
     i, k, top = cases // 12, (cases // 2) % 6, cases % 2
@@ -232,8 +235,9 @@ def _face_frames(crystal):
     # cull takes the largest half-width of each candidate row over the cases (conservative).
     cand_half = half[cand].max(axis=1).T[:, :, None].copy()
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
-                       to_face_rows=to_face_rows, coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
-                       normals_t=np.ascontiguousarray(normals.T), normals=normals)
+                       coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
+                       normals_t=np.ascontiguousarray(normals.T), normals=normals,
+                       prism_axes=np.ascontiguousarray(to_face[:, 0, :2].T), basal_q=tuple(float(v) for v in to_face[6, 1, :2]))
 
 
 def _candidate_case(face, cos_t):
@@ -253,17 +257,16 @@ def _candidate_case(face, cos_t):
     return k
 
 
-def _transfer_maps(tf, cand, const, case, cos_c):
+def _transfer_maps(t, cand, const, case, cos_c, prism_axes, basal_q):
     """Affine maps ``u' = A u + b`` carrying each beam's face coordinates along its travel
     direction to the planes of its candidate faces.
 
     Parameters
     ----------
-    tf : ndarray, shape (16, G)
-        The travel directions' components along the face axes, ``_FaceFrames.to_face_rows @ t``
-        (p of faces 0..7, then q of faces 0..7).
-    cand : ndarray of int, shape (C, G)
-        Candidate target faces.
+    t : ndarray, shape (3, G)
+        The beams' travel directions (component-major).
+    cand : ndarray of int, shape (4, G)
+        Candidate target faces: rows 0-2 prism faces, row 3 a basal face (:func:`_candidate_case`).
     const : ndarray, shape (9, C, n_cases)
         The map constants of every case's candidates (``_FaceFrames.cand_const``).
     case : ndarray of int, shape (G,)
@@ -271,21 +274,34 @@ def _transfer_maps(tf, cand, const, case, cos_c):
         its use, so no (9, C, G) array goes through memory.
     cos_c : ndarray, shape (C, G)
         ``t·n_j`` of the candidates; only pairs with ``cos_c > GRAZING_COS`` are meaningful.
+    prism_axes : ndarray, shape (2, 8)
+        x and y components of each face's p axis (``_FaceFrames.prism_axes``).
+    basal_q : tuple of float
+        x and y components of the basal faces' q axis.
 
     Returns
     -------
     maps : ndarray, shape (6, C, G)
         ``A00, A01, A10, A11, b0, b1`` per pair.
+
+    Notes
+    -----
+    ``w = to_face[j] @ t`` is formed from the axes' non-zero components only (a prism face's
+    p axis is horizontal and its q axis is +Z; a basal face's p axis is +X and its q axis
+    horizontal): for the four candidates of each beam, not all 16 face axes of every beam.
     """
-    g = tf.shape[1]
+    g = t.shape[1]
     inv = 1.0 / np.maximum(cos_c, GRAZING_COS)  # the same where meaningful, finite elsewhere
-    tf = tf.ravel()
-    idx = cand * g
-    idx += np.arange(g)
-    w0 = tf.take(idx)
+    w0 = np.empty((4, g))
+    w1 = np.empty((4, g))
+    side = cand[:3]
+    np.multiply(prism_axes[0].take(side), t[0], out=w0[:3])
+    w0[:3] += prism_axes[1].take(side) * t[1]
+    w0[3] = t[0]
+    w1[:3] = t[2]
+    np.multiply(t[0], basal_q[0], out=w1[3])
+    w1[3] += basal_q[1] * t[1]
     w0 *= inv
-    idx += 8 * g
-    w1 = tf.take(idx)
     w1 *= inv
     maps = np.empty((6,) + cos_c.shape)
     c = const[4].take(case, axis=1)
@@ -373,24 +389,21 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
     pairs, their order and their bits are those of one pass over all beams.
 
     ``seg`` (B,) and ``cols`` (:func:`_segment_columns`), given when the batch joins the beams
-    of several traces (:func:`trace_blocks`), make every bit that of each trace alone: the
-    travel directions go through :func:`_product` per trace, and each clipped part's area is
-    summed over as many slots as its own trace's widest clipped part of the level has.
+    of several traces (:func:`trace_blocks`), make every bit that of each trace alone: each
+    clipped part's area is summed over as many slots as its own trace's widest clipped part
+    of the level has (``cos_t``, a matrix product, the caller forms per trace).
 
     Returns
     -------
     _Hits
     """
     nb = face.size
-    # Travel directions in every face's axes (16, B), in one product for the whole batch: a
-    # matrix product's rounding may depend on its shape.
-    tf = _product(frames.to_face_rows, t, cols)
     n_chunks = max(1, -(-nb // HIT_CHUNK_BEAMS))
     cuts = [nb * k // n_chunks for k in range(n_chunks + 1)]
     chunks = []
     for lo, hi in zip(cuts[:-1], cuts[1:]):
         if n_chunks == 1:
-            chunks.append(_hit_chunk(frames, groups, face, aperp, cos_t, tf))
+            chunks.append(_hit_chunk(frames, groups, face, aperp, cos_t, t))
             break
         sub = []
         for start, x, y in groups:
@@ -398,7 +411,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
             if g1 > g0:
                 sub.append((g0 - lo, x[:, g0 - start:g1 - start], y[:, g0 - start:g1 - start]))
         chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], np.ascontiguousarray(cos_t[:, lo:hi]),
-                                 np.ascontiguousarray(tf[:, lo:hi])))
+                                 t[:, lo:hi]))
     # The clipped parts' areas: the shoelace sum runs over the slots of the widest clipped part
     # of the batch (a padding slot adds and subtracts one product, which can round), which is
     # the most slots any of them held while being clipped.
@@ -439,9 +452,9 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
                  area=np.concatenate(area), full=full, part=part)
 
 
-def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
-    """The pairs of one run of beams for :func:`_hit_faces` (``tf`` (16, B): their travel
-    directions in every face's axes), returned as ``(beam, face, cos, area, full, part)`` in
+def _hit_chunk(frames, groups, face, aperp, cos_t, t):
+    """The pairs of one run of beams for :func:`_hit_faces` (``t`` (3, B): their travel
+    directions), returned as ``(beam, face, cos, area, full, part)`` in
     :class:`_Hits`' terms, the clipped parts' ``area`` not yet filled in; ``part`` also gives
     the most slots each clipped part held while being clipped (the clip widens the batch's
     arrays to that)."""
@@ -452,7 +465,7 @@ def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
     case = _candidate_case(face, cos_t)
     cand = frames.cand.take(case, axis=1)  # (4, B)
     cg = cos_t.ravel().take(cand * nb + np.arange(nb))
-    maps = _transfer_maps(tf, cand, frames.cand_const, case, cg)
+    maps = _transfer_maps(t, cand, frames.cand_const, case, cg, frames.prism_axes, frames.basal_q)
     a00, a01, a10, a11, b0, b1 = maps
     # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
     cx, cy, ex, ey = np.empty((4, nb))
