@@ -240,20 +240,25 @@ def _face_frames(crystal):
                        prism_axes=np.ascontiguousarray(to_face[:, 0, :2].T), basal_q=tuple(float(v) for v in to_face[6, 1, :2]))
 
 
-def _candidate_case(face, cos_t):
+def _candidate_case(face, cos_t, lo=0):
     """Which faces a travel direction can reach, as a case index ``(6·face + k)·2 + top`` into
     ``_FaceFrames.cand`` (G,): the prism face k most nearly facing it and its two neighbours
     (the other three face away: at least 90° from it), and the basal face on its side (top =
-    face 6). ``cos_t`` (8, G) is t·n per face; faces k and k + 3 are antiparallel."""
-    a0, a1, a2 = np.abs(cos_t[0]), np.abs(cos_t[1]), np.abs(cos_t[2])
+    face 6). ``cos_t`` (8, N) is t·n per face of a batch whose columns ``lo`` to ``lo + G − 1``
+    are these beams' (C-contiguous); faces k and k + 3 are antiparallel."""
+    g = face.size
+    rows = cos_t[:, lo:lo + g]
+    a0, a1, a2 = np.abs(rows[0]), np.abs(rows[1]), np.abs(rows[2])
     # Arithmetic on the comparisons, not np.where: random conditions make numpy's selection
     # loops mispredict branches (several times the cost of a multiply).
     k = 2 - (a1 >= a2)
     k *= (a0 < a1) | (a0 < a2)
-    k += 3 * (cos_t.ravel().take(k * k.size + np.arange(k.size)) < 0.0)
+    at = k * cos_t.shape[1]
+    at += np.arange(lo, lo + g)
+    k += 3 * (cos_t.ravel().take(at) < 0.0)
     k += 6 * face
     k *= 2
-    k += cos_t[6] > 0.0
+    k += rows[6] > 0.0
     return k
 
 
@@ -410,8 +415,7 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
             g0, g1 = max(start, lo), min(start + x.shape[1], hi)
             if g1 > g0:
                 sub.append((g0 - lo, x[:, g0 - start:g1 - start], y[:, g0 - start:g1 - start]))
-        chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], np.ascontiguousarray(cos_t[:, lo:hi]),
-                                 t[:, lo:hi]))
+        chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], cos_t, t[:, lo:hi], lo))
     # The clipped parts' areas: the shoelace sum runs over the slots of the widest clipped part
     # of the batch (a padding slot adds and subtracts one product, which can round), which is
     # the most slots any of them held while being clipped.
@@ -452,9 +456,9 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
                  area=np.concatenate(area), full=full, part=part)
 
 
-def _hit_chunk(frames, groups, face, aperp, cos_t, t):
+def _hit_chunk(frames, groups, face, aperp, cos_t, t, lo=0):
     """The pairs of one run of beams for :func:`_hit_faces` (``t`` (3, B): their travel
-    directions), returned as ``(beam, face, cos, area, full, part)`` in
+    directions; ``cos_t`` (8, N) the whole batch's t·n, these beams from column ``lo``), returned as ``(beam, face, cos, area, full, part)`` in
     :class:`_Hits`' terms, the clipped parts' ``area`` not yet filled in; ``part`` also gives
     the most slots each clipped part held while being clipped (the clip widens the batch's
     arrays to that)."""
@@ -462,9 +466,11 @@ def _hit_chunk(frames, groups, face, aperp, cos_t, t):
     # Dense over (candidate face, beam) first: cheap elementwise work settles most pairs. All
     # per-pair arrays are candidate-major (C, B): numpy broadcasts a per-beam (B,) array over
     # them without buffering, which a short last axis would force.
-    case = _candidate_case(face, cos_t)
+    case = _candidate_case(face, cos_t, lo)
     cand = frames.cand.take(case, axis=1)  # (4, B)
-    cg = cos_t.ravel().take(cand * nb + np.arange(nb))
+    at = cand * cos_t.shape[1]
+    at += np.arange(lo, lo + nb)
+    cg = cos_t.ravel().take(at)
     maps = _transfer_maps(t, cand, frames.cand_const, case, cg, frames.prism_axes, frames.basal_q)
     a00, a01, a10, a11, b0, b1 = maps
     # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
@@ -609,18 +615,33 @@ def _dot3(a, b):
     return out
 
 
+def _minus_outer(dd, a, v, out=None):
+    """``dd − a[:, None, :] · v`` for ``dd`` (2, 3, B), ``a`` (2, B), ``v`` (3, B), row by row
+    (the same operations, without a (2, 3, B) temporary); ``out`` may be ``dd``."""
+    out = np.empty_like(dd) if out is None else out
+    tmp = np.empty(dd.shape[2:])
+    for q in range(dd.shape[0]):
+        for k in range(3):
+            np.multiply(a[q], v[k], out=tmp)
+            np.subtract(dd[q, k], tmp, out=out[q, k])
+    return out
+
+
 def _refract_jac(d, dd, normal, n_ratio):
     """Refract travel directions ``d`` (3, B) and their derivatives ``dd`` (2, 3, B) at
     interfaces with unit normals ``normal`` (3, B) (component-major); returns the refracted
     directions (3, B), their derivatives (2, 3, B) and the total-internal-reflection flags (B,)."""
     c = _dot3(d, normal)
-    nrm = normal * (1.0 - 2.0 * (c < 0.0))
+    flip = c < 0.0
+    # Beams leaving the crystal travel towards their face's outward normal: no flip (the
+    # factor below is then exactly 1).
+    nrm = normal * (1.0 - 2.0 * flip) if flip.any() else normal
     c = np.abs(c)
     tang = d - c * nrm
     dc = dd[:, 0] * nrm[0]
     dc += dd[:, 1] * nrm[1]
     dc += dd[:, 2] * nrm[2]
-    dtang = dd - dc[:, None, :] * nrm
+    dtang = _minus_outer(dd, dc, nrm)
     m = n_ratio
     sin2 = _dot3(tang, tang) / (m * m)
     tir = sin2 >= 1.0
@@ -632,8 +653,16 @@ def _refract_jac(d, dd, normal, n_ratio):
     with np.errstate(divide="ignore", invalid="ignore"):
         dcos /= -(m * m) * cos_t
     dcos = np.where(np.isfinite(dcos), dcos, 0.0)
-    dout = dtang / m + dcos[:, None, :] * nrm
-    return out, dout, tir
+    # The derivatives dtang / m + dcos nrm, formed row by row in dtang's memory (no (2, 3, B)
+    # temporaries).
+    tmp = np.empty(dcos.shape[1:])
+    for q in range(dtang.shape[0]):
+        for k in range(3):
+            row = dtang[q, k]
+            np.divide(row, m, out=row)
+            np.multiply(dcos[q], nrm[k], out=tmp)
+            row += tmp
+    return out, dtang, tir
 
 
 def _reflect_jac(d, dd, normal):
@@ -993,7 +1022,7 @@ def _advance(tr, frames, rule, min_beams=0):
         dn += dt[:, 1] * nj[1]
         dn += dt[:, 2] * nj[2]
         dn *= 2.0
-        dt -= dn[:, None, :] * nj
+        _minus_outer(dt, dn, nj, out=dt)
         t = t.take(bo, axis=1)
         t -= (2.0 * cj.take(order)) * nj
         power = ref_pow.take(order)
