@@ -540,12 +540,17 @@ def _bake_blocks(spec, workers, stack):
     # ∂P/∂θ on the rows next to a block boundary, from the neighbouring block's beams.
     edge_rows = sorted({int(rows[0]) for rows in row_sets if rows[0] > 0}
                        | {int(rows[-1]) for rows in row_sets if rows[-1] < n_t - 1})
-    if edge_rows:
-        key = node.astype(np.int64) * path_codes.size + path_id
-        sel = np.concatenate([np.arange(node_start[r * n_p], node_start[(r + 1) * n_p]) for r in edge_rows])
-        row = node.take(sel) // n_p
-        grad[sel, 0] = _axis_gradient(key, power, sel, n_p * path_codes.size, spec.node_steps_rad()[0],
-                                      row > 0, row < n_t - 1)
+    n_paths = path_codes.size
+    for r in edge_rows:
+        # The row's beams and their θ neighbours: rows r − 1 to r + 1 (beams sorted by node
+        # and path, so the window's keys are sorted too).
+        lo, hi = node_start[max(r - 1, 0) * n_p], node_start[min(r + 2, n_t) * n_p]
+        first, last = node_start[r * n_p] - lo, node_start[(r + 1) * n_p] - lo
+        if last == first:
+            continue
+        key = node[lo:hi].astype(np.int64) * n_paths + path_id[lo:hi]
+        grad[lo + first:lo + last, 0] = _axis_gradient(key, power[lo:hi], np.arange(first, last), n_p * n_paths,
+                                                       spec.node_steps_rad()[0], r > 0, r < n_t - 1)
     table = IncidenceTable(
         spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start, cross_section=cross,
         truncated=truncated, pruned=pruned, power=power,
