@@ -237,7 +237,8 @@ def _face_frames(crystal):
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
                        coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
                        normals_t=np.ascontiguousarray(normals.T), normals=normals,
-                       prism_axes=np.ascontiguousarray(to_face[:, 0, :2].T), basal_q=tuple(float(v) for v in to_face[6, 1, :2]))
+                       prism_axes=np.ascontiguousarray(to_face[:, 0, :2].T),
+                       basal_q=tuple(float(v) for v in to_face[6, 1, :2]))
 
 
 def _candidate_case(face, cos_t, lo=0):
@@ -458,10 +459,10 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
 
 def _hit_chunk(frames, groups, face, aperp, cos_t, t, lo=0):
     """The pairs of one run of beams for :func:`_hit_faces` (``t`` (3, B): their travel
-    directions; ``cos_t`` (8, N) the whole batch's t·n, these beams from column ``lo``), returned as ``(beam, face, cos, area, full, part)`` in
-    :class:`_Hits`' terms, the clipped parts' ``area`` not yet filled in; ``part`` also gives
-    the most slots each clipped part held while being clipped (the clip widens the batch's
-    arrays to that)."""
+    directions; ``cos_t`` (8, N) the whole batch's t·n, these beams from column ``lo``),
+    returned as ``(beam, face, cos, area, full, part)`` in :class:`_Hits`' terms, the clipped
+    parts' ``area`` not yet filled in; ``part`` also gives the most slots each clipped part held
+    while being clipped (the clip widens the batch's arrays to that)."""
     nb = face.size
     # Dense over (candidate face, beam) first: cheap elementwise work settles most pairs. All
     # per-pair arrays are candidate-major (C, B): numpy broadcasts a per-beam (B,) array over
