@@ -339,10 +339,6 @@ class _Spilled:
     dtype: str
     shape: tuple
 
-    @property
-    def size(self):
-        return math.prod(self.shape)
-
     def read_into(self, out):
         """Read the array into ``out`` (C-contiguous, this array's dtype and size)."""
         with open(self.path, "rb") as fh:
@@ -365,8 +361,8 @@ def _spill(result, path):
     """Write the arrays of a block result (:func:`_block_result`) to ``path``; the result with
     each array replaced by its :class:`_Spilled` place. A worker's results then reach the bake
     through the file system (tmpfs where there is one) instead of being pickled through a pipe
-    at the end: measured on the project machine, that transfer of a 0.25° aspect-3 table's
-    beams took ≈ 1.6 s wall after the last block was traced."""
+    at the end: measured on the project machine (other agents' load ≈ 1), that transfer of a
+    0.25° aspect-3 table's beams took ≈ 1.6 s wall after the last block was traced."""
     out = {}
     offset = 0
     with open(path, "wb") as fh:
