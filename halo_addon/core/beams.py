@@ -76,8 +76,12 @@ HIT_CHUNK_BEAMS = 6000
 #: :func:`trace_blocks` sets a block's internal beams aside for the joint tail once fewer than
 #: this many are left.
 TAIL_BEAMS = 4000
-#: ... and traces a pool to the end once this many blocks' tails have joined it.
-POOL_BLOCKS = 4
+#: ... and traces a pool to the end once this many blocks' tails have joined it: in a 0.25°
+#: bake (19 blocks, about 10 a worker) each worker then pools all its tails. Measured on the
+#: project machine, 0.25° aspect-3 2-worker bakes interleaved with a cap of 4 (medians of 2,
+#: load 1.7-2.5 with other agents'): CPU 27.6 -> 25.3 s, worker peak RSS 421 -> 509 MB (the
+#: finished blocks' rows go to files, so a pool holds only its own blocks' beams).
+POOL_BLOCKS = 12
 
 
 @dataclass(frozen=True)
@@ -128,6 +132,10 @@ class TraceResult:
     truncated: np.ndarray  # (N,)
     pruned: np.ndarray  # (N,)
     internal_reflections: int  # deepest level traced
+    #: The distinct path codes, ascending, and each beam's index into them (B,): a by-product
+    #: of sorting the beams, kept for the table bake (None where a result was built otherwise).
+    path_codes: np.ndarray | None = None
+    path_index: np.ndarray | None = None
 
     def energy_residual(self):
         """``1 − (beams + truncated + pruned)`` per incident direction, shape (N,)."""
@@ -175,14 +183,14 @@ class _FaceFrames:
     half: np.ndarray  # (8, 3) half-widths of p, q, q − p
     area_scale: np.ndarray  # (8,) world area per unit (p, q) area
     polygons: tuple  # face polygons in face coordinates, (4 or 6, 2) each
-    to_face_rows: np.ndarray  # (16, 3): rows p of faces 0..7, then q of faces 0..7 (C order: BLAS then
-    # multiplies without a transposed operand, twice as fast for these shapes)
     coef_t: np.ndarray  # (9, 64): K (2×2), m, k, s for the pair ``8 i + j``
     cand: np.ndarray  # (4, 96) candidate faces of the case ``(6 i + k)·2 + top``, see _candidate_case
     cand_const: np.ndarray  # (9, 4, 96): per case, the coef_t rows of its candidates
     cand_half: np.ndarray  # (3, 4, 1): the candidates' largest half-widths over the cases (for the cull)
     normals_t: np.ndarray  # (3, 8) face normals as columns
     normals: np.ndarray  # (8, 3) face normals as rows (the crystal's array)
+    prism_axes: np.ndarray  # (2, 8): x, y components of every face's p axis (prism faces' is horizontal)
+    basal_q: tuple  # x, y components of the basal faces' q axis (horizontal)
 
 
 def _face_frames(crystal):
@@ -214,7 +222,10 @@ def _face_frames(crystal):
     k = np.einsum("jck,ijk->ijc", to_face, diff)
     s = -np.einsum("jk,ijk->ij", normals, diff)
     coef = np.concatenate([K.reshape(64, 4), m.reshape(64, 2), k.reshape(64, 2), s.reshape(64, 1)], axis=1)
-    to_face_rows = np.ascontiguousarray(np.concatenate([to_face[:, 0, :], to_face[:, 1, :]], axis=0))
+    # _transfer_maps uses only the axes' non-zero components: check the zeros it relies on.
+    assert np.all(to_face[:6, 0, 2] == 0.0) and np.all(to_face[:6, 1] == [0.0, 0.0, 1.0])
+    assert np.all(to_face[6:, 0] == [1.0, 0.0, 0.0]) and np.all(to_face[6:, 1, 2] == 0.0)
+    assert np.all(to_face[6, 1] == to_face[7, 1])
     coef_t = np.ascontiguousarray(coef.T)
     cases = np.arange(96)
     i, k, top = cases // 12, (cases // 2) % 6, cases % 2
@@ -224,38 +235,44 @@ def _face_frames(crystal):
     # cull takes the largest half-width of each candidate row over the cases (conservative).
     cand_half = half[cand].max(axis=1).T[:, :, None].copy()
     return _FaceFrames(to_face=to_face, half=half, area_scale=area_scale, polygons=polygons,
-                       to_face_rows=to_face_rows, coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
-                       normals_t=np.ascontiguousarray(normals.T), normals=normals)
+                       coef_t=coef_t, cand=cand, cand_const=cand_const, cand_half=cand_half,
+                       normals_t=np.ascontiguousarray(normals.T), normals=normals,
+                       prism_axes=np.ascontiguousarray(to_face[:, 0, :2].T),
+                       basal_q=tuple(float(v) for v in to_face[6, 1, :2]))
 
 
-def _candidate_case(face, cos_t):
+def _candidate_case(face, cos_t, lo=0):
     """Which faces a travel direction can reach, as a case index ``(6·face + k)·2 + top`` into
     ``_FaceFrames.cand`` (G,): the prism face k most nearly facing it and its two neighbours
     (the other three face away: at least 90° from it), and the basal face on its side (top =
-    face 6). ``cos_t`` (8, G) is t·n per face; faces k and k + 3 are antiparallel."""
-    a0, a1, a2 = np.abs(cos_t[0]), np.abs(cos_t[1]), np.abs(cos_t[2])
+    face 6). ``cos_t`` (8, N) is t·n per face of a batch whose columns ``lo`` to ``lo + G − 1``
+    are these beams' (C-contiguous); faces k and k + 3 are antiparallel."""
+    g = face.size
+    rows = cos_t[:, lo:lo + g]
+    a0, a1, a2 = np.abs(rows[0]), np.abs(rows[1]), np.abs(rows[2])
     # Arithmetic on the comparisons, not np.where: random conditions make numpy's selection
     # loops mispredict branches (several times the cost of a multiply).
     k = 2 - (a1 >= a2)
     k *= (a0 < a1) | (a0 < a2)
-    k += 3 * (cos_t.ravel().take(k * k.size + np.arange(k.size)) < 0.0)
+    at = k * cos_t.shape[1]
+    at += np.arange(lo, lo + g)
+    k += 3 * (cos_t.ravel().take(at) < 0.0)
     k += 6 * face
     k *= 2
-    k += cos_t[6] > 0.0
+    k += rows[6] > 0.0
     return k
 
 
-def _transfer_maps(tf, cand, const, case, cos_c):
+def _transfer_maps(t, cand, const, case, cos_c, prism_axes, basal_q):
     """Affine maps ``u' = A u + b`` carrying each beam's face coordinates along its travel
     direction to the planes of its candidate faces.
 
     Parameters
     ----------
-    tf : ndarray, shape (16, G)
-        The travel directions' components along the face axes, ``_FaceFrames.to_face_rows @ t``
-        (p of faces 0..7, then q of faces 0..7).
-    cand : ndarray of int, shape (C, G)
-        Candidate target faces.
+    t : ndarray, shape (3, G)
+        The beams' travel directions (component-major).
+    cand : ndarray of int, shape (4, G)
+        Candidate target faces: rows 0-2 prism faces, row 3 a basal face (:func:`_candidate_case`).
     const : ndarray, shape (9, C, n_cases)
         The map constants of every case's candidates (``_FaceFrames.cand_const``).
     case : ndarray of int, shape (G,)
@@ -263,21 +280,34 @@ def _transfer_maps(tf, cand, const, case, cos_c):
         its use, so no (9, C, G) array goes through memory.
     cos_c : ndarray, shape (C, G)
         ``t·n_j`` of the candidates; only pairs with ``cos_c > GRAZING_COS`` are meaningful.
+    prism_axes : ndarray, shape (2, 8)
+        x and y components of each face's p axis (``_FaceFrames.prism_axes``).
+    basal_q : tuple of float
+        x and y components of the basal faces' q axis.
 
     Returns
     -------
     maps : ndarray, shape (6, C, G)
         ``A00, A01, A10, A11, b0, b1`` per pair.
+
+    Notes
+    -----
+    ``w = to_face[j] @ t`` is formed from the axes' non-zero components only (a prism face's
+    p axis is horizontal and its q axis is +Z; a basal face's p axis is +X and its q axis
+    horizontal): for the four candidates of each beam, not all 16 face axes of every beam.
     """
-    g = tf.shape[1]
+    g = t.shape[1]
     inv = 1.0 / np.maximum(cos_c, GRAZING_COS)  # the same where meaningful, finite elsewhere
-    tf = tf.ravel()
-    idx = cand * g
-    idx += np.arange(g)
-    w0 = tf.take(idx)
+    w0 = np.empty((4, g))
+    w1 = np.empty((4, g))
+    side = cand[:3]
+    np.multiply(prism_axes[0].take(side), t[0], out=w0[:3])
+    w0[:3] += prism_axes[1].take(side) * t[1]
+    w0[3] = t[0]
+    w1[:3] = t[2]
+    np.multiply(t[0], basal_q[0], out=w1[3])
+    w1[3] += basal_q[1] * t[1]
     w0 *= inv
-    idx += 8 * g
-    w1 = tf.take(idx)
     w1 *= inv
     maps = np.empty((6,) + cos_c.shape)
     c = const[4].take(case, axis=1)
@@ -365,32 +395,28 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
     pairs, their order and their bits are those of one pass over all beams.
 
     ``seg`` (B,) and ``cols`` (:func:`_segment_columns`), given when the batch joins the beams
-    of several traces (:func:`trace_blocks`), make every bit that of each trace alone: the
-    travel directions go through :func:`_product` per trace, and each clipped part's area is
-    summed over as many slots as its own trace's widest clipped part of the level has.
+    of several traces (:func:`trace_blocks`), make every bit that of each trace alone: each
+    clipped part's area is summed over as many slots as its own trace's widest clipped part
+    of the level has (``cos_t``, a matrix product, the caller forms per trace).
 
     Returns
     -------
     _Hits
     """
     nb = face.size
-    # Travel directions in every face's axes (16, B), in one product for the whole batch: a
-    # matrix product's rounding may depend on its shape.
-    tf = _product(frames.to_face_rows, t, cols)
     n_chunks = max(1, -(-nb // HIT_CHUNK_BEAMS))
     cuts = [nb * k // n_chunks for k in range(n_chunks + 1)]
     chunks = []
     for lo, hi in zip(cuts[:-1], cuts[1:]):
         if n_chunks == 1:
-            chunks.append(_hit_chunk(frames, groups, face, aperp, cos_t, tf))
+            chunks.append(_hit_chunk(frames, groups, face, aperp, cos_t, t))
             break
         sub = []
         for start, x, y in groups:
             g0, g1 = max(start, lo), min(start + x.shape[1], hi)
             if g1 > g0:
                 sub.append((g0 - lo, x[:, g0 - start:g1 - start], y[:, g0 - start:g1 - start]))
-        chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], np.ascontiguousarray(cos_t[:, lo:hi]),
-                                 np.ascontiguousarray(tf[:, lo:hi])))
+        chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], cos_t, t[:, lo:hi], lo))
     # The clipped parts' areas: the shoelace sum runs over the slots of the widest clipped part
     # of the batch (a padding slot adds and subtracts one product, which can round), which is
     # the most slots any of them held while being clipped.
@@ -431,20 +457,22 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
                  area=np.concatenate(area), full=full, part=part)
 
 
-def _hit_chunk(frames, groups, face, aperp, cos_t, tf):
-    """The pairs of one run of beams for :func:`_hit_faces` (``tf`` (16, B): their travel
-    directions in every face's axes), returned as ``(beam, face, cos, area, full, part)`` in
-    :class:`_Hits`' terms, the clipped parts' ``area`` not yet filled in; ``part`` also gives
-    the most slots each clipped part held while being clipped (the clip widens the batch's
-    arrays to that)."""
+def _hit_chunk(frames, groups, face, aperp, cos_t, t, lo=0):
+    """The pairs of one run of beams for :func:`_hit_faces` (``t`` (3, B): their travel
+    directions; ``cos_t`` (8, N) the whole batch's t·n, these beams from column ``lo``),
+    returned as ``(beam, face, cos, area, full, part)`` in :class:`_Hits`' terms, the clipped
+    parts' ``area`` not yet filled in; ``part`` also gives the most slots each clipped part held
+    while being clipped (the clip widens the batch's arrays to that)."""
     nb = face.size
     # Dense over (candidate face, beam) first: cheap elementwise work settles most pairs. All
     # per-pair arrays are candidate-major (C, B): numpy broadcasts a per-beam (B,) array over
     # them without buffering, which a short last axis would force.
-    case = _candidate_case(face, cos_t)
+    case = _candidate_case(face, cos_t, lo)
     cand = frames.cand.take(case, axis=1)  # (4, B)
-    cg = cos_t.ravel().take(cand * nb + np.arange(nb))
-    maps = _transfer_maps(tf, cand, frames.cand_const, case, cg)
+    at = cand * cos_t.shape[1]
+    at += np.arange(lo, lo + nb)
+    cg = cos_t.ravel().take(at)
+    maps = _transfer_maps(t, cand, frames.cand_const, case, cg, frames.prism_axes, frames.basal_q)
     a00, a01, a10, a11, b0, b1 = maps
     # Bounding boxes of the polygons on their own faces, mapped: a conservative range.
     cx, cy, ex, ey = np.empty((4, nb))
@@ -588,18 +616,33 @@ def _dot3(a, b):
     return out
 
 
+def _minus_outer(dd, a, v, out=None):
+    """``dd − a[:, None, :] · v`` for ``dd`` (2, 3, B), ``a`` (2, B), ``v`` (3, B), row by row
+    (the same operations, without a (2, 3, B) temporary); ``out`` may be ``dd``."""
+    out = np.empty_like(dd) if out is None else out
+    tmp = np.empty(dd.shape[2:])
+    for q in range(dd.shape[0]):
+        for k in range(3):
+            np.multiply(a[q], v[k], out=tmp)
+            np.subtract(dd[q, k], tmp, out=out[q, k])
+    return out
+
+
 def _refract_jac(d, dd, normal, n_ratio):
     """Refract travel directions ``d`` (3, B) and their derivatives ``dd`` (2, 3, B) at
     interfaces with unit normals ``normal`` (3, B) (component-major); returns the refracted
     directions (3, B), their derivatives (2, 3, B) and the total-internal-reflection flags (B,)."""
     c = _dot3(d, normal)
-    nrm = normal * (1.0 - 2.0 * (c < 0.0))
+    flip = c < 0.0
+    # Beams leaving the crystal travel towards their face's outward normal: no flip (the
+    # factor below is then exactly 1).
+    nrm = normal * (1.0 - 2.0 * flip) if flip.any() else normal
     c = np.abs(c)
     tang = d - c * nrm
     dc = dd[:, 0] * nrm[0]
     dc += dd[:, 1] * nrm[1]
     dc += dd[:, 2] * nrm[2]
-    dtang = dd - dc[:, None, :] * nrm
+    dtang = _minus_outer(dd, dc, nrm)
     m = n_ratio
     sin2 = _dot3(tang, tang) / (m * m)
     tir = sin2 >= 1.0
@@ -611,8 +654,16 @@ def _refract_jac(d, dd, normal, n_ratio):
     with np.errstate(divide="ignore", invalid="ignore"):
         dcos /= -(m * m) * cos_t
     dcos = np.where(np.isfinite(dcos), dcos, 0.0)
-    dout = dtang / m + dcos[:, None, :] * nrm
-    return out, dout, tir
+    # The derivatives dtang / m + dcos nrm, formed row by row in dtang's memory (no (2, 3, B)
+    # temporaries).
+    tmp = np.empty(dcos.shape[1:])
+    for q in range(dtang.shape[0]):
+        for k in range(3):
+            row = dtang[q, k]
+            np.divide(row, m, out=row)
+            np.multiply(dcos[q], nrm[k], out=tmp)
+            row += tmp
+    return out, dtang, tir
 
 
 def _reflect_jac(d, dd, normal):
@@ -972,7 +1023,7 @@ def _advance(tr, frames, rule, min_beams=0):
         dn += dt[:, 1] * nj[1]
         dn += dt[:, 2] * nj[2]
         dn *= 2.0
-        dt -= dn[:, None, :] * nj
+        _minus_outer(dt, dn, nj, out=dt)
         t = t.take(bo, axis=1)
         t -= (2.0 * cj.take(order)) * nj
         power = ref_pow.take(order)
@@ -1083,7 +1134,7 @@ def _finish_trace(tr):
             row += p.shape[0]
     # A deterministic order that does not depend on how the work was batched: by incident
     # direction, then by path code.
-    order = np.lexsort((cat["code"], cat["source"]))
+    order, path_codes, path_index = _sort_beams(cat["source"], cat["code"], tr.n_dir)
     cat = {k: v.take(order) for k, v in cat.items()}
     cat["direction"] = direction_cm.take(order, axis=1).T
     cat["jacobian"] = jacobian_cm.take(order, axis=2).transpose(2, 0, 1)
@@ -1094,7 +1145,31 @@ def _finish_trace(tr):
                   jacobian=cat["jacobian"], code=cat["code"], length=cat["length"],
                   entry_face=cat["entry"], exit_face=cat["exit"])
     return TraceResult(cross_section=tr.cross, beams=beams, truncated=tr.truncated, pruned=tr.pruned,
-                       internal_reflections=int(tr.levels.max(initial=0)))
+                       internal_reflections=int(tr.levels.max(initial=0)), path_codes=path_codes,
+                       path_index=path_index)
+
+
+def _sort_beams(source, code, n_dir):
+    """The order of beams by ``(source, code)`` (that of ``np.lexsort((code, source))``), the
+    distinct codes ascending, and each sorted beam's index into them.
+
+    A stable sort by code, then a stable sort by source, which for fewer than 2¹⁵ directions
+    is numpy's radix sort of 16-bit keys: on a 0.25° aspect-3 bake block (480 000 beams)
+    14 ms for the order and the codes' ranks together, where ``lexsort`` took 20 ms and the
+    bake's ``np.unique`` of the codes 15 ms more.
+    """
+    by_code = np.argsort(code, kind="stable")
+    sorted_codes = code.take(by_code)
+    first = np.empty(code.size, dtype=bool)
+    first[:1] = True
+    np.not_equal(sorted_codes[1:], sorted_codes[:-1], out=first[1:])
+    rank = np.cumsum(first)
+    rank -= 1
+    key = source.take(by_code)
+    if n_dir <= np.iinfo(np.int16).max:
+        key = key.astype(np.int16)
+    then = np.argsort(key, kind="stable")
+    return by_code.take(then), sorted_codes[first], rank.take(then)
 
 
 def deviation_rad(towards_light, direction):
