@@ -5,6 +5,14 @@ from __future__ import annotations
 import math
 
 STYLE = {"table": ("tab:blue", "o"), "montecarlo": ("tab:red", "s"), "paper": ("tab:green", "D")}
+#: Series drawn from the table/paper points: (method, legend label, which settings, marker or
+#: None for the method's, joined by a line).
+_TABLE_SERIES = (
+    ("table", "table", lambda st: st.get("integrator") != "cone" and st.get("exit_model") != "linear", None, True),
+    ("table", "table, cone", lambda st: st.get("integrator") == "cone", "^", True),
+    ("table", "table, first-order exits", lambda st: st.get("exit_model") == "linear", "o", False),
+    ("paper", "paper", lambda st: True, None, True),
+)
 
 
 def write_chart(doc, path, time_key="time_s"):
@@ -30,14 +38,17 @@ def write_chart(doc, path, time_key="time_s"):
     for ax, name in zip(axes.flat, names):
         s = doc["scenes"][name]
         pts = [p for p in s["points"] if time_key in p]
-        for method in ("table", "paper"):
-            sel = [p for p in pts if p["method"] == method]
+        for method, label, keep, mk, line in _TABLE_SERIES:
+            sel = [p for p in pts if p["method"] == method and keep(p["setting"])]
             if sel:
-                c, mk = STYLE[method]
+                c, default_mk = STYLE[method]
+                mk = mk or default_mk
                 ax.plot([p[time_key] for p in sel], [100 * p["error"] for p in sel], marker=mk, color=c,
-                        label=method, lw=1.2)
+                        label=label, lw=1.2 if line else 0.0, ls="-" if line else "none",
+                        mfc="none" if not line else c)
                 for p in sel:
-                    ax.annotate(p["label"].replace("table ", ""), (p[time_key], 100 * p["error"]), fontsize=6,
+                    ax.annotate(p["label"].replace("table ", "").replace(" linear exits", " lin."),
+                                (p[time_key], 100 * p["error"]), fontsize=6,
                                 xytext=(3, 3), textcoords="offset points", color=c)
         mc = sorted((p for p in pts if p["method"] == "montecarlo"), key=lambda p: p["setting"]["rays"])
         c, mk = STYLE["montecarlo"]
