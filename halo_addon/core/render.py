@@ -55,11 +55,15 @@ class MethodResult:
         Fraction of the intercepted light in the undeviated forward beam.
     info : dict
         Method-specific details (timings, settings, loss book-keeping).
+    mixed : bool
+        ``maps`` are (C, H, W) mixed by the caller's weights, not one map per index.
     """
 
     maps: np.ndarray
     forward_fraction: np.ndarray
     info: dict = field(default_factory=dict)
+    #: True when ``maps`` are already the (C, H, W) mix the caller asked for (``table``'s ``mix``).
+    mixed: bool = False
 
 
 @dataclass
@@ -171,8 +175,7 @@ def render_scene(scene, method="table", width=1440, height=720, projection=None,
     n_values, wavelengths = refractive_indices(scene.optics)
     w = None if wavelengths is None else _rgb_weights(wavelengths)
     # ``table`` mixes the wavelengths itself (its solar disk is then convolved 3 times, not L).
-    mixed = method == "table" and w is not None
-    options = {"mix": w} if mixed else {}
+    options = {"mix": w} if method == "table" and w is not None else {}
     if method == "montecarlo":
         result = fn(scene, projection, n_values, n_rays=rays, seed=seed)
     elif method == "table" and quality is not None:
@@ -181,6 +184,7 @@ def render_scene(scene, method="table", width=1440, height=720, projection=None,
         result = fn(scene, projection, n_values, **options)
     warnings = []
     maps = _finite(np.asarray(result.maps, dtype=np.float64), "the method's maps", warnings)
+    mixed = bool(getattr(result, "mixed", False))  # a method may ignore the mix and return every index
     expected = (3 if mixed else n_values.shape[0], projection.height, projection.width)
     if maps.shape != expected:
         raise ValueError(f"method {method!r} returned maps of shape {maps.shape}, expected {expected}")

@@ -360,7 +360,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             maps[c] += _finish_oriented(mixed_oriented[c], sun, is_equirect, fine, projection)
         t_render += time.perf_counter() - t1
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
-    return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info)
+    return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info, mixed=mix is not None)
 
 
 def _wavelength_bins(cache, start, m, dims, seeds, n_bins):
