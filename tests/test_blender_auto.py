@@ -134,3 +134,22 @@ def test_auto_plan_in_blender_matches_the_core_planner_for_the_lamps_disk():
     auto = gather.auto_plan(world.halo, scene, sun)
     assert (auto.map_width, auto.map_height) == (452, 226)
     assert auto == plan(gather.camera_view(scene), world.halo.tolerance, math.degrees(sun.disk_diameter_rad), False)
+
+
+def test_an_auto_bake_with_a_trial_renders_it_and_reports_the_check():
+    """compute_halo's Auto path: a plan with a trial lattice renders two trials (and the plan's
+    count only if they are too noisy), and the bake's info carries the check."""
+    import dataclasses
+
+    from halo_addon.core.auto import AutoPlan
+    from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
+
+    core = Scene(Sun(math.radians(20.0)), (Population(0.2, Orientation("plate", math.radians(1.0))),), Optics(1.31))
+    auto = AutoPlan(180, 90, 2.0, 2.0, 1 << 16, 1, 0.05, 0.02, 0.0, trial_orientations=1 << 14, lattice_budget=0.04)
+    quality = gather.quality_settings("AUTO", auto, None)
+    for budget, renders in ((1.0, 2), (1e-6, 3)):  # a trial always kept, then never
+        result, note = ops.compute_halo(core, dict(quality, auto=dataclasses.replace(auto, lattice_budget=budget)))
+        check = result.info["auto_check"]
+        assert note == "" and result.rgb.shape == (90, 180, 3) and check["renders"] == renders
+        assert check["trial_orientations"] == 1 << 14 and check["measured_noise"] > 0.0
+        assert check["orientations"] == (1 << 14 if renders == 2 else 1 << 16)
