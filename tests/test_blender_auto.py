@@ -153,3 +153,16 @@ def test_an_auto_bake_with_a_trial_renders_it_and_reports_the_check():
         assert note == "" and result.rgb.shape == (90, 180, 3) and check["renders"] == renders
         assert check["trial_orientations"] == 1 << 14 and check["measured_noise"] > 0.0
         assert check["orientations"] == (1 << 14 if renders == 2 else 1 << 16)
+
+
+def test_the_bake_info_reports_the_trials():
+    from types import SimpleNamespace
+
+    def res(accepted, noise):
+        return SimpleNamespace(info={"auto_check": {"trial_orientations": 1 << 16, "accepted": accepted,
+                                                    "measured_noise": noise}})
+
+    assert ops._describe_checks([SimpleNamespace(info={})]) == ""
+    assert ops._describe_checks([res(True, 0.006)]) == ", trial 2×2^16 kept (measured noise 0.6%)"
+    assert "too noisy (3.0%)" in ops._describe_checks([res(False, 0.03)])
+    assert "kept for 1 of 2 elevations" in ops._describe_checks([res(True, 0.01), res(False, 0.03)])

@@ -191,6 +191,22 @@ def compute_halos(core_scenes, quality):
     return results, "; ".join(notes)
 
 
+def _describe_checks(results):
+    """``", trial 2×2^k kept (noise 0.6%)"``-like text for the Auto bake's verified trials."""
+    checks = [r.info.get("auto_check") for r in results]
+    checks = [c for c in checks if c and c.get("trial_orientations")]
+    if not checks:
+        return ""
+    k = int(round(math.log2(checks[0]["trial_orientations"])))
+    kept = sum(1 for c in checks if c["accepted"])
+    worst = max(c["measured_noise"] for c in checks if c["measured_noise"] is not None)
+    if kept == len(checks):
+        return f", trial 2×2^{k} kept (measured noise {100.0 * worst:.1f}%)"
+    if kept == 0:
+        return f", trial 2×2^{k} too noisy ({100.0 * worst:.1f}%): the planned count baked"
+    return f", trial 2×2^{k} kept for {kept} of {len(checks)} elevations (measured noise up to {100.0 * worst:.1f}%)"
+
+
 def finish_bake(world, sun, results, note, seconds, auto=None):
     """Store computed halos in the file (image, nodes, bookkeeping); returns the report text.
 
@@ -219,7 +235,7 @@ def finish_bake(world, sun, results, note, seconds, auto=None):
     span = f", {len(results)} elevations {math.degrees(elevations[0]):.1f}°–{math.degrees(elevations[-1]):.1f}°" if len(results) > 1 else ""
     settings.bake_info = f"{result.method}, {width}×{height}{span}, {seconds:.1f} s, forward beam {result.forward_fraction:.3f}"
     if auto is not None:
-        settings.bake_info = f"{describe_plan(auto, settings.spectral)}; {settings.bake_info}"
+        settings.bake_info = f"{describe_plan(auto, settings.spectral)}{_describe_checks(results)}; {settings.bake_info}"
     message = f"Halo baked ({settings.bake_info})" + (f"; {note}" if note else "")
     for warning in result.info.get("warnings", []):
         message += f"; warning: {warning}"
