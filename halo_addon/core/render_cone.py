@@ -34,9 +34,10 @@ Discretisation
     centred) by Gauss quadrature of the closed-form density, two bands per table cell;
     ``random`` exactly (uniform). Table cells are cut into those bands and, per beam, into
     parts along φ (as many as keep the part's sweep in α under ``arc_target_deg``); on each
-    part every beam is the table's first-order model: its deviation spread an exact trapezoid
-    (the part's two D-derivatives, as :func:`render_table.random_profile`), its α the part's
-    centre. The kernels are blended linearly from a few anchor kernels along their θ sequence
+    part every beam is the table's first-order model about the part's centre, where its
+    deviation and α are exact from the beam's path (:mod:`.exit_geometry`): its deviation
+    spread an exact trapezoid (the part's two D-derivatives, as
+    :func:`render_table.random_profile`), its α the centre's. The kernels are blended linearly from a few anchor kernels along their θ sequence
     (each anchor one map); parts are splatted into the two maps of their kernel's anchors (D
     as second-derivative impulses, tents in D and α) on a polar (D, α) grid; each map is
     convolved with its anchor along α by FFT; two cumulative sums along D give bin masses;
