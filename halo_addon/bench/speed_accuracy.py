@@ -52,7 +52,8 @@ def full_plan(name, scene):
     elif scene.optics.spectral:
         # Orientations are split over the 16 wavelengths, at least 2^15 each (render_table).
         table = [Setting("table", 4.0, 1 << 19), Setting("table", 2.0, 1 << 19), Setting("table", 2.0, 1 << 20),
-                 Setting("table", 2.0, 1 << 21), Setting("table", 1.0, 1 << 20), Setting("table", 1.0, 1 << 21),
+                 Setting("table", 2.0, 1 << 21), Setting("table", 1.0, 1 << 19),  # Final
+                 Setting("table", 1.0, 1 << 20), Setting("table", 1.0, 1 << 21),
                  # the first-order exit directions of sessions before the exact ones
                  Setting("table", 2.0, 1 << 21, exit_model="linear")]
     elif name in PAPER_SCENES:
