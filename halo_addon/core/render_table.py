@@ -42,7 +42,7 @@ import time
 import numpy as np
 
 from .beams import direction_from_angles
-from .conventions import sun_direction
+from .conventions import N_FACES, sun_direction
 from .crystal import HexPrism
 from .lattice import scrambled_sobol
 from .runtime import computes
@@ -764,7 +764,8 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         start = offset + np.concatenate([[0], np.cumsum(count)])
         end = offset + idx.size
         if exact:
-            np.take(geometry, idx, axis=1, out=columns[_G.start:_REFRACTED + 1, offset:end])
+            lookup, key = geometry
+            columns[_G.start:_REFRACTED + 1, offset:end] = lookup.take(key.take(idx), axis=0).T
         else:
             columns[_E, offset:end] = table.direction[idx].T
             columns[_JT, offset:end] = table.jacobian[idx, 0].T
@@ -778,24 +779,45 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
 
 
 def _exact_rows(table):
-    """Rows :data:`_G` … :data:`_REFRACTED` of every beam of ``table``, (12, B) float32, once per table."""
+    """Rows :data:`_G` … :data:`_REFRACTED` of every beam of ``table``: ``(lookup, key)`` with
+    ``lookup`` (K, 12) float32 and ``key`` (B,) int16, the rows of beam b being
+    ``lookup[key[b]]``. A beam's rows depend only on its D6h element, entry and exit face and
+    whether it is refracted (3 072 combinations; the face normals do not depend on the aspect),
+    so a table keeps 2 bytes a beam instead of 48 (a 0.25° table's 5.7 M beams: 11 MB, not
+    277 MB), and :func:`_tiers` gathers from a table that stays in cache."""
     def compute():
-        from .exit_geometry import D6H
-
         g, _ = _group_elements(table)
-        normals = HexPrism(table.spec.aspect).normals
         refracted = table.length > 1
-        rows = np.empty((_REFRACTED + 1 - _G.start, g.size), dtype=np.float32)
-        g_rows = D6H[:, [0, 0, 1, 1, 2], [0, 1, 0, 1, 2]]  # (24, 5): the nonzero entries
-        base = _G.start
-        rows[_G.start - base:_G.stop - base] = np.where(refracted[:, None], g_rows[g], -g_rows[g]).T
-        gne = np.einsum("bij,bj->bi", D6H[g], normals[table.entry_face])
-        rows[_GNE.start - base:_GNE.stop - base] = np.where(refracted[:, None], gne, 0.0).T
-        rows[_NX.start - base:_NX.stop - base] = np.where(refracted[:, None], normals[table.exit_face], 0.0).T
-        rows[_REFRACTED - base] = refracted
-        return rows
+        key = ((g.astype(np.int16) * N_FACES + table.entry_face) * N_FACES + table.exit_face) * 2 + refracted
+        return _exact_lookup(), key.astype(np.int16)
 
     return table.cached("exit_rows", compute)
+
+
+def _exact_lookup():
+    """(24·8·8·2, 12) float32: the exact layout's rows per (element, entry, exit, refracted)."""
+    global _EXACT_LOOKUP
+    if _EXACT_LOOKUP is None:
+        from .exit_geometry import D6H
+
+        normals = HexPrism(1.0).normals
+        g, entry, exit_, refracted = np.meshgrid(np.arange(24), np.arange(N_FACES), np.arange(N_FACES),
+                                                 np.arange(2), indexing="ij")
+        g, entry, exit_, refracted = (a.ravel() for a in (g, entry, exit_, refracted))
+        ok = refracted[:, None] == 1
+        g_rows = D6H[:, [0, 0, 1, 1, 2], [0, 1, 0, 1, 2]][g]  # the nonzero entries
+        rows = np.empty((g.size, _REFRACTED + 1 - _G.start), dtype=np.float32)
+        base = _G.start
+        rows[:, _G.start - base:_G.stop - base] = np.where(ok, g_rows, -g_rows)
+        gne = np.einsum("bij,bj->bi", D6H[g], normals[entry])
+        rows[:, _GNE.start - base:_GNE.stop - base] = np.where(ok, gne, 0.0)
+        rows[:, _NX.start - base:_NX.stop - base] = np.where(ok, normals[exit_], 0.0)
+        rows[:, _REFRACTED - base] = refracted
+        _EXACT_LOOKUP = rows
+    return _EXACT_LOOKUP
+
+
+_EXACT_LOOKUP = None
 
 
 def _group_elements(table):
