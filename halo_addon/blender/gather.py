@@ -9,9 +9,8 @@ import math
 
 import numpy as np
 
-from ..core.auto import CameraView, merge_plans, plan, planned_scene
+from ..core.auto import CameraView, merge_plans, plan, planned_quality, planned_scene
 from ..core.conventions import rotation_z
-from ..core.render_table import TableQuality
 from ..core.scene import PATH_CLASSES, TILTED_KINDS, AxisLaw, Optics, Orientation, Population, Scene, Sun
 from ..core.spectrum import spread_wavelengths_nm
 
@@ -199,7 +198,7 @@ def quality_settings(quality, auto=None, camera=None):
         "width": auto.map_width,
         "height": auto.map_height,
         "rays": QUALITY_SETTINGS["FINAL"]["rays"],
-        "table_quality": TableQuality("auto", auto.table_resolution_deg, auto.orientations),
+        "table_quality": planned_quality(auto),
         "auto": auto,
         "camera": camera,
     }

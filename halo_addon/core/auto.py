@@ -384,17 +384,7 @@ def lattice_noise(scene, camera, map_width, n, quality, cache=None, copies=2):
                                     quality=replace(per_copy, lattice_offset=quality.lattice_offset + i)).maps[0],
                        dtype=np.float64) for i in range(copies)]
     sun = sun_direction(scene.sun.elevation_rad, scene.sun.azimuth_rad)
-    fov_deg = math.degrees(camera.fov_rad)
-    view = camera.projection(max_width=max(PROBE_MIN_WIDTH, math.ceil(fov_deg / (0.5 * pixel))))
-    if view is None:
-        seen, omega = list(maps), view_weights(sphere, sun)
-    else:
-        k = int(np.clip(math.ceil(fov_deg / view.width / pixel), 1, 8))
-        seen, omega = [view.resample(m, supersample=k) for m in maps], view_weights(view, sun)
-    errors = []
-    for first, second in zip(seen[0::2], seen[1::2]):
-        total = float(np.sum(first * omega))
-        errors.append(float(np.sum(np.abs(second - first) * omega)) / total if total > 0.0 else 0.0)
+    errors = [view_difference(first, second, camera, sun) for first, second in zip(maps[0::2], maps[1::2])]
     return float(np.mean(errors)), pixel
 
 

@@ -136,9 +136,7 @@ def exit_directions(s, g, entry_face, exit_face, length, refractive_index, cryst
     gm = D6H[np.asarray(g)]
     single = np.asarray(length) == 1
     c1 = np.einsum("bk,bk->b", ne, s)
-    cos1 = np.sqrt(np.maximum(1.0 - (1.0 - c1 * c1) / (n * n), 0.0))
-    t1 = -s / n + (c1 / n - cos1)[:, None] * ne
-    t2 = np.einsum("bij,bj->bi", gm, t1)
+    t2 = np.einsum("bij,bj->bi", gm, _refract_in(s, ne, n))
     c2 = np.einsum("bk,bk->b", nx, t2)
     q = 1.0 - n * n * (1.0 - c2 * c2)
     e = n * t2 + (np.sqrt(np.maximum(q, 0.0)) - n * c2)[:, None] * nx
@@ -147,6 +145,14 @@ def exit_directions(s, g, entry_face, exit_face, length, refractive_index, cryst
     e = np.where(single[:, None], reflected, e)
     valid = np.where(single, c1 > 0.0, valid)
     return e, valid
+
+
+def _refract_in(s, ne, n):
+    """Travel directions inside after light from ``s`` (towards it, (B, 3)) enters faces of
+    outward normals ``ne`` (B, 3): Snell refraction into ice of index ``n``."""
+    c1 = np.einsum("bk,bk->b", ne, s)
+    cos1 = np.sqrt(np.maximum(1.0 - (1.0 - c1 * c1) / (n * n), 0.0))
+    return -s / n + (c1 / n - cos1)[:, None] * ne
 
 
 def _fit(table, rows, crystal):
@@ -166,9 +172,7 @@ def _fit(table, rows, crystal):
         return np.stack([st * np.cos(p), st * np.sin(p), np.cos(t)], axis=-1)
 
     def inside(sv):
-        c1 = np.einsum("bk,bk->b", ne, sv)
-        cos1 = np.sqrt(np.maximum(1.0 - (1.0 - c1 * c1) / (n * n), 0.0))
-        return -sv / n + (c1 / n - cos1)[:, None] * ne
+        return _refract_in(sv, ne, n)
 
     def before_exit(ev):
         ev = ev / np.linalg.norm(ev, axis=1, keepdims=True)

@@ -447,27 +447,25 @@ def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, nor
     ph_w = (p_hi[nb] - p_lo[nb]) / n_rep
     ph_c = p_lo[nb] + (sub_k + 0.5) * ph_w
     dph = ph_c - table.phi_rad[nb % n_phi]
+    om = direction_from_angles(th_c, ph_c)  # the part's centre, towards the sun
+    centre = dev[bsel] + grad_d[bsel, 0] * dth + grad_d[bsel, 1] * dph
+    al = alpha[bsel] + grad_a[bsel, 0] * dth + grad_a[bsel, 1] * dph
     if exact is not None:
         # the part's centre exactly from the beam's path (exit_geometry); spreads stay first order
         from .exit_geometry import exit_directions
 
-        g, ok, entry, exit_, length, n_ice = exact
+        g, ok = exact
         beam = keep_rows[bsel]
-        om = direction_from_angles(th_c, ph_c)
-        e, valid = exit_directions(om, g[beam], entry[beam], exit_[beam], length[beam], n_ice, crystal)
+        e, valid = exit_directions(om, g[beam], table.entry_face[beam], table.exit_face[beam], table.length[beam],
+                                   table.spec.refractive_index, crystal)
         use = ok[beam] & valid
-        centre = np.where(use, np.arccos(np.clip(-np.einsum("bk,bk->b", om, e), -1.0, 1.0)),
-                          dev[bsel] + grad_d[bsel, 0] * dth + grad_d[bsel, 1] * dph)
-    else:
-        centre = dev[bsel] + grad_d[bsel, 0] * dth + grad_d[bsel, 1] * dph
+        centre = np.where(use, np.arccos(np.clip(-np.einsum("bk,bk->b", om, e), -1.0, 1.0)), centre)
+        al = np.where(use, position_angle(om, -e), al)
     wa = np.maximum(np.minimum(np.abs(grad_d[bsel, 0]) * band, MAX_CELL_SPREAD_RAD), d_step)
     wb = np.maximum(np.minimum(np.abs(grad_d[bsel, 1]) * ph_w, MAX_CELL_SPREAD_RAD), d_step)
     pw = np.maximum(power[bsel] + pgrad[bsel, 0] * dth + pgrad[bsel, 1] * dph, 0.0)
     # the part's own cross-section (the lattice path evaluates it exactly per orientation)
-    weight = crystal.cross_section(direction_from_angles(th_c, ph_c)) * ph_w * pw / norm
-    al = alpha[bsel] + grad_a[bsel, 0] * dth + grad_a[bsel, 1] * dph
-    if exact is not None:
-        al = np.where(use, position_angle(om, -e), al)
+    weight = crystal.cross_section(om) * ph_w * pw / norm
     # The trapezoid U(wa) ⊗ U(wb) as four impulses of its second derivative, tents in D.
     amp = weight / (wa * wb)
     pts = np.stack([centre - 0.5 * (wa + wb), centre - 0.5 * np.abs(wa - wb), centre + 0.5 * np.abs(wa - wb),
@@ -597,8 +595,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     if q.exact_exits:
         from .render_table import _group_elements
 
-        g, ok = _group_elements(table)
-        exact = (g, ok, table.entry_face, table.exit_face, table.length, table.spec.refractive_index)
+        exact = _group_elements(table)  # (D6h element, known) per beam
     power = table.power[keep].astype(np.float64)
     pgrad = table.power_grad[keep].astype(np.float64)
     n_phi = table.phi_rad.size

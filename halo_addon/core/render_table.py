@@ -36,6 +36,7 @@ The forward beam (through parallel faces, deviation 0) is left out of the maps a
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import math
 import time
 
@@ -287,7 +288,6 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     weights = np.array([p.weight for p in scene.populations], dtype=float)
     weights = weights / weights.sum()
     n_values = np.atleast_1d(np.asarray(n_values, dtype=float))
-    maps = np.zeros((n_values.size, projection.height, projection.width))
     forward = np.zeros(n_values.size)
     info = {"quality": q.name, "table_resolution_deg": q.table_resolution_deg, "orientations": q.orientations,
             "tables": [], "timings": {}}
@@ -310,8 +310,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         if mix.ndim != 2 or mix.shape[0] != n_values.size or not np.all(np.isfinite(mix)):
             raise ValueError(f"mix must be a finite (L, C) array with L = {n_values.size} refractive indices, "
                              f"got shape {mix.shape}")
-        maps = np.zeros((mix.shape[1], projection.height, projection.width))
         mixed_oriented = np.zeros((mix.shape[1], fine.height, fine.width)) if any_oriented else None
+    maps = np.zeros((n_values.size if mix is None else mix.shape[1], projection.height, projection.width))
     bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
@@ -794,30 +794,26 @@ def _exact_rows(table):
     return table.cached("exit_rows", compute)
 
 
+@functools.cache
 def _exact_lookup():
     """(24·8·8·2, 12) float32: the exact layout's rows per (element, entry, exit, refracted)."""
-    global _EXACT_LOOKUP
-    if _EXACT_LOOKUP is None:
-        from .exit_geometry import D6H
+    from .exit_geometry import D6H
 
-        normals = HexPrism(1.0).normals
-        g, entry, exit_, refracted = np.meshgrid(np.arange(24), np.arange(N_FACES), np.arange(N_FACES),
-                                                 np.arange(2), indexing="ij")
-        g, entry, exit_, refracted = (a.ravel() for a in (g, entry, exit_, refracted))
-        ok = refracted[:, None] == 1
-        g_rows = D6H[:, [0, 0, 1, 1, 2], [0, 1, 0, 1, 2]][g]  # the nonzero entries
-        rows = np.empty((g.size, _REFRACTED + 1 - _G.start), dtype=np.float32)
-        base = _G.start
-        rows[:, _G.start - base:_G.stop - base] = np.where(ok, g_rows, -g_rows)
-        gne = np.einsum("bij,bj->bi", D6H[g], normals[entry])
-        rows[:, _GNE.start - base:_GNE.stop - base] = np.where(ok, gne, 0.0)
-        rows[:, _NX.start - base:_NX.stop - base] = np.where(ok, normals[exit_], 0.0)
-        rows[:, _REFRACTED - base] = refracted
-        _EXACT_LOOKUP = rows
-    return _EXACT_LOOKUP
-
-
-_EXACT_LOOKUP = None
+    normals = HexPrism(1.0).normals
+    g, entry, exit_, refracted = np.meshgrid(np.arange(24), np.arange(N_FACES), np.arange(N_FACES),
+                                             np.arange(2), indexing="ij")
+    g, entry, exit_, refracted = (a.ravel() for a in (g, entry, exit_, refracted))
+    ok = refracted[:, None] == 1
+    g_rows = D6H[:, [0, 0, 1, 1, 2], [0, 1, 0, 1, 2]][g]  # the nonzero entries
+    rows = np.empty((g.size, _REFRACTED + 1 - _G.start), dtype=np.float32)
+    base = _G.start
+    rows[:, _G.start - base:_G.stop - base] = np.where(ok, g_rows, -g_rows)
+    gne = np.einsum("bij,bj->bi", D6H[g], normals[entry])
+    rows[:, _GNE.start - base:_GNE.stop - base] = np.where(ok, gne, 0.0)
+    rows[:, _NX.start - base:_NX.stop - base] = np.where(ok, normals[exit_], 0.0)
+    rows[:, _REFRACTED - base] = refracted
+    rows.flags.writeable = False  # shared by every table
+    return rows
 
 
 def _group_elements(table):
