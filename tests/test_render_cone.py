@@ -158,6 +158,33 @@ def test_map_energy_and_mirror_symmetry(shared_table_cache):
     assert np.max(np.abs(m - np.roll(m, 2, axis=1)[:, ::-1])) > 1e-3 * m.max()  # a shifted mirror is seen
 
 
+#: Merging a row's bands for faint beams moves only their light; the summed kernel masses keep
+#: it, up to the cross-section and power evaluated at the row's centre instead of at each band's
+#: (second order in the cell: 9e-5 at 2° cells), inside ENERGY_TOL's first-order-cell allowance.
+#: The map's change stays within twice the faint beams' share of the power (the L1 distance of
+#: moving that light anywhere).
+FAINT_ENERGY_TOL = ENERGY_TOL
+
+
+def test_faint_beams_merged_rows_keep_energy_and_move_only_their_light(shared_table_cache):
+    from dataclasses import replace
+
+    table = _table(shared_table_cache, COLUMN, 2.0)
+    s = _sun(25.0)
+    merged = replace(TEST_SETTINGS, faint_rows=("column",), faint_alpha_tent=False)
+    split = replace(TEST_SETTINGS, faint_rows=(), faint_alpha_tent=True)
+    p1, f1 = cone_polar_map(table, COLUMN.orientation, s, None, merged)
+    p2, f2 = cone_polar_map(table, COLUMN.orientation, s, None, split)
+    w = _polar_solid_angles(p1.shape)
+    e1, e2 = float(np.sum(p1 * w)), float(np.sum(p2 * w))
+    assert abs(e1 - e2) <= FAINT_ENERGY_TOL * e2 and f1 == f2
+    faint = table.power < merged.faint_power
+    share = float(table.power[faint].sum() / table.power.sum())
+    assert 0.0 < share < 0.1
+    diff = float(np.sum(np.abs(p1 - p2) * w)) / e2
+    assert 0.0 < diff <= 2.0 * share, (diff, share)
+
+
 # --- the random law against the exact 1-D profile --------------------------------------------
 
 #: Both integrate the same first-order cells exactly along D; the cone's bands are half cells

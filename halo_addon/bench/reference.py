@@ -107,13 +107,10 @@ def full_reference_specs():
                                         Setting("table", 1.0, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
                                         CROSSCHECK_RAYS_SPECTRAL)
         elif name == "S3":
-            # Kept at version 5 (built 2026-12-15 02:16 with the first-order exit directions):
-            # the exact ones move a 0.25° S3 map by 0.028 % (common lattice, every beam), far
-            # below this map's own ≈ 0.35 %, and a rebuild takes two 2^24 renders (over an hour
-            # on this machine). A rebuild under this key makes it with the exact exits.
-            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=ref_offset),
-                                        Setting("table", 0.25, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
-                                        CROSSCHECK_RAYS, map_version=5)
+            # 2^26 (was 2^24, own error ≈ 0.35 %, which could not rank the points below ~0.5 %).
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 26, beam_tiers=x, lattice_offset=ref_offset),
+                                        Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=check_offset),
+                                        CROSSCHECK_RAYS)
         elif name in PAPER_SCENES:
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x),
                                         Setting("table", 0.25, 1 << 20, beam_tiers=x), CROSSCHECK_RAYS)

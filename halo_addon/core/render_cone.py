@@ -43,9 +43,11 @@ Discretisation
     convolved with its anchor along α by FFT; two cumulative sums along D give bin masses;
     the bins' power is splatted onto the caller's projection (:func:`polar_to_projection`).
 Cost
-    Parts × 16 impulses × 2 maps, plus one FFT convolution per anchor map, plus the final
-    splat: at the standard benchmark size about 6 CPU s for S2 plates and 16 CPU s for S3
-    columns at 1° tables (measured at load 5 on two cores; ``scripts/compare_cone.py``).
+    Parts × 16 impulses (8 for faint beams, whose parts also span a whole table row for
+    columns) × 2 maps, plus one FFT convolution per anchor map over the rows its parts reach,
+    plus the final splat. S3 columns at 0.5° tables, standard benchmark size: 21–22 → 7.7–8.0
+    CPU s (2026-12-15, alternating runs at load 3.4 on two cores: this VM's figures run about
+    1.5× high under such load), 0.484 % from the 2^26 lattice reference.
 
 The result matches :func:`render_table._render_oriented`: a density in 1/sr on the given
 (fine) projection, normalised by the cross-section-weighted measure, without the solar disk
@@ -88,6 +90,11 @@ class ConeSettings:
         an arc longer than ``arc_target_deg`` across the cell gets ``⌈arc / target⌉`` parts.
     arc_target_deg : float
         Longest sky arc (along α) one part of a cell may sweep.
+    column_arc_target_deg : float
+        The same for ``column`` laws, whose kernels (many degrees wide in α: the position angle
+        of a horizontal c-axis about the sun moves fast with its azimuth) smooth a part's sweep:
+        S3 at 0.5° 0.268 % from its 0.25° map at 0.1°, 0.270 % at 0.4°, 0.282 % at 1°, for
+        18 → 12 CPU-s (plates' kernels are about σ wide: S2 0.1° → 0.2° costs 0.04 %).
     kernel_samples : int
         Lattice points for the c-axis histogram of plate and column laws.
     kernel_tol : float
@@ -106,6 +113,14 @@ class ConeSettings:
         Beams carrying less than ``faint_power`` of the intercepted power at their node (at
         1° cells: 70% of the beams, 2–3% of the power, and the fastest-moving ones) may sweep
         ``faint_arc_factor`` times the arc per part.
+    faint_alpha_tent : bool
+        Splat the faint beams' parts with a tent in α (else at the nearest bin, as
+        ``alpha_tent`` = False does for every part: S3 at 0.5° 0.270 → 0.272 % from its 0.25°
+        map, S2 1.696 → 1.694 % from its reference, 13–20 % less CPU).
+    faint_rows : tuple of str
+        Law kinds whose faint beams get one part per table row in θ (its kernel the row's bands'
+        summed kernels, the first band's shape), not one per band: S3 at 0.5° 0.272 → 0.280 %,
+        18 % less CPU; plates' σ/8 bands do not merge as well (S2 +0.09 %).
     exact_exits : bool
         A part's deviation and position angle at its centre exactly from the beam's path
         (:mod:`.exit_geometry`; its spread stays first order), else the node's first-order model.
@@ -118,12 +133,15 @@ class ConeSettings:
     column_bands_per_cell: int = 2
     max_phi_parts: int = 8
     arc_target_deg: float = 0.1
+    column_arc_target_deg: float = 0.4
     kernel_samples: int = 1 << 20
     kernel_tol: float = 0.01
     splat_spacing_px: float = 2.0
     faint_power: float = 1e-3
     alpha_tent: bool = True
     faint_arc_factor: float = 4.0
+    faint_alpha_tent: bool = False
+    faint_rows: tuple = ("column",)
     exact_exits: bool = True
 
 
@@ -176,15 +194,20 @@ def _beam_geometry(table, keep):
     dcos = -(np.einsum("bqk,bk->bq", tq, e) + np.einsum("bk,bqk->bq", om, jac))
     grad_d = -dcos / sin_d[:, None]
     alpha = position_angle(om, -e)
-    grad_a = np.zeros_like(grad_d)
-    h = 1e-5
+    # α = atan2(y, x), y = ω·(ẑ × v), x = v_z − ω_z (ω·v), v = −e; differentiated along the
+    # node's tangents (dω = tq, ⊥ ω) with dv = −jac: dα = (x dy − y dx) / (x² + y²).
+    v = -e
+    ov = np.einsum("bk,bk->b", om, v)
+    y = om[:, 1] * v[:, 0] - om[:, 0] * v[:, 1]
+    x = v[:, 2] - om[:, 2] * ov
+    r2 = np.maximum(x * x + y * y, 1e-30)
+    grad_a = np.empty_like(grad_d)
     for q in range(2):
-        vals = []
-        for sg in (1.0, -1.0):
-            o = om + sg * h * tq[:, q]
-            o /= np.linalg.norm(o, axis=1, keepdims=True)
-            vals.append(position_angle(o, -(e + sg * h * jac[:, q])))
-        grad_a[:, q] = np.angle(np.exp(1j * (vals[0] - vals[1]))) / (2.0 * h)
+        dw, dv = tq[:, q], -jac[:, q]
+        dy = dw[:, 1] * v[:, 0] + om[:, 1] * dv[:, 0] - dw[:, 0] * v[:, 1] - om[:, 0] * dv[:, 1]
+        dov = np.einsum("bk,bk->b", dw, v) + np.einsum("bk,bk->b", om, dv)
+        dx = dv[:, 2] - dw[:, 2] * ov - om[:, 2] * dov
+        grad_a[:, q] = (x * dy - y * dx) / r2
     # Near θ = 0 the position angle is singular; there the law's kernel is uniform in β
     # (random) or the beams move by a full turn: keep the derivative bounded.
     grad_a = np.clip(grad_a, -50.0, 50.0)
@@ -395,8 +418,16 @@ class _PolarAccumulator:
         self.rows = n_d + 2 * pad
         self.acc_hat = np.zeros((self.rows, n_alpha // 2 + 1), dtype=np.complex128)
 
-    def add_raw(self, m, kernel):
-        self.acc_hat += np.fft.rfft(m.reshape(self.rows, self.n_alpha), axis=1) * np.fft.rfft(kernel)[None, :]
+    def add_raw(self, m, kernel, lo=0, hi=None):
+        """Convolve impulse map ``m`` (flat) with ``kernel`` along α and add it; only its rows
+        ``lo:hi`` may hold impulses (S3 at 0.5°: 72 % of them, the padding mostly empty)."""
+        hi = self.rows if hi is None else min(hi, self.rows)
+        lo = max(lo, 0)
+        if hi <= lo:
+            return
+        spec = np.fft.rfft(m.reshape(self.rows, self.n_alpha)[lo:hi], axis=1)
+        spec *= np.fft.rfft(kernel)[None, :]
+        self.acc_hat[lo:hi] += spec
 
     def masses(self, d_step):
         d2 = np.fft.irfft(self.acc_hat, n=self.n_alpha, axis=1)
@@ -418,14 +449,18 @@ PARTS_PER_CHUNK = 1 << 18
 
 
 def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, norm, d_step, pad, rows,
-                exact=None, keep_rows=None):
+                exact=None, keep_rows=None, faint_power=0.0, faint_rows=None):
     """Every part (beam of a band's θ row × its φ parts) of ``bands``: geometry shared by the
     kernels of a band (classes and halves differ only in α and in their kernel).
 
     Returns
     -------
     jb : band of each part; al : its position angle α_b at the part's centre; th_c : its θ_d;
-    i0, f, amp : (n, 4) D-impulses (bins, tent fractions, signed amplitudes incl. the weight).
+    i0, f, amp : (n, 4) D-impulses (bins, tent fractions, signed amplitudes incl. the weight);
+    faint : whether the part's beam carries less than ``faint_power`` at its node.
+
+    ``faint_rows = (emit, lo, hi)`` (per band, :func:`_faint_row_groups`): a faint beam has parts
+    only in bands with ``emit``, spanning θ ∈ [lo, hi] there (its whole θ row).
     """
     node, dev, grad_d, alpha, grad_a, power, pgrad, order, row_start, n_parts = geo
     n_phi = table.phi_rad.size
@@ -434,15 +469,24 @@ def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, nor
     jb = np.repeat(bands, count)
     first = np.repeat(row_start[rows_b] - np.concatenate([[0], np.cumsum(count)[:-1]]), count)
     bsel = order[first + np.arange(jb.size)]
+    faint = power[bsel] < faint_power
+    if faint_rows is not None:
+        keep = ~faint | faint_rows[0][jb]
+        jb, bsel, faint = jb[keep], bsel[keep], faint[keep]
     n_item = n_parts[bsel]
     starts = np.cumsum(n_item) - n_item
     jb = np.repeat(jb, n_item)
     bsel = np.repeat(bsel, n_item)
+    faint = np.repeat(faint, n_item)
     sub_k = np.arange(jb.size) - np.repeat(starts, n_item)
     n_rep = np.repeat(n_item, n_item)
     nb = node[bsel]
-    th_c = 0.5 * (edges[jb] + edges[jb + 1])
-    band = edges[jb + 1] - edges[jb]
+    e_lo, e_hi = edges[jb], edges[jb + 1]
+    if faint_rows is not None:
+        e_lo = np.where(faint, faint_rows[1][jb], e_lo)
+        e_hi = np.where(faint, faint_rows[2][jb], e_hi)
+    th_c = 0.5 * (e_lo + e_hi)
+    band = e_hi - e_lo
     dth = th_c - table.theta_rad[row_all_band[jb]]
     ph_w = (p_hi[nb] - p_lo[nb]) / n_rep
     ph_c = p_lo[nb] + (sub_k + 0.5) * ph_w
@@ -474,27 +518,79 @@ def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, nor
     i0 = np.floor(x).astype(np.int64)
     f = x - i0
     amp4 = amp[:, None] * np.array([1.0, -1.0, -1.0, 1.0])[None, :]
-    return jb, al, th_c, i0, f, amp4
+    return jb, al, th_c, i0, f, amp4, faint
 
 
-def _alpha_impulses(i0, f, amp4, x_alpha, n_alpha, tent=True):
-    """Flat indices and weights (n·16 with a tent in α at ``x_alpha``, else n·8 at the nearest
-    bin; part-major) of the D-impulses."""
-    r0 = i0 * n_alpha
-    r1 = r0 + n_alpha
+def _alpha_impulses(rows8, g8, x_alpha, n_alpha, tent=True):
+    """Flat indices and weights, (n, 16) with a tent in α at ``x_alpha`` (else (n, 8) at the
+    nearest bin), of parts whose 8 D-impulses (4 points × a tent in D) sit at flat row offsets
+    ``rows8`` with weights ``g8`` (:func:`_d_impulses`)."""
     if not tent:
-        a = (np.rint(x_alpha).astype(np.int64) % n_alpha)[:, None]
-        return (np.concatenate([r0 + a, r1 + a], axis=1).ravel(),
-                np.concatenate([amp4 * (1.0 - f), amp4 * f], axis=1).ravel())
+        return rows8 + (np.rint(x_alpha).astype(np.int64) % n_alpha)[:, None], g8
     a0 = np.floor(x_alpha).astype(np.int64)
     fa = (x_alpha - a0)[:, None]
-    a0 = (a0 % n_alpha)[:, None]
+    a0 %= n_alpha
     a1 = (a0 + 1) % n_alpha
-    idx = np.concatenate([r0 + a0, r0 + a1, r1 + a0, r1 + a1], axis=1).ravel()
-    g0 = amp4 * (1.0 - f)
-    g1 = amp4 * f
-    w = np.concatenate([g0 * (1.0 - fa), g0 * fa, g1 * (1.0 - fa), g1 * fa], axis=1).ravel()
-    return idx, w
+    return (np.concatenate([rows8 + a0[:, None], rows8 + a1[:, None]], axis=1),
+            np.concatenate([g8 * (1.0 - fa), g8 * fa], axis=1))
+
+
+def _faint_row_groups(row_all_band, edges, kmap, kmass):
+    """Bands merged for faint beams: one part per θ row (``ConeSettings.faint_rows``).
+
+    A row's bands merge into its first band (the representative) where that band has a kernel in
+    every slot any of them has. Returns ``(emit, lo, hi, mass)``: per band whether faint parts
+    are made there, the θ span they cover, and per (band, slot) the kernel mass they carry (the
+    row's bands summed, the representative's kernel shape).
+    """
+    n = row_all_band.size
+    emit = np.ones(n, dtype=bool)
+    lo, hi = edges[:-1].copy(), edges[1:].copy()
+    mass = np.where(kmap >= 0, kmass[np.maximum(kmap, 0)], 0.0)
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(row_all_band) != 0]))
+    ends = np.concatenate([starts[1:], [n]])
+    for a, b in zip(starts, ends):
+        if b - a < 2 or not np.all((kmap[a] >= 0) | np.all(kmap[a:b] < 0, axis=0)):
+            continue
+        emit[a + 1:b] = False
+        lo[a], hi[a] = edges[a], edges[b]
+        mass[a] = mass[a:b].sum(axis=0)
+    return emit, lo, hi, mass
+
+
+def _splat_groups(pending, size, idx, w, kk, blends, span):
+    """Add parts' impulses (``idx``, ``w``: (n, m)) of kernels ``kk`` into the anchor maps they
+    blend: per ``(maps, share)`` of ``blends``, kernel k feeds map ``maps[k]`` with ``share[k]``.
+
+    ``pending[g] = [map, lo, hi]``: anchor g's impulses so far and the span of polar rows they
+    may touch, widened to ``span`` (the rows of every part splatted now)."""
+    for maps, share in blends:
+        gk = maps[kk]  # non-decreasing: bands in order, anchors in band order per slot
+        cuts = np.flatnonzero(np.diff(gk)) + 1
+        for a0, a1 in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [kk.size]])):
+            sh = share[kk[a0:a1]]
+            live = np.flatnonzero(sh)
+            if live.size == 0:
+                continue
+            g = int(gk[a0])
+            if g not in pending:
+                pending[g] = [np.zeros(size), span[0], span[1]]
+            entry = pending[g]
+            entry[1], entry[2] = min(entry[1], span[0]), max(entry[2], span[1])
+            # in place, cost ∝ impulses (a bincount of the whole map per group, and the sum of
+            # two whole maps, cost ∝ map: 8 of S3's 26 CPU s at 1°)
+            if live.size == sh.size:
+                scatter_add(entry[0], idx[a0:a1].ravel(), (w[a0:a1] * sh[:, None]).ravel())
+            else:
+                pick = a0 + live
+                scatter_add(entry[0], idx[pick].ravel(), (w[pick] * sh[live, None]).ravel())
+
+
+def _d_impulses(i0, f, amp4, n_alpha):
+    """Flat row offsets and weights (n, 8) of the parts' 4 D-impulses with their tents in D:
+    shared by every kernel slot a part is splatted for."""
+    r0 = i0 * n_alpha
+    return np.concatenate([r0, r0 + n_alpha], axis=1), np.concatenate([amp4 * (1.0 - f), amp4 * f], axis=1)
 
 
 # --- the renderer --------------------------------------------------------------------------------
@@ -621,7 +717,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     row_start = np.searchsorted(beam_row[order], np.arange(table.theta_rad.size + 1))
     beams_in_row = np.diff(row_start)
     arc = np.abs(grad_a[:, 1]) * (p_hi - p_lo)[node] * np.sin(dev)
-    target = math.radians(q.arc_target_deg) * np.where(power < q.faint_power, q.faint_arc_factor, 1.0)
+    arc_deg = q.column_arc_target_deg if orientation.kind == "column" else q.arc_target_deg
+    target = math.radians(arc_deg) * np.where(power < q.faint_power, q.faint_arc_factor, 1.0)
     n_parts = np.clip(np.ceil(arc / target), 1, q.max_phi_parts).astype(np.int64)
     parts_in_row = np.bincount(beam_row, weights=n_parts, minlength=table.theta_rad.size)
 
@@ -649,45 +746,41 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     np.maximum.at(last_use, hi_map, band_all[src])
     bcount = parts_in_row[row_all_band[live_bands]]
     chunk = (np.cumsum(bcount) - bcount) // PARTS_PER_CHUNK
-    pending = {}  # anchor → its impulse map so far
+    faint_rows = _faint_row_groups(row_all_band, edges, kmap, kmass_live) if orientation.kind in q.faint_rows else None
+    pending = {}  # anchor → [its impulse map so far, row span]
     size = accum.rows * n_alpha
     for bands in np.split(live_bands, np.flatnonzero(np.diff(chunk)) + 1):
         if bands.size == 0:
             continue
-        jb, al, th_c, i0, f, amp4 = _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal,
-                                                norm, d_step, pad, accum.rows, exact, keep_rows)
+        jb, al, th_c, i0, f, amp4, faint = _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal,
+                                                       norm, d_step, pad, accum.rows, exact, keep_rows, q.faint_power,
+                                                       faint_rows)
+        rows8, g8 = _d_impulses(i0, f, amp4, n_alpha)
+        span = (int(i0.min(initial=accum.rows)), int(i0.max(initial=-2)) + 2)  # rows i0 and i0 + 1
+        if halves == 2:
+            # split kernels are measured from their peak ±β₀(θ), θ = the band's angle to s
+            peak = {cls: column_peak_rad(math.pi - th_c if cls else th_c, s_world) for cls in (0, 1)}
         for v in range(n_slots):
             k = kmap[jb, v]
-            sel = np.nonzero(k >= 0)[0]
-            if sel.size == 0:
-                continue
-            kk = k[sel]
             cls, sign = v % 2, (0.0 if halves == 1 else (1.0 if v < 2 else -1.0))
-            a_v = al[sel] + cls * math.pi
-            if sign != 0.0:
-                # split kernels are measured from their peak ±β₀(θ), θ = the band's angle to s
-                a_v = a_v + sign * column_peak_rad(math.pi - th_c[sel] if cls else th_c[sel], s_world)
-            idx, w = _alpha_impulses(i0[sel], f[sel], amp4[sel], a_v / a_step + shift[kk], n_alpha, q.alpha_tent)
-            per = idx.size // kk.size
-            w *= np.repeat(kmass_live[kk], per)
-            for maps, share in ((lo_map, 1.0 - lam), (hi_map, lam)):
-                gk = maps[kk]  # non-decreasing: bands in order, anchors in band order per slot
-                cuts = np.flatnonzero(np.diff(gk)) + 1
-                for a0, a1 in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [kk.size]])):
-                    sh = np.repeat(share[kk[a0:a1]], per)
-                    if not np.any(sh):
-                        continue
-                    g = int(gk[a0])
-                    if g not in pending:
-                        pending[g] = np.zeros(size)
-                    # in place, cost ∝ impulses (a bincount of the whole map per group, and the
-                    # sum of two whole maps, cost ∝ map: 8 of S3's 26 CPU s at 1°)
-                    scatter_add(pending[g], idx[per * a0:per * a1], w[per * a0:per * a1] * sh)
+            for dim, tent in ((False, q.alpha_tent), (True, q.alpha_tent and q.faint_alpha_tent)):
+                sel = np.flatnonzero((k >= 0) & (faint == dim))
+                if sel.size == 0:
+                    continue
+                kk = k[sel]
+                a_v = al[sel] + cls * math.pi
+                if sign != 0.0:
+                    a_v = a_v + sign * peak[cls][sel]
+                idx, w = _alpha_impulses(rows8[sel], g8[sel], a_v / a_step + shift[kk], n_alpha, tent)
+                w = w * (faint_rows[3][jb[sel], v] if dim and faint_rows is not None else kmass_live[kk])[:, None]
+                _splat_groups(pending, size, idx, w, kk, ((lo_map, 1.0 - lam), (hi_map, lam)), span)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
-            accum.add_raw(pending.pop(g), shapes[g])
+            m, lo, hi = pending.pop(g)
+            accum.add_raw(m, shapes[g], lo, hi)
     for g in sorted(pending):
-        accum.add_raw(pending.pop(g), shapes[g])
+        m, lo, hi = pending.pop(g)
+        accum.add_raw(m, shapes[g], lo, hi)
     mass = accum.masses(d_step)
     mass = mass + mass[:, ::-1]  # the mirrored images (f̃ is symmetric in β)
     return mass / _polar_bin_solid_angles(n_d, n_alpha), forward
