@@ -84,8 +84,9 @@ def full_reference_specs():
 
     S1 (random): a 0.25° table, checked against 0.5°. S2, S4: (0.25°, 2^22), checked against
     half the orientations, so that the benchmarked 0.5° and 1° tables carry their
-    table-resolution error into the figures. S3, whose columns converge slowest: (0.25°, 2^24)
-    on lattice offset 1000, checked against an independent replicate at 2^22 (offset 1001).
+    table-resolution error into the figures. S3, whose columns converge slowest: (0.25°, 2^26)
+    on lattice offset 1000, checked against an independent replicate at 2^24 (offset 1001; the
+    2^24 reference of version 5 could not rank points below ~0.5 %: 0.264 % from this one).
     S5 (a one-parameter law, ξx only): (0.25°, 2^21) against 2^20. S6 needs 48 tables
     (3 aspects × 16 wavelengths), so on this machine its reference is on 1° tables, (1°, 2^23)
     on offset 1000 (the wavelengths share the lattice, 2^19 points each), checked against an
@@ -107,7 +108,7 @@ def full_reference_specs():
                                         Setting("table", 1.0, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
                                         CROSSCHECK_RAYS_SPECTRAL)
         elif name == "S3":
-            # 2^26 (was 2^24, own error ≈ 0.35 %, which could not rank the points below ~0.5 %).
+            # 2^26: 31 min CPU on this machine (2026-12-15, under load 3), its check 2^24 another 8.
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 26, beam_tiers=x, lattice_offset=ref_offset),
                                         Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=check_offset),
                                         CROSSCHECK_RAYS)

@@ -68,7 +68,7 @@ def full_plan(name, scene):
                  Setting("table", 1.0, 1 << 19, exit_model="linear"), Setting("table", 0.5, 1 << 19, exit_model="linear")]
         if all(p.orientation.kind in ("plate", "column") for p in scene.populations):
             # The opt-in cone integration (no orientation count).
-            table += [Setting("table", r, 1, integrator="cone") for r in (1.0, 0.5)]
+            table += [Setting("table", r, 1, integrator="cone") for r in (1.0, 0.7, 0.5)]
     if scene.optics.spectral:
         rays = (1 << 16, 1 << 18, 1 << 20)
     elif name in PAPER_SCENES:
