@@ -683,6 +683,15 @@ def test_joint_tails_give_the_bits_of_each_block_alone(aspect, max_internal):
             for name in ("cross_section", "truncated", "pruned"):
                 assert np.array_equal(getattr(one, name), getattr(got, name)), (tail_beams, name)
             assert one.internal_reflections == got.internal_reflections
+    # float32 exits (a bake's): the float64 ones rounded, everything else unchanged.
+    narrow = trace_blocks(aspect, N_ICE, ((s, None) for s in blocks), max_internal=max_internal,
+                          prune_tol=1e-5, tail_beams=400, exit_dtype=np.float32)
+    for one, got in zip(alone, narrow):
+        for name in ("direction", "jacobian"):
+            assert getattr(got.beams, name).dtype == np.float32 and getattr(got.beams, name).flags.c_contiguous
+            assert np.array_equal(getattr(one.beams, name).astype(np.float32), getattr(got.beams, name)), name
+        for name in ("source", "power", "code", "length", "entry_face", "exit_face"):
+            assert np.array_equal(getattr(one.beams, name), getattr(got.beams, name)), name
 
 
 #: Nodes of the 0.25° table grids (n = 1.31, prune 1e-5) whose untraced remainder exceeded the

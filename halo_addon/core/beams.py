@@ -759,7 +759,7 @@ def trace_beams(crystal, refractive_index, towards_light, max_internal=None,
 
 
 def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder_tol=DEFAULT_REMAINDER_TOL,
-                 prune_tol=DEFAULT_PRUNE_TOL, tail_beams=None, finish=None):
+                 prune_tol=DEFAULT_PRUNE_TOL, tail_beams=None, finish=None, exit_dtype=np.float64):
     """:func:`trace_beams` of several blocks of incident directions, their deep levels traced
     together; the results are bit for bit those of one :func:`trace_beams` call per block.
 
@@ -785,6 +785,10 @@ def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder
         ``finish(k, result)`` is called on block k's TraceResult as soon as it is complete and
         its return value kept instead (a bake turns the result into its compact table rows,
         so the blocks' float64 beams need not all be held at once).
+    exit_dtype : numpy dtype, optional
+        Dtype of the beams' ``direction`` and ``jacobian`` (float64 by default). A bake stores
+        float32: converted as each level's beams leave the crystal (the values of converting
+        the finished float64 arrays; half the bytes to hold, join and sort).
 
     Returns
     -------
@@ -806,7 +810,7 @@ def trace_blocks(crystal, refractive_index, blocks, max_internal=None, remainder
         tails.clear()
 
     for k, (towards_light, tangents) in enumerate(blocks):
-        trace = _start_trace(crystal, frames, n, check_directions(towards_light), tangents, False)
+        trace = _start_trace(crystal, frames, n, check_directions(towards_light), tangents, False, exit_dtype)
         _advance(trace, frames, rule, min_beams=tail_beams)
         results.append(None)
         if not trace.src.size:
@@ -866,14 +870,16 @@ class _Trace:
     groups: list
     path: np.ndarray | None
     seg: np.ndarray | None = None
+    exit_dtype: type = np.float64  # of the outgoing beams' direction and jacobian
 
 
 _OUT_KEYS = ("source", "direction", "jacobian", "power", "code", "length", "entry", "exit")
 
 
-def _start_trace(crystal, frames, n, s, tangents, keep_paths):
+def _start_trace(crystal, frames, n, s, tangents, keep_paths, exit_dtype=np.float64):
     """Set up a trace of unit directions ``s`` (N, 3): external reflections, and the beams
-    refracted in at every lit face (level 0)."""
+    refracted in at every lit face (level 0); outgoing directions and their derivatives are
+    kept as ``exit_dtype`` (internal ones stay float64)."""
     n_dir = s.shape[0]
     tan = angle_tangents(s) if tangents is None else np.asarray(tangents, dtype=float).reshape(n_dir, 2, 3)
     normals = crystal.normals
@@ -920,7 +926,7 @@ def _start_trace(crystal, frames, n, s, tangents, keep_paths):
                   levels=np.zeros(n_dir, dtype=np.int64), out=out, out_path=out_path, src=src, face=face,
                   power=power, aperp=aperp, code=code, entry=face.astype(np.int8),
                   level=np.zeros(src.size, dtype=np.int16), t=t, dt=dt, groups=groups,
-                  path=face[:, None].astype(np.int8) if keep_paths else None)
+                  path=face[:, None].astype(np.int8) if keep_paths else None, exit_dtype=exit_dtype)
 
 
 def _advance(tr, frames, rule, min_beams=0):
@@ -931,6 +937,9 @@ def _advance(tr, frames, rule, min_beams=0):
     n_dir = tr.n_dir
     truncated, pruned, out, out_path = tr.truncated, tr.pruned, tr.out, tr.out_path
     keep_paths = out_path is not None
+    # Outgoing beams kept narrower (a bake's float32) are converted as they are made: the
+    # values are those of converting at the end, and the trace holds fewer bytes meanwhile.
+    narrow = None if np.dtype(tr.exit_dtype) == np.float64 else tr.exit_dtype
     src, face, power, aperp, code, entry, level = tr.src, tr.face, tr.power, tr.aperp, tr.code, tr.entry, tr.level
     t, dt, groups, path = tr.t, tr.dt, tr.groups, tr.path
     while src.size and src.size >= min_beams:
@@ -968,8 +977,8 @@ def _advance(tr, frames, rule, min_beams=0):
         if small.any():
             pruned += np.bincount(bsrc.compress(small), weights=exit_pow.compress(small), minlength=n_dir)
         out["source"].append(bsrc.take(sel))
-        out["direction"].append(exit_dir)
-        out["jacobian"].append(exit_jac)
+        out["direction"].append(exit_dir if narrow is None else exit_dir.astype(narrow))
+        out["jacobian"].append(exit_jac if narrow is None else exit_jac.astype(narrow))
         out["power"].append(exit_pow.take(sel))
         out["code"].append(new_code.take(sel))
         out["length"].append(level.take(bs) + np.int16(2))
@@ -1068,7 +1077,7 @@ def _merge_traces(pool, trace):
                       levels=trace.levels[:0], out={k: [] for k in _OUT_KEYS}, out_path=None, src=trace.src[:0],
                       face=trace.face[:0], power=trace.power[:0], aperp=trace.aperp[:0], code=trace.code[:0],
                       entry=trace.entry[:0], level=trace.level[:0], t=trace.t[:, :0], dt=trace.dt[:, :, :0],
-                      groups=[], path=None, seg=np.zeros(0, dtype=np.int64))
+                      groups=[], path=None, seg=np.zeros(0, dtype=np.int64), exit_dtype=trace.exit_dtype)
     members = [pool, trace]
     beam_at = (0, pool.src.size)
     by_count = {}
@@ -1117,11 +1126,19 @@ def _hand_back(merged, traces):
 def _finish_trace(tr):
     """The :class:`TraceResult` of a trace traced to the end."""
     out, out_path = tr.out, tr.out_path
-    # Internal exits were collected component-major, (3, k) and (2, 3, k): joined that way
-    # (contiguous copies) and transposed once, after the final gather.
     dirs, jacs = out["direction"], out["jacobian"]
-    direction_cm = np.concatenate([dirs[0].T] + dirs[1:], axis=1)
-    jacobian_cm = np.concatenate([jacs[0].transpose(1, 2, 0)] + jacs[1:], axis=2)
+    narrow = np.dtype(tr.exit_dtype) != np.float64
+    if narrow:
+        # Narrow exits (a bake's float32: 12 and 24 bytes a beam) are joined beam-major, then
+        # gathered by whole rows.
+        direction_bm = np.concatenate([dirs[0]] + [d.T for d in dirs[1:]], axis=0, dtype=tr.exit_dtype)
+        jacobian_bm = np.concatenate([jacs[0]] + [j.transpose(2, 0, 1) for j in jacs[1:]], axis=0,
+                                     dtype=tr.exit_dtype)
+    else:
+        # Internal exits were collected component-major, (3, k) and (2, 3, k): joined that way
+        # (contiguous copies) and transposed once, after the final gather.
+        direction_cm = np.concatenate([dirs[0].T] + dirs[1:], axis=1)
+        jacobian_cm = np.concatenate([jacs[0].transpose(1, 2, 0)] + jacs[1:], axis=2)
     del dirs, jacs
     cat = {k: np.concatenate(out[k]) for k in _OUT_KEYS if k not in ("direction", "jacobian")}
     paths = None
@@ -1136,9 +1153,14 @@ def _finish_trace(tr):
     # direction, then by path code.
     order, path_codes, path_index = _sort_beams(cat["source"], cat["code"], tr.n_dir)
     cat = {k: v.take(order) for k, v in cat.items()}
-    cat["direction"] = direction_cm.take(order, axis=1).T
-    cat["jacobian"] = jacobian_cm.take(order, axis=2).transpose(2, 0, 1)
-    del direction_cm, jacobian_cm
+    if narrow:
+        cat["direction"] = direction_bm.take(order, axis=0)
+        cat["jacobian"] = jacobian_bm.take(order, axis=0)
+        del direction_bm, jacobian_bm
+    else:
+        cat["direction"] = direction_cm.take(order, axis=1).T
+        cat["jacobian"] = jacobian_cm.take(order, axis=2).transpose(2, 0, 1)
+        del direction_cm, jacobian_cm
     if paths is not None:
         paths = paths[order]
     beams = Beams(source=cat["source"], direction=cat["direction"], power=cat["power"], path=paths,

@@ -293,7 +293,7 @@ def _trace_row_blocks(spec, blocks, phi_rad, then=None):
             yield _block_directions(theta_rad, phi_rad)
 
     return trace_blocks(spec.aspect, spec.refractive_index, directions(), max_internal=spec.max_internal,
-                        remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol,
+                        remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol, exit_dtype=np.float32,
                         finish=lambda k, res: then(k, _block_result(spec, rows[k], phi_rad, res)))
 
 
@@ -436,8 +436,8 @@ def _block_result(spec, theta_rad, phi_rad, res):
     grad = _power_gradient(src, local_id, power, n_rows, n_p, codes.size, *spec.node_steps_rad())
     return {
         "source": src.astype(np.int32), "power": power, "power_grad": grad,
-        "direction": b.direction[order].astype(np.float32, order="C"),
-        "jacobian": b.jacobian[order].astype(np.float32, order="C"),
+        "direction": np.ascontiguousarray(b.direction[order], dtype=np.float32),
+        "jacobian": np.ascontiguousarray(b.jacobian[order], dtype=np.float32),
         "codes": codes, "local_id": local_id.astype(np.int32), "length": b.length[order].astype(np.uint16),
         "entry": b.entry_face[order].astype(np.uint8), "exit": b.exit_face[order].astype(np.uint8),
         "cross": res.cross_section, "truncated": res.truncated, "pruned": res.pruned,
@@ -587,7 +587,9 @@ def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
     n_keys = n_t * n_p * n_paths
     at = None
     if 0 < n_keys <= DENSE_KEYS:
-        at = np.full(n_keys, -1, dtype=np.int32 if key.size < 2**31 else np.int64)
+        # Left unset where no beam has the key (filling it took 29 ms a block, more than the
+        # lookups): a looked-up position counts only if the key found there is the one sought.
+        at = np.empty(n_keys, dtype=np.int32 if key.size < 2**31 else np.int64)
         at[key] = np.arange(key.size)
     for axis, (shift, h, has_plus) in enumerate(((n_p * n_paths, d_theta, i < n_t - 1),
                                                  (n_paths, d_phi, j < n_p - 1))):
@@ -612,15 +614,16 @@ DENSE_KEYS = 1 << 24
 
 
 def _dense_neighbours(at, key, shift, exists):
-    """As :func:`_neighbours` for every beam, by lookup in ``at`` (the position of each key,
-    -1 where none)."""
+    """As :func:`_neighbours` for every beam, by lookup in ``at`` (the position of each of the
+    distinct ``key``; any value at the other entries)."""
     nb = key + shift
+    inside = nb < at.size
     np.minimum(nb, at.size - 1, out=nb)
     pos = at.take(nb)
-    found = pos >= 0
+    np.clip(pos, 0, key.size - 1, out=pos)
+    found = key.take(pos) == nb
     found &= exists
-    found &= key + shift < at.size
-    np.maximum(pos, 0, out=pos)
+    found &= inside
     return pos, found
 
 
