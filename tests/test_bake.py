@@ -265,22 +265,22 @@ def test_power_gradient_lookup_equals_binary_search(monkeypatch):
     assert np.any(dense["power_grad"] != 0.0)
 
 
-def test_dense_neighbours_ignore_unset_entries():
+def test_key_lookup_ignores_unset_entries():
     """The key table is left unset where no beam has the key: whatever those entries hold,
     the lookup finds exactly the neighbours that binary search finds."""
     rng = np.random.default_rng(7)
     key = np.unique(rng.integers(0, 5000, 1500))
     exists = rng.random(key.size) < 0.8
-    for shift in (1, 37, 4999):
+    for shift in (1, 37, 4999, -1, -37):
         want_pos, want = table3d._neighbours(key, np.arange(key.size), shift, exists)
         for junk in (-1, 0, key.size, np.iinfo(np.int32).max):
             at = np.full(5000, junk, dtype=np.int32)
             at[key] = np.arange(key.size)
-            pos, found = table3d._dense_neighbours(at, key, shift, exists)
+            pos, found = table3d._lookup(at, key, key + shift, exists)
             np.testing.assert_array_equal(found, want)
             np.testing.assert_array_equal(pos[found], want_pos[want])
         at = rng.integers(np.iinfo(np.int32).min, np.iinfo(np.int32).max, 5000, dtype=np.int32)
         at[key] = np.arange(key.size)
-        pos, found = table3d._dense_neighbours(at, key, shift, exists)
+        pos, found = table3d._lookup(at, key, key + shift, exists)
         np.testing.assert_array_equal(found, want)
         np.testing.assert_array_equal(pos[found], want_pos[want])

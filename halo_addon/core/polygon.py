@@ -107,6 +107,18 @@ def _run_slot_table(bits):
 _RUN_SLOTS = _run_slot_table(_TRANSITION_BITS)
 
 
+def _pattern(inside):
+    """Inside flags ``inside`` (M, S) as one integer per column (bit k = slot k), for M up to
+    ``_TRANSITION_BITS``."""
+    return (inside * _SLOT_BITS[:inside.shape[0]]).sum(axis=0, dtype=np.int16)
+
+
+def _coded_transitions(code, m):
+    """:func:`_transitions` of columns of ``m`` slots given by their :func:`_pattern` codes."""
+    leave, enter = _TRANSITIONS[m]
+    return leave.take(code).astype(np.intp), enter.take(code).astype(np.intp)
+
+
 def _transitions(inside):
     """Leaving and entering slots of each column of ``inside`` (M, S) (see
     :func:`_transition_tables`), -1 where a column does not cross exactly twice."""
@@ -126,27 +138,30 @@ def _transitions(inside):
         leave[odd] = -1
         enter[odd] = -1
         return leave, enter
-    code = (inside * _SLOT_BITS[:m]).sum(axis=0, dtype=np.int16)
-    leave, enter = _TRANSITIONS[m]
-    return leave.take(code).astype(np.intp), enter.take(code).astype(np.intp)
+    return _coded_transitions(_pattern(inside), m)
 
 
-def _clip_straddling(x, y, cols, count, f, min_width=0):
+def _clip_straddling(x, y, cols, count, f, min_width=0, at=None, crossings=None):
     """Sutherland–Hodgman for convex polygons that straddle ``f = 0`` (some ``f <= 0``, some
     ``f > 0``): the kept part is the run of inside vertices between the edge where the boundary
     enters (out → in) and the one where it leaves (in → out), plus the two crossing points (a
     cyclic rotation of Sutherland–Hodgman's output).
 
     ``x, y`` (M, P) are the whole batch; the polygons clipped are its columns ``cols`` (S,),
-    with ``count`` (S,) vertices and ``f`` (M, S) at their slots. Returns the clipped polygons
-    ``ox, oy`` (M', S), ``M' >= min_width`` slots (padded), and their counts (S,).
+    with ``count`` (S,) vertices and ``f`` at their slots: columns ``at`` (S,) of ``f`` (M, F)
+    (default: all, F = S). ``crossings``: their leaving and entering slots
+    (:func:`_transitions`), if known. Returns the clipped polygons ``ox, oy`` (M', S),
+    ``M' >= min_width`` slots (padded), and their counts (S,).
 
     Padding slots repeat vertex 0, so slot k's successor is slot k + 1 (slot 0 after the last
     slot) for every valid vertex, and padding slots never cross: no mask and no modulus.
     """
-    m, s = f.shape
+    m, n_f = f.shape
+    s = cols.size
     p = x.shape[1]
-    leave, enter = _transitions(f <= 0.0)
+    if at is None:
+        at = np.arange(s)
+    leave, enter = _transitions(f.take(at, axis=1) <= 0.0) if crossings is None else crossings
     if leave.min() < 0:
         # Rounding can make near-duplicate vertices on the line flip sides more than once:
         # those polygons take the general algorithm.
@@ -155,9 +170,11 @@ def _clip_straddling(x, y, cols, count, f, min_width=0):
         bad = np.nonzero(odd)[0]
         parts = []
         if good.size:
-            parts.append((good,) + _clip_straddling(x, y, cols[good], count[good], f.take(good, axis=1), min_width))
+            parts.append((good,) + _clip_straddling(x, y, cols[good], count[good], f, min_width, at[good],
+                                                    (leave[good], enter[good])))
         bc = cols[bad]
-        parts.append((bad,) + _sutherland_hodgman(x.take(bc, axis=1), y.take(bc, axis=1), count[bad], f.take(bad, axis=1)))
+        parts.append((bad,) + _sutherland_hodgman(x.take(bc, axis=1), y.take(bc, axis=1), count[bad],
+                                                  f.take(at[bad], axis=1)))
         width = max(max(q[1].shape[0] for q in parts), min_width)
         ox = np.empty((width, s))
         oy = np.empty((width, s))
@@ -178,10 +195,10 @@ def _clip_straddling(x, y, cols, count, f, min_width=0):
     k = np.concatenate([enter, leave])
     k1 = k + 1
     k1 *= k1 != m
-    local2 = np.concatenate([local, local])
+    at2 = np.concatenate([at, at])
     cols2 = np.concatenate([cols, cols])
-    fa = ff.take(k * s + local2)
-    t = fa / (fa - ff.take(k1 * s + local2))
+    fa = ff.take(k * n_f + at2)
+    t = fa / (fa - ff.take(k1 * n_f + at2))
     a = k * p + cols2
     b = k1 * p + cols2
     xa = xf.take(a)
@@ -208,13 +225,13 @@ def _clip_straddling(x, y, cols, count, f, min_width=0):
     src += cols
     ox = xf.take(src)
     oy = yf.take(src)
-    at = n_in * s + local
+    put = n_in * s + local
     oxf, oyf = ox.ravel(), oy.ravel()
-    oxf[at] = lx
-    oyf[at] = ly
-    at += s
-    oxf[at] = fx
-    oyf[at] = fy
+    oxf[put] = lx
+    oyf[put] = ly
+    put += s
+    oxf[put] = fx
+    oyf[put] = fy
     return ox, oy, n_in + 2
 
 
@@ -249,18 +266,31 @@ def clip_columns(x, y, count, cols, f):
     if cols.size == 0:
         return x, y
     m, p = x.shape
-    fmax, fmin = max_min_rows(f)
     cnt = count.take(cols)
-    out_all = fmin > 0.0
+    crossings = None
+    if m <= _TRANSITION_BITS:
+        # One pattern code per polygon settles those wholly outside (no slot inside) and
+        # wholly inside (every slot) and gives the straddling ones' crossings.
+        code = _pattern(f <= 0.0)
+        out_all = code == 0
+        straddle = code != (1 << m) - 1
+    else:
+        fmax, fmin = max_min_rows(f)
+        out_all = fmin > 0.0
+        straddle = fmax > 0.0
     if out_all.any():
         count[cols[out_all]] = 0
-    straddle = (fmax > 0.0) & ~out_all & (cnt > 0)
+    straddle &= ~out_all
+    straddle &= cnt > 0
+    at = None
     if not straddle.all():
-        k = np.nonzero(straddle)[0]
-        if k.size == 0:
+        at = np.nonzero(straddle)[0]
+        if at.size == 0:
             return x, y
-        cols, cnt, f = cols.take(k), cnt.take(k), f.take(k, axis=1)
-    ox, oy, oc = _clip_straddling(x, y, cols, cnt, f, m)
+        cols, cnt = cols.take(at), cnt.take(at)
+    if m <= _TRANSITION_BITS:
+        crossings = _coded_transitions(code if at is None else code.take(at), m)
+    ox, oy, oc = _clip_straddling(x, y, cols, cnt, f, m, at, crossings)
     width = ox.shape[0]
     if width > m:
         x, y, m = pad_rows(x, width), pad_rows(y, width), width

@@ -28,7 +28,7 @@ Normalisation
 
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field, asdict, replace
 import hashlib
 import json
@@ -478,6 +478,12 @@ def bake_table(spec, workers=None):
     t0 = time.perf_counter()
     workers = default_workers() if workers is None else max(1, int(workers))
     with ExitStack() as stack:
+        # Without numpy's huge-page advice (the workers inherit it): where the kernel compacts
+        # memory to find huge pages (this machine: defrag = madvise, memory shared with other
+        # jobs) first touches of the bake's arrays stalled in the kernel. Measured on 0.25°
+        # aspect-3 bakes (2 workers, load 3.6-4, interleaved): system time of the workers
+        # 0.7-1.4 -> 0.5-0.65 s and of the parent's merge 0.33-1.39 -> 0.27-0.36 s.
+        stack.enter_context(small_pages())
         table = _bake_blocks(spec, workers, stack)
     return replace(table, bake_seconds=time.perf_counter() - t0)
 
@@ -511,47 +517,52 @@ def _bake_blocks(spec, workers, stack):
     else:
         results = _trace_row_blocks(spec, row_blocks, phi)
 
-    n_nodes = n_t * n_p
-    cross = _concat(results, "cross")
-    truncated = _concat(results, "truncated")
-    pruned = _concat(results, "pruned")
-    codes = [_field(r, "codes") for r in results]
-    path_codes = np.unique(np.concatenate(codes))
-    node = np.concatenate([_field(r, "source") + rows[0] * n_p for rows, r in zip(row_sets, results)])
-    path_id = np.concatenate([np.searchsorted(path_codes, c).astype(np.uint32)[_field(r, "local_id")]
-                              for c, r in zip(codes, results)])
-
     def cat(key):
         out = _concat(results, key)
         for r in results:
             del r[key]  # free each block's copy as soon as it is merged
         return out
 
-    power = cat("power")
-    direction = cat("direction")
-    jacobian = cat("jacobian")
-    grad = cat("power_grad")
-    node_start = np.zeros(n_nodes + 1, dtype=np.int64)
-    np.cumsum(np.bincount(node, minlength=n_nodes), out=node_start[1:])
-    # ∂P/∂θ on the rows next to a block boundary, from the neighbouring block's beams.
-    edge_rows = sorted({int(rows[0]) for rows in row_sets if rows[0] > 0}
-                       | {int(rows[-1]) for rows in row_sets if rows[-1] < n_t - 1})
-    n_paths = path_codes.size
-    for r in edge_rows:
-        # The row's beams and their θ neighbours: rows r − 1 to r + 1 (beams sorted by node
-        # and path, so the window's keys are sorted too).
-        lo, hi = node_start[max(r - 1, 0) * n_p], node_start[min(r + 2, n_t) * n_p]
-        first, last = node_start[r * n_p] - lo, node_start[(r + 1) * n_p] - lo
-        if last == first:
-            continue
-        key = node[lo:hi].astype(np.int64) * n_paths + path_id[lo:hi]
-        grad[lo + first:lo + last, 0] = _axis_gradient(key, power[lo:hi], np.arange(first, last), n_p * n_paths,
-                                                       spec.node_steps_rad()[0], r > 0, r < n_t - 1)
+    # Two threads join the beams' arrays (file reads and numpy copies release the GIL) while
+    # this one joins the path codes and nodes and redoes the block-edge rows' ∂P/∂θ: the
+    # workers are done, so both cores are free.
+    with ThreadPoolExecutor(max_workers=2) as threads:
+        joined = {key: threads.submit(cat, key)
+                  for key in ("power", "power_grad", "direction", "jacobian", "length", "entry", "exit")}
+        n_nodes = n_t * n_p
+        cross = _concat(results, "cross")
+        truncated = _concat(results, "truncated")
+        pruned = _concat(results, "pruned")
+        codes = [_field(r, "codes") for r in results]
+        path_codes = np.unique(np.concatenate(codes))
+        node = np.concatenate([_field(r, "source") + rows[0] * n_p for rows, r in zip(row_sets, results)])
+        path_id = np.concatenate([np.searchsorted(path_codes, c).astype(np.uint32)[_field(r, "local_id")]
+                                  for c, r in zip(codes, results)])
+        node_start = np.zeros(n_nodes + 1, dtype=np.int64)
+        np.cumsum(np.bincount(node, minlength=n_nodes), out=node_start[1:])
+        power, grad = joined["power"].result(), joined["power_grad"].result()
+        # ∂P/∂θ on the rows next to a block boundary, from the neighbouring block's beams.
+        edge_rows = sorted({int(rows[0]) for rows in row_sets if rows[0] > 0}
+                           | {int(rows[-1]) for rows in row_sets if rows[-1] < n_t - 1})
+        n_paths = path_codes.size
+        for r in edge_rows:
+            # The row's beams and their θ neighbours: rows r − 1 to r + 1 (beams sorted by node
+            # and path, so the window's keys are sorted too).
+            lo, hi = node_start[max(r - 1, 0) * n_p], node_start[min(r + 2, n_t) * n_p]
+            first, last = node_start[r * n_p] - lo, node_start[(r + 1) * n_p] - lo
+            if last == first:
+                continue
+            key = node[lo:hi].astype(np.int64) * n_paths + path_id[lo:hi]
+            grad[lo + first:lo + last, 0] = _axis_gradient(key, power[lo:hi], np.arange(first, last),
+                                                           n_p * n_paths, spec.node_steps_rad()[0], r > 0,
+                                                           r < n_t - 1)
+        direction, jacobian = joined["direction"].result(), joined["jacobian"].result()
+        length, entry, exit_face = (joined[key].result() for key in ("length", "entry", "exit"))
     table = IncidenceTable(
         spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start, cross_section=cross,
         truncated=truncated, pruned=pruned, power=power,
         direction=direction, jacobian=jacobian, power_grad=grad, path_id=path_id,
-        length=cat("length"), entry_face=cat("entry"), exit_face=cat("exit"),
+        length=length, entry_face=entry, exit_face=exit_face,
         path_codes=path_codes.astype(np.int64),
         stats={"energy_residual_max": max(r["resid"] for r in results),
                "levels": max(r["levels"] for r in results)},
@@ -596,7 +607,7 @@ def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
         if at is None:
             pos, fp = _neighbours(key, np.arange(key.size), shift, has_plus)
         else:
-            pos, fp = _dense_neighbours(at, key, shift, has_plus)
+            pos, fp = _lookup(at, key, key + shift, has_plus)
         pp = np.where(fp, power.take(pos), power)
         fm = np.zeros(key.size, dtype=bool)
         pm = power.copy()
@@ -613,13 +624,11 @@ def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
 DENSE_KEYS = 1 << 24
 
 
-def _dense_neighbours(at, key, shift, exists):
-    """As :func:`_neighbours` for every beam, by lookup in ``at`` (the position of each of the
-    distinct ``key``; any value at the other entries)."""
-    nb = key + shift
-    inside = nb < at.size
-    np.minimum(nb, at.size - 1, out=nb)
-    pos = at.take(nb)
+def _lookup(at, key, nb, exists):
+    """As :func:`_neighbours` for the keys ``nb``, by lookup in ``at`` (the position of each of
+    the distinct ``key``, ``0 <= key < at.size``; any value at the other entries)."""
+    inside = (nb >= 0) & (nb < at.size)
+    pos = at.take(np.clip(nb, 0, at.size - 1))
     np.clip(pos, 0, key.size - 1, out=pos)
     found = key.take(pos) == nb
     found &= exists
