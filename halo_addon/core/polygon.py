@@ -259,9 +259,10 @@ def clip_columns(x, y, count, cols, f):
 
     Notes
     -----
-    Padding slots repeat vertex 0, so the extremes of ``f`` over all slots are those over the
-    valid vertices: polygons wholly inside or outside are settled without clipping, and only
-    those that straddle ``f = 0`` go through Sutherland–Hodgman.
+    Padding slots repeat vertex 0, so the signs of ``f`` over all slots are those over the
+    valid vertices: polygons wholly inside or outside (read off the slots' inside pattern, which
+    the clip needs anyway) are settled without clipping, and only those that straddle ``f = 0``
+    go through Sutherland–Hodgman.
     """
     if cols.size == 0:
         return x, y
