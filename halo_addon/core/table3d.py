@@ -28,7 +28,7 @@ Normalisation
 
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field, asdict, replace
 import hashlib
 import json
@@ -293,7 +293,7 @@ def _trace_row_blocks(spec, blocks, phi_rad, then=None):
             yield _block_directions(theta_rad, phi_rad)
 
     return trace_blocks(spec.aspect, spec.refractive_index, directions(), max_internal=spec.max_internal,
-                        remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol,
+                        remainder_tol=spec.remainder_tol, prune_tol=spec.prune_tol, exit_dtype=np.float32,
                         finish=lambda k, res: then(k, _block_result(spec, rows[k], phi_rad, res)))
 
 
@@ -436,8 +436,8 @@ def _block_result(spec, theta_rad, phi_rad, res):
     grad = _power_gradient(src, local_id, power, n_rows, n_p, codes.size, *spec.node_steps_rad())
     return {
         "source": src.astype(np.int32), "power": power, "power_grad": grad,
-        "direction": b.direction[order].astype(np.float32, order="C"),
-        "jacobian": b.jacobian[order].astype(np.float32, order="C"),
+        "direction": np.ascontiguousarray(b.direction[order], dtype=np.float32),
+        "jacobian": np.ascontiguousarray(b.jacobian[order], dtype=np.float32),
         "codes": codes, "local_id": local_id.astype(np.int32), "length": b.length[order].astype(np.uint16),
         "entry": b.entry_face[order].astype(np.uint8), "exit": b.exit_face[order].astype(np.uint8),
         "cross": res.cross_section, "truncated": res.truncated, "pruned": res.pruned,
@@ -478,6 +478,13 @@ def bake_table(spec, workers=None):
     t0 = time.perf_counter()
     workers = default_workers() if workers is None else max(1, int(workers))
     with ExitStack() as stack:
+        # Without numpy's huge-page advice (the workers inherit it): where the kernel compacts
+        # memory to find huge pages (this machine: defrag = madvise, memory shared with other
+        # jobs) first touches of the bake's arrays stalled in the kernel. Measured on 0.25°
+        # aspect-3 bakes of this code (2 workers, load 3.6-4, 3 interleaved pairs): workers'
+        # system time 0.56-1.05 -> 0.46-0.48 s, the parent's 0.22-1.10 -> 0.31-0.33 s, total
+        # CPU 21.6-23.6 -> 22.1-22.6 s (user time the same within this machine's noise).
+        stack.enter_context(small_pages())
         table = _bake_blocks(spec, workers, stack)
     return replace(table, bake_seconds=time.perf_counter() - t0)
 
@@ -511,47 +518,52 @@ def _bake_blocks(spec, workers, stack):
     else:
         results = _trace_row_blocks(spec, row_blocks, phi)
 
-    n_nodes = n_t * n_p
-    cross = _concat(results, "cross")
-    truncated = _concat(results, "truncated")
-    pruned = _concat(results, "pruned")
-    codes = [_field(r, "codes") for r in results]
-    path_codes = np.unique(np.concatenate(codes))
-    node = np.concatenate([_field(r, "source") + rows[0] * n_p for rows, r in zip(row_sets, results)])
-    path_id = np.concatenate([np.searchsorted(path_codes, c).astype(np.uint32)[_field(r, "local_id")]
-                              for c, r in zip(codes, results)])
-
     def cat(key):
         out = _concat(results, key)
         for r in results:
             del r[key]  # free each block's copy as soon as it is merged
         return out
 
-    power = cat("power")
-    direction = cat("direction")
-    jacobian = cat("jacobian")
-    grad = cat("power_grad")
-    node_start = np.zeros(n_nodes + 1, dtype=np.int64)
-    np.cumsum(np.bincount(node, minlength=n_nodes), out=node_start[1:])
-    # ∂P/∂θ on the rows next to a block boundary, from the neighbouring block's beams.
-    edge_rows = sorted({int(rows[0]) for rows in row_sets if rows[0] > 0}
-                       | {int(rows[-1]) for rows in row_sets if rows[-1] < n_t - 1})
-    n_paths = path_codes.size
-    for r in edge_rows:
-        # The row's beams and their θ neighbours: rows r − 1 to r + 1 (beams sorted by node
-        # and path, so the window's keys are sorted too).
-        lo, hi = node_start[max(r - 1, 0) * n_p], node_start[min(r + 2, n_t) * n_p]
-        first, last = node_start[r * n_p] - lo, node_start[(r + 1) * n_p] - lo
-        if last == first:
-            continue
-        key = node[lo:hi].astype(np.int64) * n_paths + path_id[lo:hi]
-        grad[lo + first:lo + last, 0] = _axis_gradient(key, power[lo:hi], np.arange(first, last), n_p * n_paths,
-                                                       spec.node_steps_rad()[0], r > 0, r < n_t - 1)
+    # Two threads join the beams' arrays (file reads and numpy copies release the GIL) while
+    # this one joins the path codes and nodes and redoes the block-edge rows' ∂P/∂θ: the
+    # workers are done, so both cores are free.
+    with ThreadPoolExecutor(max_workers=2) as threads:
+        joined = {key: threads.submit(cat, key)
+                  for key in ("power", "power_grad", "direction", "jacobian", "length", "entry", "exit")}
+        n_nodes = n_t * n_p
+        cross = _concat(results, "cross")
+        truncated = _concat(results, "truncated")
+        pruned = _concat(results, "pruned")
+        codes = [_field(r, "codes") for r in results]
+        path_codes = np.unique(np.concatenate(codes))
+        node = np.concatenate([_field(r, "source") + rows[0] * n_p for rows, r in zip(row_sets, results)])
+        path_id = np.concatenate([np.searchsorted(path_codes, c).astype(np.uint32)[_field(r, "local_id")]
+                                  for c, r in zip(codes, results)])
+        node_start = np.zeros(n_nodes + 1, dtype=np.int64)
+        np.cumsum(np.bincount(node, minlength=n_nodes), out=node_start[1:])
+        power, grad = joined["power"].result(), joined["power_grad"].result()
+        # ∂P/∂θ on the rows next to a block boundary, from the neighbouring block's beams.
+        edge_rows = sorted({int(rows[0]) for rows in row_sets if rows[0] > 0}
+                           | {int(rows[-1]) for rows in row_sets if rows[-1] < n_t - 1})
+        n_paths = path_codes.size
+        for r in edge_rows:
+            # The row's beams and their θ neighbours: rows r − 1 to r + 1 (beams sorted by node
+            # and path, so the window's keys are sorted too).
+            lo, hi = node_start[max(r - 1, 0) * n_p], node_start[min(r + 2, n_t) * n_p]
+            first, last = node_start[r * n_p] - lo, node_start[(r + 1) * n_p] - lo
+            if last == first:
+                continue
+            key = node[lo:hi].astype(np.int64) * n_paths + path_id[lo:hi]
+            grad[lo + first:lo + last, 0] = _axis_gradient(key, power[lo:hi], np.arange(first, last),
+                                                           n_p * n_paths, spec.node_steps_rad()[0], r > 0,
+                                                           r < n_t - 1)
+        direction, jacobian = joined["direction"].result(), joined["jacobian"].result()
+        length, entry, exit_face = (joined[key].result() for key in ("length", "entry", "exit"))
     table = IncidenceTable(
         spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start, cross_section=cross,
         truncated=truncated, pruned=pruned, power=power,
         direction=direction, jacobian=jacobian, power_grad=grad, path_id=path_id,
-        length=cat("length"), entry_face=cat("entry"), exit_face=cat("exit"),
+        length=length, entry_face=entry, exit_face=exit_face,
         path_codes=path_codes.astype(np.int64),
         stats={"energy_residual_max": max(r["resid"] for r in results),
                "levels": max(r["levels"] for r in results)},
@@ -587,14 +599,16 @@ def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
     n_keys = n_t * n_p * n_paths
     at = None
     if 0 < n_keys <= DENSE_KEYS:
-        at = np.full(n_keys, -1, dtype=np.int32 if key.size < 2**31 else np.int64)
+        # Left unset where no beam has the key (filling it took 29 ms a block, more than the
+        # lookups): a looked-up position counts only if the key found there is the one sought.
+        at = np.empty(n_keys, dtype=np.int32 if key.size < 2**31 else np.int64)
         at[key] = np.arange(key.size)
     for axis, (shift, h, has_plus) in enumerate(((n_p * n_paths, d_theta, i < n_t - 1),
                                                  (n_paths, d_phi, j < n_p - 1))):
         if at is None:
             pos, fp = _neighbours(key, np.arange(key.size), shift, has_plus)
         else:
-            pos, fp = _dense_neighbours(at, key, shift, has_plus)
+            pos, fp = _lookup(at, key, key + shift, has_plus)
         pp = np.where(fp, power.take(pos), power)
         fm = np.zeros(key.size, dtype=bool)
         pm = power.copy()
@@ -611,16 +625,15 @@ def _power_gradient(node, path_id, power, n_t, n_p, n_paths, d_theta, d_phi):
 DENSE_KEYS = 1 << 24
 
 
-def _dense_neighbours(at, key, shift, exists):
-    """As :func:`_neighbours` for every beam, by lookup in ``at`` (the position of each key,
-    -1 where none)."""
-    nb = key + shift
-    np.minimum(nb, at.size - 1, out=nb)
-    pos = at.take(nb)
-    found = pos >= 0
+def _lookup(at, key, nb, exists):
+    """As :func:`_neighbours` for the keys ``nb``, by lookup in ``at`` (the position of each of
+    the distinct ``key``, ``0 <= key < at.size``; any value at the other entries)."""
+    inside = (nb >= 0) & (nb < at.size)
+    pos = at.take(np.clip(nb, 0, at.size - 1))
+    np.clip(pos, 0, key.size - 1, out=pos)
+    found = key.take(pos) == nb
     found &= exists
-    found &= key + shift < at.size
-    np.maximum(pos, 0, out=pos)
+    found &= inside
     return pos, found
 
 
