@@ -444,8 +444,10 @@ class _PolarAccumulator:
         return np.maximum(out, 0.0)
 
 
-#: Cell parts splatted per batch (bounds memory: 16 impulses each).
-PARTS_PER_CHUNK = 1 << 18
+#: Cell parts splatted per batch (bounds memory: 16 impulses each, and the anchor maps a batch's
+#: bands feed stay allocated until it ends). S3 at 0.5°, fresh process, same map: peak RSS 1537
+#: MB at 2^18, 1204 at 2^16, 919 at 2^15, 812 at 2^14, CPU the same within ±1 s (2026-12-15).
+PARTS_PER_CHUNK = 1 << 15
 
 
 def _band_parts(table, geo, bands, row_all_band, edges, p_lo, p_hi, crystal, norm, d_step, pad, rows,
