@@ -687,6 +687,11 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     row_all = np.clip(np.rint(band_centre / table.d_theta_rad).astype(np.int64), 0, table.theta_rad.size - 1)
 
     keep = _beam_mask(table, path_filter)
+    # Only the rows of bands whose kernels hold mass make parts: the rest need no geometry.
+    n_phi = table.phi_rad.size
+    used_rows = np.zeros(table.theta_rad.size, dtype=bool)
+    used_rows[row_all[kern.sum(axis=1) > 0.0]] = True
+    keep &= used_rows[table.node // n_phi]
     node, dev, grad_d, alpha, grad_a = _beam_geometry(table, keep)
     keep_rows = np.flatnonzero(keep)
     exact = None
@@ -696,7 +701,6 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
         exact = _group_elements(table)  # (D6h element, known) per beam
     power = table.power[keep].astype(np.float64)
     pgrad = table.power_grad[keep].astype(np.float64)
-    n_phi = table.phi_rad.size
     _, _, p_lo, p_hi = table.cell_bounds()
     crystal = HexPrism(table.spec.aspect)
     fwd_node = table.forward_power().reshape(-1, n_phi)
