@@ -158,6 +158,27 @@ def test_map_energy_and_mirror_symmetry(shared_table_cache):
     assert np.max(np.abs(m - np.roll(m, 2, axis=1)[:, ::-1])) > 1e-3 * m.max()  # a shifted mirror is seen
 
 
+#: The cached geometry keeps its derivatives in float32: 6e-8 relative, far inside a part.
+GEOMETRY_CACHE_RTOL = 1e-6
+
+
+def test_cached_beam_geometry_matches_direct_whatever_rows_come_first(shared_table_cache):
+    from halo_addon.core.render_cone import _beam_geometry, _node_geometry
+
+    fresh = _table(shared_table_cache, COLUMN, 2.0)
+    fresh.derived.pop("cone_beam_geometry", None)  # as if no render had asked yet
+    row = fresh.node // fresh.phi_rad.size
+    first = row < row.max() // 3  # a first render asks for some rows, a second for all
+    _beam_geometry(fresh, first)
+    every = np.ones(fresh.node.size, dtype=bool)
+    node, dev, gd, al, ga = _beam_geometry(fresh, every)
+    d_dev, d_gd, d_al, d_ga = _node_geometry(fresh, every)
+    assert np.array_equal(node, fresh.node)
+    assert np.array_equal(dev, d_dev) and np.array_equal(al, d_al)
+    np.testing.assert_allclose(gd, d_gd, rtol=GEOMETRY_CACHE_RTOL, atol=1e-6)
+    np.testing.assert_allclose(ga, d_ga, rtol=GEOMETRY_CACHE_RTOL, atol=1e-6)
+
+
 #: Merging a row's bands for faint beams moves only their light; the summed kernel masses keep
 #: it, up to the cross-section and power evaluated at the row's centre instead of at each band's
 #: (second order in the cell: 9e-5 at 2° cells), inside ENERGY_TOL's first-order-cell allowance.

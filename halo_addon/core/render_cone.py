@@ -180,7 +180,32 @@ def position_angle(omega, v):
 
 
 def _beam_geometry(table, keep):
-    """Deviation, position angle and their (θ, φ) derivatives of every kept beam at its node."""
+    """Deviation, position angle and their (θ, φ) derivatives of every kept beam at its node.
+
+    They depend on the table alone: computed once per table object, row by row as renders ask
+    for them (the derivatives kept in float32, 32 bytes a beam: 46 MB for a whole 0.5° aspect-2
+    table), then selected: an animation's sun elevations, or repeated renders, share them.
+    """
+    n = table.node.size
+    store = table.cached("cone_beam_geometry", lambda: {
+        "done": np.zeros(table.theta_rad.size, dtype=bool), "dev": np.empty(n), "alpha": np.empty(n),
+        "grad_d": np.empty((n, 2), dtype=np.float32), "grad_a": np.empty((n, 2), dtype=np.float32)})
+    row = table.node // table.phi_rad.size
+    need = np.zeros(table.theta_rad.size, dtype=bool)
+    need[row[keep]] = True
+    todo = np.flatnonzero(need & ~store["done"])
+    if todo.size:
+        beams = np.flatnonzero(np.isin(row, todo))
+        for a in range(0, beams.size, 1 << 20):  # bounds the float64 temporaries
+            sl = beams[a:a + (1 << 20)]
+            store["dev"][sl], store["grad_d"][sl], store["alpha"][sl], store["grad_a"][sl] = _node_geometry(table, sl)
+        store["done"][todo] = True
+    return (table.node[keep], store["dev"][keep], store["grad_d"][keep].astype(np.float64), store["alpha"][keep],
+            store["grad_a"][keep].astype(np.float64))
+
+
+def _node_geometry(table, keep):
+    """Deviation, position angle and their (θ, φ) derivatives of beams ``keep`` (any index)."""
     node = table.node[keep]
     s = table.node_directions()
     tan = angle_tangents(s)
@@ -211,7 +236,7 @@ def _beam_geometry(table, keep):
     # Near θ = 0 the position angle is singular; there the law's kernel is uniform in β
     # (random) or the beams move by a full turn: keep the derivative bounded.
     grad_a = np.clip(grad_a, -50.0, 50.0)
-    return node, dev, grad_d, alpha, grad_a
+    return dev, grad_d, alpha, grad_a
 
 
 # --- kernels -----------------------------------------------------------------------------------
