@@ -754,7 +754,13 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     n_parts = np.clip(np.ceil(arc / target), 1, q.max_phi_parts).astype(np.int64)
     parts_in_row = np.bincount(beam_row, weights=n_parts, minlength=table.theta_rad.size)
 
-    src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(kern, halves == 1, q.kernel_tol)
+    # Split kernels by quadrature are mirror images (half 1 = half 0 reversed in α): a half-1 part
+    # at α is the mirror of a half-0-kernel part at −α, and the map is added to its mirror at the
+    # end, so half-1 parts go into half 0's maps at −α (the tent's weights mirror exactly) and
+    # half 1 needs no kernels of its own: half the anchors and FFTs.
+    mirror = halves == 2 and np.array_equal(hist[1], hist[0][:, ::-1])
+    planned = kern[:2 * n_bands_dom] if mirror else kern
+    src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(planned, halves == 1, q.kernel_tol)
 
     # Rows beyond D = 0 and π wide enough for every part's trapezoid (folded back at the end).
     spread = np.minimum(np.abs(grad_d[:, 0]) * table.d_theta_rad + np.abs(grad_d[:, 1]) * table.d_phi_rad,
@@ -793,7 +799,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
             # split kernels are measured from their peak ±β₀(θ), θ = the band's angle to s
             peak = {cls: column_peak_rad(math.pi - th_c if cls else th_c, s_world) for cls in (0, 1)}
         for v in range(n_slots):
-            k = kmap[jb, v]
+            kslot = v % 2 if mirror else v
+            k = kmap[jb, kslot]
             cls, sign = v % 2, (0.0 if halves == 1 else (1.0 if v < 2 else -1.0))
             for dim, tent in ((False, q.alpha_tent), (True, q.alpha_tent and q.faint_alpha_tent)):
                 sel = np.flatnonzero((k >= 0) & (faint == dim))
@@ -803,8 +810,10 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                 a_v = al[sel] + cls * math.pi
                 if sign != 0.0:
                     a_v = a_v + sign * peak[cls][sel]
+                if mirror and v >= 2:
+                    a_v = -a_v
                 idx, w = _alpha_impulses(rows8[sel], g8[sel], a_v / a_step + shift[kk], n_alpha, tent)
-                w = w * (faint_rows[3][jb[sel], v] if dim and faint_rows is not None else kmass_live[kk])[:, None]
+                w = w * (faint_rows[3][jb[sel], kslot] if dim and faint_rows is not None else kmass_live[kk])[:, None]
                 _splat_groups(pending, size, idx, w, kk, ((lo_map, 1.0 - lam), (hi_map, lam)), span)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
