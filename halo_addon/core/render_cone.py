@@ -103,10 +103,11 @@ class ConeSettings:
         FFT) while each one's L1 shape error × its mass stays below this × the mean kernel
         mass: the map's error from blending is below this fraction.
     splat_spacing_px : float
-        Largest spacing, in pixels, of the points a polar bin's power is splatted from. Two
+        Largest spacing, in pixels, of the points a polar bin's power is splatted from. Three
         suits maps the caller convolves with the solar disk (0.53° = 4 fine pixels smooths
-        it; S2: 1.72% against the lattice at 2^21 instead of 1.90% at one pixel, and cheaper);
-        use one for a point sun.
+        it; S2: 1.72% against the lattice at 2^21 at two pixels instead of 1.90% at one; against
+        the 0.25° references at 0.5° tables, two → three pixels: S2 1.694 → 1.654 %, S3 0.483 →
+        0.480 %, and cheaper); a point sun gets one (render_cone).
     alpha_tent : bool
         Splat parts with a tent in α (else at the nearest bin: half the impulses; the kernels,
         a degree or more wide, smooth the quarter-degree rounding).
@@ -137,7 +138,7 @@ class ConeSettings:
     column_arc_target_deg: float = 0.4
     kernel_samples: int = 1 << 20
     kernel_tol: float = 0.01
-    splat_spacing_px: float = 2.0
+    splat_spacing_px: float = 3.0
     faint_power: float = 1e-3
     alpha_tent: bool = True
     faint_arc_factor: float = 4.0
