@@ -47,8 +47,9 @@ Cost
     columns) × 2 maps, plus one FFT convolution per anchor map over the rows its parts reach,
     plus the final splat. S3 columns at 0.5° tables, standard benchmark size: 21–22 → 7.7–8.0
     CPU s (2026-12-15, alternating runs at load 3.4 on two cores: this VM's figures run about
-    1.5× high under such load); in the benchmark at load 1 (07:51), 6.6 CPU-s and 805 MiB for
-    0.484 % from the 2^26 lattice reference, 3.7 s for 1.11 % at 1° tables.
+    1.5× high under such load); with half-1 kernels folded into half 0's maps (mirror) and the
+    3-pixel splat, in the benchmark at load 1 (08:05), 5.9 CPU-s and 697 MiB for 0.480 % from
+    the 2^26 lattice reference, 3.7 s for 1.10 % at 1° tables.
 
 The result matches :func:`render_table._render_oriented`: a density in 1/sr on the given
 (fine) projection, normalised by the cross-section-weighted measure, without the solar disk
