@@ -37,11 +37,12 @@ Discretisation
     part every beam is the table's first-order model about the part's centre, where its
     deviation and α are exact from the beam's path (:mod:`.exit_geometry`): its deviation
     spread an exact trapezoid (the part's two D-derivatives, as
-    :func:`render_table.random_profile`), its α the centre's. The kernels are blended linearly from a few anchor kernels along their θ sequence
-    (each anchor one map); parts are splatted into the two maps of their kernel's anchors (D
-    as second-derivative impulses, tents in D and α) on a polar (D, α) grid; each map is
-    convolved with its anchor along α by FFT; two cumulative sums along D give bin masses;
-    the bins' power is splatted onto the caller's projection (:func:`polar_to_projection`).
+    :func:`render_table.random_profile`), its α the centre's. The kernels are blended linearly
+    from a few anchor kernels along their θ sequence (each anchor one map); parts are splatted
+    into the two maps of their kernel's anchors (D as second-derivative impulses, tents in D
+    and α) on a polar (D, α) grid; each map is convolved with its anchor along α by FFT; two
+    cumulative sums along D give bin masses; the bins' power is splatted onto the caller's
+    projection (:func:`polar_to_projection`).
 Cost
     Parts × 16 impulses (8 for faint beams, whose parts also span a whole table row for
     columns) × 2 maps, plus one FFT convolution per anchor map over the rows its parts reach,
@@ -182,18 +183,20 @@ def position_angle(omega, v):
     return np.arctan2(y, x)
 
 
-def _beam_geometry(table, keep):
+def _beam_geometry(table, keep, row=None):
     """Deviation, position angle and their (θ, φ) derivatives of every kept beam at its node.
 
     They depend on the table alone: computed once per table object, row by row as renders ask
     for them (the derivatives kept in float32, 32 bytes a beam: 46 MB for a whole 0.5° aspect-2
     table), then selected: an animation's sun elevations, or repeated renders, share them.
+    ``row``: every beam's θ row (``table.node // n_φ``), if the caller has it.
     """
     n = table.node.size
     store = table.cached("cone_beam_geometry", lambda: {
         "done": np.zeros(table.theta_rad.size, dtype=bool), "dev": np.empty(n), "alpha": np.empty(n),
         "grad_d": np.empty((n, 2), dtype=np.float32), "grad_a": np.empty((n, 2), dtype=np.float32)})
-    row = table.node // table.phi_rad.size
+    if row is None:
+        row = table.node // table.phi_rad.size
     need = np.zeros(table.theta_rad.size, dtype=bool)
     need[row[keep]] = True
     todo = np.flatnonzero(need & ~store["done"])
@@ -717,10 +720,12 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     keep = _beam_mask(table, path_filter)
     # Only the rows of bands whose kernels hold mass make parts: the rest need no geometry.
     n_phi = table.phi_rad.size
+    kmass = kern.sum(axis=1)
     used_rows = np.zeros(table.theta_rad.size, dtype=bool)
-    used_rows[row_all[kern.sum(axis=1) > 0.0]] = True
-    keep &= used_rows[table.node // n_phi]
-    node, dev, grad_d, alpha, grad_a = _beam_geometry(table, keep)
+    used_rows[row_all[kmass > 0.0]] = True
+    row_of_beam = table.node // n_phi
+    keep &= used_rows[row_of_beam]
+    node, dev, grad_d, alpha, grad_a = _beam_geometry(table, keep, row_of_beam)
     keep_rows = np.flatnonzero(keep)
     exact = None
     if q.exact_exits:
@@ -741,15 +746,13 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     band_rows = np.clip(np.rint(centres / table.d_theta_rad).astype(np.int64), 0, table.theta_rad.size - 1)
     band_weight = a_band.sum(axis=1)
     band_fwd = (a_band * fwd_node[band_rows]).sum(axis=1)
-    kmass = kern.sum(axis=1)
     norm = 2.0 * float(np.sum(band_weight[band_all] * kmass))
     forward = 2.0 * float(np.sum(band_fwd[band_all] * kmass)) / norm if norm > 0 else 0.0
 
     # Beams grouped by θ row (node order is row-major, beams sorted by node).
-    beam_row = node // n_phi
+    beam_row = row_of_beam[keep]
     order = np.argsort(beam_row, kind="stable")
     row_start = np.searchsorted(beam_row[order], np.arange(table.theta_rad.size + 1))
-    beams_in_row = np.diff(row_start)
     arc = np.abs(grad_a[:, 1]) * (p_hi - p_lo)[node] * np.sin(dev)
     arc_deg = q.column_arc_target_deg if orientation.kind == "column" else q.arc_target_deg
     target = math.radians(arc_deg) * np.where(power < q.faint_power, q.faint_arc_factor, 1.0)
