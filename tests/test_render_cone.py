@@ -143,6 +143,11 @@ def test_energy_polar_map_plus_forward_equalsbookkeeping(pop, h_deg, shared_tabl
 #: The polar map is resampled bilinearly onto pixel centres: on 0.5° pixels its integral is
 #: within 1% of the polar grid's (narrow arcs are sampled, not averaged).
 RESAMPLE_ENERGY_TOL = 0.01
+#: The resampling places its points in float32 (as the lattice path does): a direction rounded
+#: by ~2e-7 rad moves ~2e-7 / 0.0087 rad ≈ 2.3e-5 of a point's weight into a neighbouring 0.5°
+#: pixel, so a pixel and its mirror image may differ by that fraction of the brightest pixel;
+#: 4× margin (float64 positions kept the mirror to 1e-9).
+MIRROR_TOL = 1e-4
 
 
 def test_map_energy_and_mirror_symmetry(shared_table_cache):
@@ -154,7 +159,7 @@ def test_map_energy_and_mirror_symmetry(shared_table_cache):
     polar_total = float(np.sum(p * _polar_solid_angles(p.shape)))
     assert abs(float(np.sum(m * proj.solid_angles())) - polar_total) <= RESAMPLE_ENERGY_TOL * polar_total
     # mirror about the sun's vertical (known_values.md): the sun sits on the centre column
-    assert np.max(np.abs(m - m[:, ::-1])) <= 1e-9 * m.max()
+    assert np.max(np.abs(m - m[:, ::-1])) <= MIRROR_TOL * m.max()
     assert np.max(np.abs(m - np.roll(m, 2, axis=1)[:, ::-1])) > 1e-3 * m.max()  # a shifted mirror is seen
 
 

@@ -839,6 +839,9 @@ def polar_to_projection(p, s_world, projection, settings=None):
     path's own splat) at points spread over the bin, as many along α as its arc needs to stay
     within a pixel (a point sample of a narrow arc, or of the delta of a σ = 0 law, would
     miss or double its power); the accumulated power over each pixel's solid angle is 1/sr.
+    The points' directions come from per-row and per-column tables (D and α separate), in
+    float32 as on the lattice path (rounding ~1e-7 rad, far below a pixel); the points go in
+    tile order (:func:`_tiled_nonzero`).
     """
     from .render_table import _SplatBuffer
 
@@ -853,21 +856,24 @@ def polar_to_projection(p, s_world, projection, settings=None):
     d_centre = (np.arange(n_d) + 0.5) * d_step
     k_d = max(1, int(math.ceil(d_step / pixel)))
     k_a = np.maximum(1, np.ceil(np.sin(d_centre) * a_step / pixel)).astype(np.int64)
+    # D of every row's k_d points: cos and sin per (row, point), float32
+    dd = (np.arange(n_d)[:, None] + ((np.arange(k_d) + 0.5) / k_d)[None, :]) * d_step
+    cos_d, sin_d = np.cos(dd).astype(np.float32), np.sin(dd).astype(np.float32)
+    s32 = s.astype(np.float32)
     buffer = _SplatBuffer(projection)
     for k in np.unique(k_a):
         rows = np.nonzero(k_a == k)[0]
-        sub = mass[rows]
-        i, a = np.nonzero(sub > 0.0)
+        i, a = _tiled_nonzero(mass[rows])
         if i.size == 0:
             continue
-        w = sub[i, a] / (k * k_d)
-        ud = (np.arange(k_d) + 0.5) / k_d
-        ua = (np.arange(k) + 0.5) / k
-        dd = ((rows[i] [:, None, None] + ud[None, :, None]) * d_step + 0.0 * ua[None, None, :]).ravel()
-        aa = ((a[:, None, None] + 0.0 * ud[None, :, None] + ua[None, None, :]) * a_step).ravel()
-        sd = np.sin(dd)
-        d = (np.cos(dd)[:, None] * s + (sd * np.cos(aa))[:, None] * e1 + (sd * np.sin(aa))[:, None] * e2)
-        buffer.add(d, np.repeat(w, k * k_d))
+        w = mass[rows[i], a] / (k * k_d)
+        # the unit vector ⊥ s at every column's k points: (nα, k, 3)
+        aa = (np.arange(n_alpha)[:, None] + ((np.arange(k) + 0.5) / k)[None, :]) * a_step
+        u = (np.cos(aa)[..., None] * e1 + np.sin(aa)[..., None] * e2).astype(np.float32)
+        r = rows[i]
+        c, sd, ua = cos_d[r][:, :, None], sin_d[r][:, :, None], u[a][:, None, :, :]
+        comps = [(c * s32[j] + sd * ua[..., j]).ravel() for j in range(3)]
+        buffer.add_components(*comps, np.repeat(w, k * k_d))
     return buffer.density()
 
 
@@ -890,3 +896,21 @@ def polar_lookup(p, s_world, d):
 def _polar_bin_solid_angles(n_d, n_alpha):
     e = np.linspace(0.0, math.pi, n_d + 1)
     return (np.cos(e[:-1]) - np.cos(e[1:]))[:, None] * (2.0 * math.pi / n_alpha)
+
+
+#: Polar tile (rows × columns) whose bins are splatted together: the pixels they touch stay in
+#: the core's cache (S3 at 0.5°, 2.6 M bins onto 2880 × 1440: 0.25 → 0.15 s for the scatter).
+SPLAT_TILE = (20, 16)
+
+
+def _tiled_nonzero(m, tile=SPLAT_TILE):
+    """``np.nonzero(m > 0)`` of a 2-D array, ordered tile by tile (``tile`` rows × columns)."""
+    td, ta = tile
+    h, w = m.shape
+    hp, wp = -(-h // td) * td, -(-w // ta) * ta
+    if (hp, wp) != (h, w):
+        padded = np.zeros((hp, wp))
+        padded[:h, :w] = m
+        m = padded
+    big_i, big_a, i, a = np.nonzero(m.reshape(hp // td, td, wp // ta, ta).transpose(0, 2, 1, 3) > 0.0)
+    return big_i * td + i, big_a * ta + a
