@@ -46,6 +46,7 @@ def test_properties_survive_save_and_reload(tmp_path):
     pop.name, pop.aspect, pop.orientation, pop.tilt_sigma, pop.weight = "Plates", 0.2, "plate", math.radians(2.5), 0.3
     pop.axis_y.dist, pop.axis_y.sigma = "normal", 0.5
     s.sun_source, s.sun_elevation, s.strength, s.spectral, s.wavelength_count, s.quality, s.camera_only = "MANUAL", math.radians(33.0), 0.25, True, 12, "FINAL", False
+    s.integrator = "CONE"
     path = str(tmp_path / "settings.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bh.fresh_file()
@@ -54,7 +55,7 @@ def test_properties_survive_save_and_reload(tmp_path):
     pop = s.populations[0]
     assert (pop.name, pop.orientation, pop.axis_y.dist) == ("Plates", "plate", "normal")
     assert pop.aspect == pytest.approx(0.2) and pop.tilt_sigma == pytest.approx(math.radians(2.5)) and pop.weight == pytest.approx(0.3)
-    assert (s.sun_source, s.spectral, s.wavelength_count, s.quality, s.camera_only) == ("MANUAL", True, 12, "FINAL", False)
+    assert (s.sun_source, s.spectral, s.wavelength_count, s.quality, s.camera_only, s.integrator) == ("MANUAL", True, 12, "FINAL", False, "CONE")
     assert s.sun_elevation == pytest.approx(math.radians(33.0)) and s.strength == pytest.approx(0.25)
 
 
@@ -339,3 +340,36 @@ def test_a_flat_colour_world_keeps_its_colour_under_the_halo():
     background = group_node.inputs["Shader"].links[0].from_node
     assert background.bl_idname == "ShaderNodeBackground"
     assert tuple(background.inputs["Color"].default_value)[:3] == pytest.approx((0.2, 0.3, 0.4))
+
+
+#: Preview bakes of S2-like plates (2° table) by both integrators share the table, so its cell
+#: error cancels: they differ by the lattice's 2^16-orientation noise and the cone's polar grid,
+#: 0.7 % at the coarse metric (measured 2026-12-22). 3 %: room for other seeds and platforms, yet
+#: a mis-normalised cone map (an error of the whole map) or missing sundogs read far above it.
+CONE_LATTICE_PREVIEW_TOL = 0.03
+
+
+def test_the_cone_integrator_bakes_plates_like_the_lattice_and_says_so_in_the_info():
+    import numpy as np
+
+    from halo_addon.core.conventions import sun_direction
+    from halo_addon.core.metrics import relative_l1
+
+    scene = bh.fresh_file()
+    bh.add_sun_lamp(scene, 20.0)
+    world = nodes.ensure_world(scene)
+    ops.ensure_initialised(world.halo)
+    pop = world.halo.populations[0]
+    pop.orientation, pop.aspect, pop.tilt_sigma = "plate", 0.2, math.radians(1.0)
+    maps = {}
+    for integrator in ("LATTICE", "CONE"):
+        world.halo.integrator = integrator
+        assert bpy.ops.halo.bake() == {"FINISHED"}
+        assert ("cone" in world.halo.bake_info) == (integrator == "CONE")
+        image = bpy.data.images[nodes.image_name(world)]
+        w, h = image.size
+        maps[integrator] = np.array(image.pixels[:], dtype=np.float64).reshape(h, w, 4)[::-1, :, 0]
+    assert np.all(np.isfinite(maps["CONE"])) and maps["CONE"].max() > 0.0
+    err = relative_l1(maps["CONE"], maps["LATTICE"], sun_direction(math.radians(20.0), 0.0), metric="coarse")
+    print(f"cone vs lattice, Preview plates: coarse L1 {err:.4f}")
+    assert err <= CONE_LATTICE_PREVIEW_TOL

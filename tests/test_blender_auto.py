@@ -166,3 +166,24 @@ def test_the_bake_info_reports_the_trials():
     assert ops._describe_checks([res(True, 0.006)]) == ", trial 2×2^16 kept (measured noise 0.6%)"
     assert "too noisy (3.0%)" in ops._describe_checks([res(False, 0.03)])
     assert "kept for 1 of 2 elevations" in ops._describe_checks([res(True, 0.01), res(False, 0.03)])
+
+
+def test_an_auto_bake_with_the_cone_renders_once_without_a_trial_unless_a_law_needs_the_lattice():
+    """The cone has no orientation noise to verify: an Auto plan with a trial renders once when
+    every oriented population is a plate or column law; with a Parry population (the lattice's)
+    the trial check runs as before, and the info names both integrators."""
+    from halo_addon.core.auto import AutoPlan
+    from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
+
+    plates = Population(0.2, Orientation("plate", math.radians(1.0)))
+    parry = Population(2.0, Orientation("parry", math.radians(0.5)))
+    auto = AutoPlan(180, 90, 2.0, 2.0, 1 << 16, 1, 0.05, 0.02, 0.0, trial_orientations=1 << 14, lattice_budget=1.0)
+    quality = gather.quality_settings("AUTO", auto, None, "CONE")
+    assert quality["table_quality"].integrator == "cone"
+    only_plates = Scene(Sun(math.radians(20.0)), (plates,), Optics(1.31))
+    result, note = ops.compute_halo(only_plates, quality)
+    assert note == "" and "auto_check" not in result.info and result.info["integrators"] == ["cone"]
+    mixed = Scene(Sun(math.radians(20.0)), (plates, parry), Optics(1.31))
+    result, note = ops.compute_halo(mixed, quality)
+    assert result.info["auto_check"]["renders"] == 2
+    assert sorted(set(result.info["integrators"])) == ["cone", "lattice"]

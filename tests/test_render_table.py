@@ -319,9 +319,27 @@ def test_cone_integrator_through_render_table_matches_montecarlo(kind):
 def test_integrator_choice_is_checked():
     with pytest.raises(ValueError, match="integrator"):
         TableQuality("test", 1.0, 1, "magic")
-    scene = _scene(10.0, [POPULATIONS["parry"]])
-    with pytest.raises(ValueError, match="cone"):
-        render_table.render_table(scene, EquirectProjection(*COARSE), [N_ICE], quality=TableQuality("test", 2.0, 1, "cone"))
+
+
+def test_cone_leaves_the_laws_it_does_not_cover_to_the_lattice():
+    """With ``cone`` chosen, a Parry population (a law of more than the c-axis) and any law on a
+    pinhole map are rendered by the lattice, the same map as the lattice's own, and the info says so."""
+    from halo_addon.core.projection import PinholeProjection
+
+    scene = _scene(10.0, [POPULATIONS["parry"], POPULATIONS["plate"]])
+    proj = EquirectProjection(*COARSE)
+    lattice = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", 2.0, 1 << 12))
+    cone = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", 2.0, 1 << 12, "cone"))
+    assert cone.info["integrators"] == ["lattice", "cone"]
+    assert np.all(np.isfinite(cone.maps[0])) and not np.array_equal(cone.maps[0], lattice.maps[0])
+    parry = _scene(10.0, [POPULATIONS["parry"]])
+    a = render_table.render_table(parry, proj, [N_ICE], quality=TableQuality("test", 2.0, 1 << 12))
+    b = render_table.render_table(parry, proj, [N_ICE], quality=TableQuality("test", 2.0, 1 << 12, "cone"))
+    assert b.info["integrators"] == ["lattice"] and np.array_equal(a.maps[0], b.maps[0])
+    pin = PinholeProjection(_sun(parry), (0.0, 0.0, 1.0), math.radians(60.0), 64, 48)
+    c = render_table.render_table(_scene(10.0, [POPULATIONS["plate"]]), pin, [N_ICE],
+                                  quality=TableQuality("test", 2.0, 1 << 12, "cone"))
+    assert c.info["integrators"] == ["lattice"] and np.all(np.isfinite(c.maps[0]))
 
 
 def _paint_profile(edges_deg, p_per_sr, sun_dir, size=COARSE, supersample=4):

@@ -182,23 +182,31 @@ def auto_bake_scene(settings, scene, sun, core_scene, elevations=None):
     return planned_scene(core_scene, auto), auto
 
 
-def quality_settings(quality, auto=None, camera=None):
+def quality_settings(quality, auto=None, camera=None, integrator="LATTICE"):
     """Bake settings (``width``, ``height``, ``rays``, ``table_quality``) of a quality key.
 
     ``auto`` (an ``AutoPlan``) gives the settings of the ``AUTO`` quality; the Monte Carlo
     fallback then uses Final's ray count. They also carry the plan and ``camera`` (the
     ``CameraView`` it was made for, None: the whole sphere), for the verified bake
-    (:func:`halo_addon.core.auto.render_verified`).
+    (:func:`halo_addon.core.auto.render_verified`). ``integrator`` (a key of
+    ``props.INTEGRATOR_ITEMS``) sets the table quality's integrator.
     """
+    if integrator not in ("LATTICE", "CONE"):
+        raise ValueError(f"integrator must be LATTICE or CONE, got {integrator!r}")
     if quality != "AUTO":
-        return QUALITY_SETTINGS[quality]
+        q = QUALITY_SETTINGS[quality]
+        if integrator == "LATTICE":
+            return q
+        from ..core.render_table import QUALITY_PRESETS
+
+        return dict(q, table_quality=dataclasses.replace(QUALITY_PRESETS[q["table_quality"]], integrator="cone"))
     if auto is None:
         raise ValueError("the AUTO quality needs its plan")
     return {
         "width": auto.map_width,
         "height": auto.map_height,
         "rays": QUALITY_SETTINGS["FINAL"]["rays"],
-        "table_quality": planned_quality(auto),
+        "table_quality": planned_quality(auto, integrator=integrator.lower()),
         "auto": auto,
         "camera": camera,
     }

@@ -90,19 +90,30 @@ def compute_halo(core_scene, quality):
         def render(table_quality):
             return render_scene(core_scene, method="table", width=q["width"], height=q["height"], quality=table_quality)
 
-        if q.get("auto") is not None:
+        tq = q["table_quality"]
+        if q.get("auto") is not None and _lattice_runs(core_scene, tq):
             # Auto: a trial with fewer orientations, kept if its measured noise is within budget.
             from ..core.auto import render_verified
             from ..core.conventions import sun_direction
 
             sun_dir = sun_direction(core_scene.sun.elevation_rad, core_scene.sun.azimuth_rad)
-            result, check = render_verified(render, q["auto"], q.get("camera"), sun_dir)
+            result, check = render_verified(render, q["auto"], q.get("camera"), sun_dir, quality=tq)
             result.info["auto_check"] = check
             return result, ""
-        return render(q["table_quality"]), ""
+        return render(tq), ""
     except (NotImplementedError, ImportError) as exc:
         note = f"table method unavailable ({exc}); used montecarlo with {q['rays']:,} rays per wavelength"
     return render_scene(core_scene, method="montecarlo", width=q["width"], height=q["height"], rays=q["rays"], seed=0), note
+
+
+def _lattice_runs(core_scene, table_quality):
+    """Whether any oriented population of ``core_scene`` is sampled by the orientation lattice
+    (the cone integrator, where it covers the law, has no orientation noise to verify)."""
+    from ..core.render_cone import cone_supported
+
+    if isinstance(table_quality, str) or table_quality.integrator != "cone":
+        return True
+    return any(p.orientation.kind != "random" and not cone_supported(p.orientation) for p in core_scene.populations)
 
 
 def bake_problem(scene):
@@ -171,10 +182,10 @@ def prepare_bake(scene):
             # The camera's view is probed: path classes and wavelengths it would not show
             # within the tolerance are dropped, the lattice sized by the noise it would see.
             core_scene, auto = auto_bake_scene(settings, scene, sun, gather_scene(settings, sun), elevations)
-            quality = quality_settings(settings.quality, auto, auto_view(scene, sun, elevations))
+            quality = quality_settings(settings.quality, auto, auto_view(scene, sun, elevations), settings.integrator)
         else:
             core_scene = gather_scene(settings, sun)
-            quality = quality_settings(settings.quality, auto)
+            quality = quality_settings(settings.quality, auto, integrator=settings.integrator)
     except (SunError, GatherError) as exc:
         raise BakeError(str(exc)) from None
     return world, sun, [dataclasses.replace(core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=h)) for h in elevations], quality, auto
@@ -233,7 +244,8 @@ def finish_bake(world, sun, results, note, seconds, auto=None):
     settings.bake_method = result.method
     height, width = result.rgb.shape[:2]
     span = f", {len(results)} elevations {math.degrees(elevations[0]):.1f}°–{math.degrees(elevations[-1]):.1f}°" if len(results) > 1 else ""
-    settings.bake_info = f"{result.method}, {width}×{height}{span}, {seconds:.1f} s, forward beam {result.forward_fraction:.3f}"
+    method = result.method + (", cone" if "cone" in result.info.get("integrators", ()) else "")
+    settings.bake_info = f"{method}, {width}×{height}{span}, {seconds:.1f} s, forward beam {result.forward_fraction:.3f}"
     if auto is not None:
         settings.bake_info = f"{describe_plan(auto, settings.spectral)}{_describe_checks(results)}; {settings.bake_info}"
     message = f"Halo baked ({settings.bake_info})" + (f"; {note}" if note else "")

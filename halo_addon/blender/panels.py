@@ -147,6 +147,7 @@ class HALO_PT_world_halo_quality(_HaloSubPanel, bpy.types.Panel):
         auto = settings.quality == "AUTO"
         if auto:
             layout.prop(settings, "tolerance")
+        layout.prop(settings, "integrator")
         layout.prop(settings, "spectral")
         row = layout.row()
         row.enabled = settings.spectral and not auto  # Auto picks the wavelength count

@@ -35,6 +35,11 @@ QUALITY_ITEMS = (
     ("FINAL", "Final", "0.25° map pixels, the benchmark resolution"),
     ("AUTO", "Auto from Camera", "Derives map size, orientations and wavelength count from the active camera's lens and render resolution and a tolerance"),
 )
+INTEGRATOR_ITEMS = (
+    ("LATTICE", "Lattice", "Sample crystal orientations on a lattice: every orientation law; the wavelengths of a spectral bake share the orientations"),
+    ("CONE", "Cone", "Integrate plate and column orientations exactly along the turn about the sun: no orientation grain, "
+                     "2-3x lower error for oriented columns at the same time; one pass per wavelength. Other laws use the lattice"),
+)
 
 
 def _redraw_halo_nodes(self, context):
@@ -115,6 +120,7 @@ class HALO_PG_world_halo(bpy.types.PropertyGroup):
     wavelength_count: IntProperty(name="Wavelengths", description="Wavelengths traced when Spectral is on "
                                   "(16: halo edge colours within 0.5% of a 64-wavelength bake)", min=2, max=64, default=16)
     quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="PREVIEW")
+    integrator: EnumProperty(name="Integrator", description="How oriented crystals are integrated", items=INTEGRATOR_ITEMS, default="LATTICE")
     tolerance: FloatProperty(
         name="Tolerance", description="Auto quality: target relative L1 error of the baked map (0.01 = 1%)", min=0.001, max=0.2, default=0.01, precision=3, step=0.1
     )

@@ -642,11 +642,11 @@ def planned_scene(scene, auto):
     return replace(scene, optics=optics, path_filter=scene.path_filter if auto.path_filter is None else auto.path_filter)
 
 
-def planned_quality(auto):
+def planned_quality(auto, integrator="lattice"):
     """The ``table`` method's quality of the plan (:class:`render_table.TableQuality`)."""
     from .render_table import TableQuality
 
-    return TableQuality("auto", auto.table_resolution_deg, auto.orientations)
+    return TableQuality("auto", auto.table_resolution_deg, auto.orientations, integrator)
 
 
 def view_difference(a, b, camera, sun_dir):
@@ -677,7 +677,7 @@ def view_difference(a, b, camera, sun_dir):
     return float(np.sum(np.abs(b - a) * omega)) / total if total > 0.0 else 0.0
 
 
-def render_verified(render, auto, camera, sun_dir, accepted=None):
+def render_verified(render, auto, camera, sun_dir, accepted=None, quality=None):
     """Bake a plan, first trying fewer orientations and checking their noise.
 
     The plan's count is sized with random sampling's N^−½ (the safe side of the lattice's
@@ -700,6 +700,8 @@ def render_verified(render, auto, camera, sun_dir, accepted=None):
     sun_dir : array_like, shape (3,)
     accepted : bool, optional
         Skip the check and take this decision (the same bake at another map size).
+    quality : TableQuality, optional
+        The plan's quality (:func:`planned_quality`, the default) with another integrator.
 
     Returns
     -------
@@ -710,7 +712,7 @@ def render_verified(render, auto, camera, sun_dir, accepted=None):
     """
     import copy
 
-    quality = planned_quality(auto)
+    quality = quality or planned_quality(auto)
     trial = auto.trial_orientations
     if trial is None or accepted is False:
         return render(quality), {"trial_orientations": trial, "measured_noise": None, "accepted": False,

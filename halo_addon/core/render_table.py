@@ -67,7 +67,9 @@ ORIENTATION_CHUNK = 1 << 15
 #: sun, for laws set by the c-axis alone — plates, columns — on equirect maps). Measured on S2
 #: against 2^24 Monte Carlo rays (notes in README): the cone converges in the table cell
 #: (0.67 % at 1°, 0.20 % at 0.5° against its own 0.25°) but its polar grid blurs sharp
-#: features (subsun peak 3 % low), so it is opt-in.
+#: features (subsun peak 3 % low), so it is opt-in. With ``cone`` chosen, populations it does
+#: not cover (other laws, or a projection other than equirect) use the lattice:
+#: ``info["integrators"]`` names, per oriented population and refractive index, which one ran.
 INTEGRATORS = ("lattice", "cone")
 #: How the lattice evaluates a beam's exit direction inside its table cell: ``exact`` (the
 #: path's refraction-reflection-refraction in closed form, :mod:`.exit_geometry`; the default)
@@ -324,7 +326,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             t_tables += t1 - t0
             info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
             _warn_narrow_tilt(pop, q, info)
-            if pop.orientation.kind != "random" and _use_cone(pop, q, is_equirect):
+            cone = pop.orientation.kind != "random" and _use_cone(pop, q, is_equirect)
+            if q.integrator == "cone" and pop.orientation.kind != "random" and not cone:
+                info.setdefault("integrators", []).append("lattice")
+            if cone:
                 from .render_cone import render_cone
 
                 m, fwd = render_cone(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter)
@@ -391,15 +396,13 @@ def _finish_oriented(oriented, sun, is_equirect, fine, projection):
 
 
 def _use_cone(population, quality, is_equirect):
-    """Whether ``population`` is integrated by :mod:`render_cone` at ``quality``."""
+    """Whether ``population`` is integrated by :mod:`render_cone` at ``quality``: the cone is
+    chosen and covers its law on this projection (else the lattice runs, :data:`INTEGRATORS`)."""
     if quality.integrator != "cone":
         return False
     from .render_cone import cone_supported
 
-    if not (is_equirect and cone_supported(population.orientation)):
-        raise ValueError(f"the cone integrator covers plate and column laws on equirect maps, "
-                         f"not {population.orientation.kind!r} on this projection")
-    return True
+    return bool(is_equirect and cone_supported(population.orientation))
 
 
 #: Measured (stability suite): plates with σ = 0.01° and σ = 0 differ by 4.9% (coarse L1) when
