@@ -211,33 +211,42 @@ def _beam_geometry(table, keep, row=None):
 
 
 def _node_geometry(table, keep):
-    """Deviation, position angle and their (θ, φ) derivatives of beams ``keep`` (any index)."""
+    """Deviation, position angle and their (θ, φ) derivatives of beams ``keep`` (any index).
+
+    Component by component on contiguous 1-D arrays (strided (N, 3) columns are slower: S3's
+    0.5° table, 2^20 beams, 0.56 → 0.40 CPU-s; equal to rounding away from D = 0 and π).
+    """
     node = table.node[keep]
     s = table.node_directions()
     tan = angle_tangents(s)
-    om = s[node]
-    tq = tan[node]
-    e = table.direction[keep].astype(np.float64)
-    jac = table.jacobian[keep].astype(np.float64)
-    cos_d = np.clip(-np.einsum("bk,bk->b", om, e), -1.0, 1.0)
+    om = [np.ascontiguousarray(s[:, k])[node] for k in range(3)]
+    tq = [[np.ascontiguousarray(tan[:, q, k])[node] for k in range(3)] for q in range(2)]
+    e_all = table.direction[keep]
+    e = [e_all[:, k].astype(np.float64) for k in range(3)]
+    jac_all = table.jacobian[keep]
+    jac = [[jac_all[:, q, k].astype(np.float64) for k in range(3)] for q in range(2)]
+    cos_d = np.clip(-(om[0] * e[0] + om[1] * e[1] + om[2] * e[2]), -1.0, 1.0)
     dev = np.arccos(cos_d)
     sin_d = np.sqrt(np.maximum(1.0 - cos_d * cos_d, 1e-30))
-    dcos = -(np.einsum("bqk,bk->bq", tq, e) + np.einsum("bk,bqk->bq", om, jac))
-    grad_d = -dcos / sin_d[:, None]
-    alpha = position_angle(om, -e)
+    grad_d = np.empty((node.size, 2))
+    for q in range(2):
+        dcos = -(tq[q][0] * e[0] + tq[q][1] * e[1] + tq[q][2] * e[2]
+                 + om[0] * jac[q][0] + om[1] * jac[q][1] + om[2] * jac[q][2])
+        grad_d[:, q] = -dcos / sin_d
     # α = atan2(y, x), y = ω·(ẑ × v), x = v_z − ω_z (ω·v), v = −e; differentiated along the
     # node's tangents (dω = tq, ⊥ ω) with dv = −jac: dα = (x dy − y dx) / (x² + y²).
-    v = -e
-    ov = np.einsum("bk,bk->b", om, v)
-    y = om[:, 1] * v[:, 0] - om[:, 0] * v[:, 1]
-    x = v[:, 2] - om[:, 2] * ov
+    v = [-c for c in e]
+    ov = om[0] * v[0] + om[1] * v[1] + om[2] * v[2]
+    y = om[1] * v[0] - om[0] * v[1]
+    x = v[2] - om[2] * ov
+    alpha = np.arctan2(y, x)
     r2 = np.maximum(x * x + y * y, 1e-30)
     grad_a = np.empty_like(grad_d)
     for q in range(2):
-        dw, dv = tq[:, q], -jac[:, q]
-        dy = dw[:, 1] * v[:, 0] + om[:, 1] * dv[:, 0] - dw[:, 0] * v[:, 1] - om[:, 0] * dv[:, 1]
-        dov = np.einsum("bk,bk->b", dw, v) + np.einsum("bk,bk->b", om, dv)
-        dx = dv[:, 2] - dw[:, 2] * ov - om[:, 2] * dov
+        dw, dv = tq[q], [-c for c in jac[q]]
+        dy = dw[1] * v[0] + om[1] * dv[0] - dw[0] * v[1] - om[0] * dv[1]
+        dov = dw[0] * v[0] + dw[1] * v[1] + dw[2] * v[2] + om[0] * dv[0] + om[1] * dv[1] + om[2] * dv[2]
+        dx = dv[2] - dw[2] * ov - om[2] * dov
         grad_a[:, q] = (x * dy - y * dx) / r2
     # Near θ = 0 the position angle is singular; there the law's kernel is uniform in β
     # (random) or the beams move by a full turn: keep the derivative bounded.
