@@ -215,16 +215,11 @@ def test_good_cache_file_is_a_hit(table, tmp_path):
     _assert_same(got.power, table.power)
 
 
-#: Reloaded vs in-memory render (relative L1 over the map). The only difference is the half
-#: rounding (≤ 2⁻¹¹ relative) of J and ∂P: beams move by < 0.01 of a 2° cell, and the random
-#: profile's exit-area determinant shifts most near the caustic. Measured 3e-5 (plates) and
-#: 2.6e-4 (random); swapping the θ and φ derivatives gives 7e-2 and 4e-2.
-RELOADED_RENDER_TOL = 2e-3
-
-
 @pytest.mark.parametrize("population", [Population(0.2, Orientation("plate", math.radians(3.0))),
                                         Population(1.0, Orientation("random"))], ids=["plate", "random"])
-def test_render_from_reloaded_table_matches_in_memory(tmp_path, population):
+def test_a_table_baked_in_this_process_renders_as_its_reload(tmp_path, population):
+    """The cache hands back a fresh bake as it stores it (half fields rounded through binary16):
+    the process that bakes and every process that loads render the same map."""
     scene = Scene(Sun(math.radians(20.0), math.radians(90.0), math.radians(0.53)), (population,), Optics(N_ICE))
     proj = EquirectProjection(90, 45)
     quality = TableQuality("test", 2.0, 1 << 12)
@@ -233,10 +228,14 @@ def test_render_from_reloaded_table_matches_in_memory(tmp_path, population):
     assert not mem.info["tables"][0]["cached"]
     disk = render_table.render_table(scene, proj, [N_ICE], quality=quality, cache=TableCache(str(tmp_path)))
     assert disk.info["tables"][0]["cached"]
-    a, b = mem.maps[0].astype(np.float64), disk.maps[0].astype(np.float64)
-    assert a.sum() > 0.0
-    assert np.abs(a - b).sum() / a.sum() <= RELOADED_RENDER_TOL
+    assert mem.maps[0].sum() > 0.0
+    np.testing.assert_array_equal(mem.maps[0], disk.maps[0])
     np.testing.assert_array_equal(mem.forward_fraction, disk.forward_fraction)
+    baked, hit = TableCache(str(tmp_path / "other"), workers=1).get(TableSpec(population.aspect, N_ICE, 2.0, None))
+    loaded = load_table(TableCache(str(tmp_path / "other")).path_for(baked.spec))
+    assert not hit
+    for f in table3d._ARRAY_FIELDS:
+        _assert_same(np.ascontiguousarray(getattr(baked, f)), np.ascontiguousarray(getattr(loaded, f)))
 
 
 @pytest.mark.skipif(not have_oiio(), reason="Blender's bundled OpenImageIO not found")

@@ -739,6 +739,16 @@ def _half_ok(a):
     return bool(np.all(np.isfinite(a))) and (a.size == 0 or float(np.abs(a).max()) <= _HALF_MAX)
 
 
+def as_stored(table):
+    """``table`` as :func:`load_table` returns it after :func:`save_table`: the fields stored as
+    half (:data:`_HALF_FIELDS`) rounded through binary16, so a process that bakes a table and
+    one that loads it render the same (a fresh 0.7° aspect-2 table's jacobian differed from
+    its reload by up to 0.019, which moved the cone's S3 map by 0.02 %)."""
+    rounded = {f: getattr(table, f).astype(np.float16).astype(np.float32)
+               for f in _HALF_FIELDS if _half_ok(getattr(table, f))}
+    return replace(table, derived={}, **rounded) if rounded else table
+
+
 def _rows(values, n_values, dtype):
     """``values`` laid flat along rows :data:`_EXR_WIDTH` wide, zero-padded to ``n_values``."""
     height = max(1, -(-n_values // _EXR_WIDTH))
@@ -966,6 +976,7 @@ class TableCache:
             table = bake_table(spec, workers=self.workers)
             os.makedirs(self.root, exist_ok=True)
             save_table(path, table, compression=self.compression)
+            table = as_stored(table)  # a bake renders as its reload will
         self._memory[key] = table
         return table, hit
 
