@@ -103,7 +103,10 @@ class ConeSettings:
     kernel_tol : float
         Kernels between two anchor kernels are blended from them (each anchor is one map, one
         FFT) while each one's L1 shape error × its mass stays below this × the mean kernel
-        mass: the map's error from blending is below this fraction.
+        mass: the map's error from blending is below this fraction. 0.01 → 0.001 (2026-12-22,
+        against the 2^26 lattice reference): S3 at 0.5° tables 0.480 → 0.411 %, at 0.7° 0.759 →
+        0.702 %, at 0.25° 0.341 → 0.254 %; anchors 50 → 101 (S2: 37 → 59) for about the same
+        CPU (each anchor's map spans fewer rows); 0.0003 gains 0.003 % more.
     splat_spacing_px : float
         Largest spacing, in pixels, of the points a polar bin's power is splatted from. Three
         suits maps the caller convolves with the solar disk (0.53° = 4 fine pixels smooths
@@ -139,7 +142,7 @@ class ConeSettings:
     arc_target_deg: float = 0.1
     column_arc_target_deg: float = 0.4
     kernel_samples: int = 1 << 20
-    kernel_tol: float = 0.01
+    kernel_tol: float = 0.001
     splat_spacing_px: float = 3.0
     faint_power: float = 1e-3
     alpha_tent: bool = True
