@@ -100,8 +100,18 @@ class HexPrism:
         """Area the crystal intercepts from a parallel beam, shape (...).
 
         The sum over lit faces of area·cos(incidence): the projected area of a convex body.
+        Opposite faces are parallel and equal, so exactly one of each pair is lit: the sum is
+        ``Σ_k<3 A_prism |n_k·s| + A_basal |s_z|`` (four normals, not eight).
         """
-        return self.face_projected_areas(towards_light).sum(axis=-1)
+        s = np.asarray(towards_light, dtype=float)
+        n = self.normals
+        a_prism, a_basal = self.face_areas[0], self.face_areas[6]
+        out = np.abs(s @ n[0])
+        out += np.abs(s @ n[1])
+        out += np.abs(s @ n[2])
+        out *= a_prism
+        out += a_basal * np.abs(s[..., 2])
+        return out
 
     def mean_cross_section(self):
         """Orientation-averaged cross-section: a quarter of the surface area (Cauchy)."""

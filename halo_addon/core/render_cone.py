@@ -131,6 +131,10 @@ class ConeSettings:
     exact_exits : bool
         A part's deviation and position angle at its centre exactly from the beam's path
         (:mod:`.exit_geometry`; its spread stays first order), else the node's first-order model.
+    faint_nearest_anchor : bool
+        Splat the faint beams' parts into their kernel's nearest anchor map only (else into
+        both anchors it is blended from): S3 at 0.5° 145 → 124 M impulses, 0.4114 → 0.4111 %
+        from the 2^26 reference.
     """
 
     d_step_deg: float = 0.1
@@ -150,6 +154,7 @@ class ConeSettings:
     faint_alpha_tent: bool = False
     faint_rows: tuple = ("column",)
     exact_exits: bool = True
+    faint_nearest_anchor: bool = True
 
 
 DEFAULT_SETTINGS = ConeSettings()
@@ -802,6 +807,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     bcount = parts_in_row[row_all_band[live_bands]]
     chunk = (np.cumsum(bcount) - bcount) // PARTS_PER_CHUNK
     faint_rows = _faint_row_groups(row_all_band, edges, kmap, kmass_live) if orientation.kind in q.faint_rows else None
+    blends = ((lo_map, 1.0 - lam), (hi_map, lam))
+    nearest = ((np.where(lam < 0.5, lo_map, hi_map), np.ones_like(lam)),)
     pending = {}  # anchor → [its impulse map so far, row span]
     size = accum.rows * n_alpha
     for bands in np.split(live_bands, np.flatnonzero(np.diff(chunk)) + 1):
@@ -831,7 +838,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                     a_v = -a_v
                 idx, w = _alpha_impulses(rows8[sel], g8[sel], a_v / a_step + shift[kk], n_alpha, tent)
                 w = w * (faint_rows[3][jb[sel], kslot] if dim and faint_rows is not None else kmass_live[kk])[:, None]
-                _splat_groups(pending, size, idx, w, kk, ((lo_map, 1.0 - lam), (hi_map, lam)), span)
+                _splat_groups(pending, size, idx, w, kk, nearest if (dim and q.faint_nearest_anchor) else blends, span)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
             m, lo, hi = pending.pop(g)
