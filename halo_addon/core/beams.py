@@ -73,6 +73,12 @@ GRAZING_COS = 1e-12
 #: alongside) for one 94 000-beam level: one run 0.112 s, runs of 6 000 beams 0.085 s; whole
 #: table blocks are flat from 4 000 to 12 000.
 HIT_CHUNK_BEAMS = 6000
+#: Most straddling parts :func:`_hit_faces` clips in one batch, joined over its runs: a clip
+#: pass costs ≈ 70 µs of numpy calls whatever its size, and a head level clips about one part
+#: per beam. Measured on the project machine, the hit pairs of every tenth level of a 0.25°
+#: aspect-3 bake replayed (min of 3, alternating processes): clipped per run 1.53-1.61 s;
+#: batches of 16 000 parts 1.41-1.46 s, of 32 000 1.43-1.50 s, unbounded 1.85 s (out of cache).
+CLIP_BATCH = 16000
 #: :func:`trace_blocks` sets a block's internal beams aside for the joint tail once fewer than
 #: this many are left.
 TAIL_BEAMS = 4000
@@ -391,8 +397,9 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
     outside an edge are dropped; only the rest are clipped, by the edges they cross.
 
     Every pair is settled on its own, so the beams go through in runs of at most
-    ``HIT_CHUNK_BEAMS`` (:func:`_hit_chunk`), whose temporaries stay in the core's cache; the
-    pairs, their order and their bits are those of one pass over all beams.
+    ``HIT_CHUNK_BEAMS`` (:func:`_hit_chunk`), whose temporaries stay in the core's cache, and
+    the runs' straddling parts are clipped in batches of up to ``CLIP_BATCH`` (:func:`_clip_parts`);
+    the pairs, their order and their bits are those of one pass over all beams.
 
     ``seg`` (B,) and ``cols`` (:func:`_segment_columns`), given when the batch joins the beams
     of several traces (:func:`trace_blocks`), make every bit that of each trace alone: each
@@ -417,34 +424,12 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
             if g1 > g0:
                 sub.append((g0 - lo, x[:, g0 - start:g1 - start], y[:, g0 - start:g1 - start]))
         chunks.append(_hit_chunk(frames, sub, face[lo:hi], aperp[lo:hi], cos_t, t[:, lo:hi], lo))
-    # The clipped parts' areas: the shoelace sum runs over the slots of the widest clipped part
-    # of the batch (a padding slot adds and subtracts one product, which can round), which is
-    # the most slots any of them held while being clipped.
-    width = max((c[5][1].shape[0] for c in chunks if c[5] is not None), default=0)
-    seg_width = None
-    if seg is not None:
-        seg_width = np.zeros(int(seg.max()) + 1, dtype=np.int64)
-        for lo, c in zip(cuts, chunks):
-            if c[5] is not None:
-                np.maximum.at(seg_width, seg.take(c[0].take(c[5][0]) + lo), c[5][4])
-    beam, hit_face, cos, area, full, part = [], [], [], [], [], []
+    beam, hit_face, cos, area, full = [], [], [], [], []
+    cut = []
     pair_at = 0
-    for lo, (b, jk, ck, ar, pieces, clipped) in zip(cuts, chunks):
-        if clipped is not None:
-            pair, px, py, pc, _ = clipped
-            if seg_width is None:
-                a2 = np.abs(polygon_area_2d(pad_rows(px, width), pad_rows(py, width)))
-            else:
-                a2 = np.empty(pair.size)
-                w = seg_width.take(seg.take(b.take(pair) + lo))
-                for wk in np.unique(w):
-                    sel = np.flatnonzero(w == wk)
-                    qx, qy = px[:wk].take(sel, axis=1), py[:wk].take(sel, axis=1)
-                    a2[sel] = np.abs(polygon_area_2d(pad_rows(qx, wk), pad_rows(qy, wk)))
-            a2 *= frames.area_scale.take(jk.take(pair))
-            a2 *= pc >= 3
-            ar[pair] = a2
-            part.append((pair + pair_at, px, py, pc))
+    for lo, (b, jk, ck, ar, pieces, straddling) in zip(cuts, chunks):
+        if straddling is not None:
+            cut.append((straddling[0] + pair_at,) + straddling[1:])
         full += [(q[0] + pair_at,) + q[1:] for q in pieces]
         beam.append(b + lo if lo else b)
         hit_face.append(jk)
@@ -452,17 +437,82 @@ def _hit_faces(frames, groups, face, t, aperp, cos_t, seg=None, cols=None):
         area.append(ar)
         pair_at += b.size
     if n_chunks == 1:
-        return _Hits(beam=beam[0], face=hit_face[0], cos=cos[0], area=area[0], full=full, part=part)
-    return _Hits(beam=np.concatenate(beam), face=np.concatenate(hit_face), cos=np.concatenate(cos),
-                 area=np.concatenate(area), full=full, part=part)
+        beam, hit_face, cos, area = beam[0], hit_face[0], cos[0], area[0]
+    else:
+        beam, hit_face, cos, area = (np.concatenate(a) for a in (beam, hit_face, cos, area))
+    # The runs' straddling parts are clipped together, in batches of at most CLIP_BATCH parts
+    # (each part on its own: its bits do not depend on the batch).
+    clipped = []
+    while cut:
+        n_take, n_parts = 0, 0
+        while n_take < len(cut) and (n_take == 0 or n_parts + cut[n_take][0].size <= CLIP_BATCH):
+            n_parts += cut[n_take][0].size
+            n_take += 1
+        batch, cut = cut[:n_take], cut[n_take:]
+        clipped.append(_clip_parts(batch))
+    # The clipped parts' areas: the shoelace sum runs over the slots of the widest clipped part
+    # of the batch (a padding slot adds and subtracts one product, which can round), which is
+    # the most slots any of them held while being clipped.
+    width = max((c[1].shape[0] for c in clipped), default=0)
+    seg_width = None
+    if seg is not None:
+        seg_width = np.zeros(int(seg.max()) + 1, dtype=np.int64)
+        for c in clipped:
+            np.maximum.at(seg_width, seg.take(beam.take(c[0])), c[4])
+    part = []
+    for pair, px, py, pc, _ in clipped:
+        if seg_width is None:
+            a2 = np.abs(polygon_area_2d(pad_rows(px, width), pad_rows(py, width)))
+        else:
+            a2 = np.empty(pair.size)
+            w = seg_width.take(seg.take(beam.take(pair)))
+            for wk in np.unique(w):
+                sel = np.flatnonzero(w == wk)
+                qx, qy = px[:wk].take(sel, axis=1), py[:wk].take(sel, axis=1)
+                a2[sel] = np.abs(polygon_area_2d(pad_rows(qx, wk), pad_rows(qy, wk)))
+        a2 *= frames.area_scale.take(hit_face.take(pair))
+        a2 *= pc >= 3
+        area[pair] = a2
+        part.append((pair, px, py, pc))
+    return _Hits(beam=beam, face=hit_face, cos=cos, area=area, full=full, part=part)
+
+
+def _clip_parts(batch):
+    """Clip straddling parts (:func:`_hit_chunk`'s, one entry per run: ``(pair, x, y, count,
+    half (3, k), crosses (6, k))``, joined in order) by the face edges each crosses; returns
+    ``(pair, x, y, count, held)``, ``held`` the most slots each part held while being clipped."""
+    if len(batch) == 1:
+        pair, px, py, pc, ph, pcross = batch[0]
+    else:
+        width = max(q[1].shape[0] for q in batch)
+        pair = np.concatenate([q[0] for q in batch])
+        px = np.concatenate([pad_rows(q[1], width) for q in batch], axis=1)
+        py = np.concatenate([pad_rows(q[2], width) for q in batch], axis=1)
+        pc = np.concatenate([q[3] for q in batch])
+        ph = np.concatenate([q[4] for q in batch], axis=1)
+        pcross = np.concatenate([q[5] for q in batch], axis=1)
+    held = pc.copy()
+    for e, (coord, sign) in enumerate(_EDGE_TESTS):
+        sel = np.nonzero(pcross[e] & (pc > 0))[0]
+        if sel.size == 0:
+            continue
+        f = (px if coord == 0 else py).take(sel, axis=1)
+        if coord == 2:
+            f -= px.take(sel, axis=1)
+        if sign < 0:
+            np.negative(f, out=f)
+        f -= ph[coord].take(sel)
+        px, py = clip_columns(px, py, pc, sel, f)
+        np.maximum(held, pc, out=held)
+    return pair, px, py, pc, held
 
 
 def _hit_chunk(frames, groups, face, aperp, cos_t, t, lo=0):
     """The pairs of one run of beams for :func:`_hit_faces` (``t`` (3, B): their travel
     directions; ``cos_t`` (8, N) the whole batch's t·n, these beams from column ``lo``),
-    returned as ``(beam, face, cos, area, full, part)`` in :class:`_Hits`' terms, the clipped
-    parts' ``area`` not yet filled in; ``part`` also gives the most slots each clipped part held
-    while being clipped (the clip widens the batch's arrays to that)."""
+    returned as ``(beam, face, cos, area, full, part)`` in :class:`_Hits`' terms, except that
+    ``part`` holds the straddling pairs not yet clipped, ``(pair, x, y, count, half (3, k),
+    crosses (6, k))`` (:func:`_clip_parts`), and their ``area`` is not yet filled in."""
     nb = face.size
     # Dense over (candidate face, beam) first: cheap elementwise work settles most pairs. All
     # per-pair arrays are candidate-major (C, B): numpy broadcasts a per-beam (B,) array over
@@ -571,22 +621,7 @@ def _hit_chunk(frames, groups, face, aperp, cos_t, t, lo=0):
             pad = pc <= k  # padding slots repeat vertex 0
             np.copyto(px[k], px[0], where=pad)
             np.copyto(py[k], py[0], where=pad)
-        held = pc.copy()
-        ph = half.take(near_idx, axis=1)
-        pcross = crosses.take(near_idx, axis=1)
-        for e, (coord, sign) in enumerate(_EDGE_TESTS):
-            sel = np.nonzero(pcross[e] & (pc > 0))[0]
-            if sel.size == 0:
-                continue
-            f = (px if coord == 0 else py).take(sel, axis=1)
-            if coord == 2:
-                f -= px.take(sel, axis=1)
-            if sign < 0:
-                np.negative(f, out=f)
-            f -= ph[coord].take(sel)
-            px, py = clip_columns(px, py, pc, sel, f)
-            np.maximum(held, pc, out=held)
-        part = (renumber.take(near_idx), px, py, pc, held)
+        part = (renumber.take(near_idx), px, py, pc, half.take(near_idx, axis=1), crosses.take(near_idx, axis=1))
     return b, jk, ck, area, full_pieces, part
 
 
