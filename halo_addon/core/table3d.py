@@ -386,19 +386,38 @@ def _field(result, key):
 def _concat(results, key):
     """The blocks' ``key`` arrays joined along the first axis (read straight into place from
     spilled blocks)."""
+    out, tasks = _join_tasks(results, key, 1, release=False)
+    for task in tasks:
+        task()
+    return out
+
+
+def _join_tasks(results, key, n_tasks, release=True):
+    """An empty array for the blocks' ``key`` arrays joined along the first axis, and up to
+    ``n_tasks`` callables that fill it (runs of consecutive blocks of about equal size, for
+    threads; with ``release``, each drops its blocks' in-memory copies as soon as they are in
+    place)."""
     parts = [r[key] for r in results]
     first = parts[0]
-    shape = (sum(p.shape[0] for p in parts),) + tuple(first.shape[1:])
-    out = np.empty(shape, dtype=np.dtype(first.dtype))
-    row = 0
-    for p in parts:
-        dst = out[row:row + p.shape[0]]
-        if isinstance(p, _Spilled):
-            p.read_into(dst)
-        else:
-            dst[...] = p
-        row += p.shape[0]
-    return out
+    rows = np.cumsum([0] + [p.shape[0] for p in parts])
+    out = np.empty((int(rows[-1]),) + tuple(first.shape[1:]), dtype=np.dtype(first.dtype))
+    cuts = np.searchsorted(rows, np.linspace(0, rows[-1], max(1, n_tasks) + 1)[1:-1])
+    bounds = [0] + sorted(set(int(c) for c in cuts) - {0, len(parts)}) + [len(parts)]
+
+    def fill(lo, hi):
+        def task():
+            for k in range(lo, hi):
+                p = results[k][key]
+                dst = out[rows[k]:rows[k + 1]]
+                if isinstance(p, _Spilled):
+                    p.read_into(dst)
+                else:
+                    dst[...] = p
+                    if release:
+                        results[k][key] = None
+        return task
+
+    return out, [fill(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
 
 
 def _spill_dir():
@@ -435,7 +454,7 @@ def _block_result(spec, theta_rad, phi_rad, res):
     src = src[order]
     grad = _power_gradient(src, local_id, power, n_rows, n_p, codes.size, *spec.node_steps_rad())
     return {
-        "source": src.astype(np.int32), "power": power, "power_grad": grad,
+        "node_count": np.bincount(src, minlength=n_rows * n_p), "power": power, "power_grad": grad,
         "direction": np.ascontiguousarray(b.direction[order], dtype=np.float32),
         "jacobian": np.ascontiguousarray(b.jacobian[order], dtype=np.float32),
         "codes": codes, "local_id": local_id.astype(np.int32), "length": b.length[order].astype(np.uint16),
@@ -508,57 +527,66 @@ def _bake_blocks(spec, workers, stack):
         counter = ctx.Value("l", 0)
         spill_dir = stack.enter_context(_spill_dir())
         # One BLAS thread per worker: the workers already fill the cores.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(counter,)) as pool:
-            done = [pool.submit(_trace_claimed, (spec, row_blocks, phi, spill_dir)) for _ in range(workers)]
-            results = [None] * len(row_blocks)
-            for job in done:
-                for k, res in job.result():
-                    results[k] = res
+        pool = stack.enter_context(ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                                       initargs=(counter,)))
+        done = [pool.submit(_trace_claimed, (spec, row_blocks, phi, spill_dir)) for _ in range(workers)]
+        results = [None] * len(row_blocks)
+        for job in done:
+            for k, res in job.result():
+                results[k] = res
+        # The workers exit while this process joins their blocks (the stack waits for them).
+        pool.shutdown(wait=False)
     else:
         results = _trace_row_blocks(spec, row_blocks, phi)
 
-    def cat(key):
-        out = _concat(results, key)
-        for r in results:
-            del r[key]  # free each block's copy as soon as it is merged
-        return out
-
-    # Two threads join the beams' arrays (file reads and numpy copies release the GIL) while
-    # this one joins the path codes and nodes and redoes the block-edge rows' ∂P/∂θ: the
-    # workers are done, so both cores are free.
+    # Two threads join the beams' arrays (file reads and numpy copies release the GIL), the
+    # power columns first (the edge rows below need them), the largest in halves so that both
+    # threads finish together, while this one joins the path codes and nodes and redoes the
+    # block-edge rows' ∂P/∂θ: the workers are done, so both cores are free.
+    joined, tasks = {}, {}
+    for key, n_tasks in (("power", 1), ("power_grad", 1), ("jacobian", 2), ("direction", 2), ("length", 1),
+                         ("entry", 1), ("exit", 1)):
+        joined[key], tasks[key] = _join_tasks(results, key, n_tasks)
     with ThreadPoolExecutor(max_workers=2) as threads:
-        joined = {key: threads.submit(cat, key)
-                  for key in ("power", "power_grad", "direction", "jacobian", "length", "entry", "exit")}
+        pending = {key: [threads.submit(task) for task in key_tasks] for key, key_tasks in tasks.items()}
         n_nodes = n_t * n_p
         cross = _concat(results, "cross")
         truncated = _concat(results, "truncated")
         pruned = _concat(results, "pruned")
+        node_start = np.zeros(n_nodes + 1, dtype=np.int64)
+        np.cumsum(_concat(results, "node_count"), out=node_start[1:])
         codes = [_field(r, "codes") for r in results]
         path_codes = np.unique(np.concatenate(codes))
-        node = np.concatenate([_field(r, "source") + rows[0] * n_p for rows, r in zip(row_sets, results)])
-        path_id = np.concatenate([np.searchsorted(path_codes, c).astype(np.uint32)[_field(r, "local_id")]
-                                  for c, r in zip(codes, results)])
-        node_start = np.zeros(n_nodes + 1, dtype=np.int64)
-        np.cumsum(np.bincount(node, minlength=n_nodes), out=node_start[1:])
-        power, grad = joined["power"].result(), joined["power_grad"].result()
+        path_id = np.empty(int(node_start[-1]), dtype=np.uint32)
+        for c, rows, r in zip(codes, row_sets, results):
+            ids = path_id[node_start[rows[0] * n_p]:node_start[(rows[-1] + 1) * n_p]]
+            np.searchsorted(path_codes, c).astype(np.uint32).take(_field(r, "local_id"), out=ids)
+        for job in pending["power"] + pending["power_grad"]:
+            job.result()
+        power, grad = joined["power"], joined["power_grad"]
         # ∂P/∂θ on the rows next to a block boundary, from the neighbouring block's beams.
         edge_rows = sorted({int(rows[0]) for rows in row_sets if rows[0] > 0}
                            | {int(rows[-1]) for rows in row_sets if rows[-1] < n_t - 1})
         n_paths = path_codes.size
+        node_ids = np.arange(n_nodes)
         for r in edge_rows:
             # The row's beams and their θ neighbours: rows r − 1 to r + 1 (beams sorted by node
             # and path, so the window's keys are sorted too).
-            lo, hi = node_start[max(r - 1, 0) * n_p], node_start[min(r + 2, n_t) * n_p]
+            n_lo, n_hi = max(r - 1, 0) * n_p, min(r + 2, n_t) * n_p
+            lo, hi = node_start[n_lo], node_start[n_hi]
             first, last = node_start[r * n_p] - lo, node_start[(r + 1) * n_p] - lo
             if last == first:
                 continue
-            key = node[lo:hi].astype(np.int64) * n_paths + path_id[lo:hi]
+            node = np.repeat(node_ids[n_lo:n_hi], np.diff(node_start[n_lo:n_hi + 1]))
+            key = node * n_paths + path_id[lo:hi]
             grad[lo + first:lo + last, 0] = _axis_gradient(key, power[lo:hi], np.arange(first, last),
                                                            n_p * n_paths, spec.node_steps_rad()[0], r > 0,
                                                            r < n_t - 1)
-        direction, jacobian = joined["direction"].result(), joined["jacobian"].result()
-        length, entry, exit_face = (joined[key].result() for key in ("length", "entry", "exit"))
+        for jobs in pending.values():
+            for job in jobs:
+                job.result()
+    direction, jacobian = joined["direction"], joined["jacobian"]
+    length, entry, exit_face = joined["length"], joined["entry"], joined["exit"]
     table = IncidenceTable(
         spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start, cross_section=cross,
         truncated=truncated, pruned=pruned, power=power,
