@@ -492,18 +492,26 @@ def _clip_parts(batch):
         ph = np.concatenate([q[4] for q in batch], axis=1)
         pcross = np.concatenate([q[5] for q in batch], axis=1)
     held = pc.copy()
-    for e, (coord, sign) in enumerate(_EDGE_TESTS):
-        sel = np.nonzero(pcross[e] & (pc > 0))[0]
-        if sel.size == 0:
-            continue
-        f = (px if coord == 0 else py).take(sel, axis=1)
-        if coord == 2:
-            f -= px.take(sel, axis=1)
-        if sign < 0:
-            np.negative(f, out=f)
-        f -= ph[coord].take(sel)
-        px, py = clip_columns(px, py, pc, sel, f)
-        np.maximum(held, pc, out=held)
+    # Each part is clipped by the edges it crosses in the order of _EDGE_TESTS: per coordinate
+    # (p, q, q − p) one pass clips every part by the first of its two edges it crosses (the +
+    # edge, else the − one), a second the few that cross both by the − edge.
+    for coord in range(3):
+        plus, minus = pcross[2 * coord], pcross[2 * coord + 1]
+        for second in (False, True):
+            sel = np.nonzero((plus & minus if second else plus | minus) & (pc > 0))[0]
+            if sel.size == 0:
+                continue
+            f = (px if coord == 0 else py).take(sel, axis=1)
+            if coord == 2:
+                f -= px.take(sel, axis=1)
+            h = ph[coord].take(sel)
+            if second:
+                np.subtract(-h, f, out=f)  # (−h) − f: the bits of (−f) − h
+            else:
+                f *= np.where(plus.take(sel), 1.0, -1.0)  # × ±1: exact
+                f -= h
+            px, py = clip_columns(px, py, pc, sel, f)
+            np.maximum(held, pc, out=held)
     return pair, px, py, pc, held
 
 
