@@ -429,7 +429,8 @@ def _spill_dir():
 
 def _block_result(spec, theta_rad, phi_rad, res):
     """The arrays a block of θ rows adds to the table: beams in node order, by path code within
-    a node (see :func:`bake_table`)."""
+    a node (see :func:`bake_table`), and each node's beam count (the parent needs no beam's
+    node: ``node_start`` is the counts' running sum)."""
     b = res.beams
     resid = res.energy_residual()
     # The tracer returns beams grouped by direction and by path code within one; sort only if
