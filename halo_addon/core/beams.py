@@ -75,9 +75,11 @@ GRAZING_COS = 1e-12
 HIT_CHUNK_BEAMS = 6000
 #: Most straddling parts :func:`_hit_faces` clips in one batch, joined over its runs: a clip
 #: pass costs ≈ 70 µs of numpy calls whatever its size, and a head level clips about one part
-#: per beam. Measured on the project machine, the hit pairs of every tenth level of a 0.25°
-#: aspect-3 bake replayed (min of 3, alternating processes): clipped per run 1.53-1.61 s;
-#: batches of 16 000 parts 1.41-1.46 s, of 32 000 1.43-1.50 s, unbounded 1.85 s (out of cache).
+#: per beam. Measured on the project machine (shared, load 2-3) on the hit pairs of every tenth
+#: level of a 0.25° aspect-3 bake, replayed: batches of 16 000 and 32 000 parts alike,
+#: unbounded batches 25 % slower (out of cache); against clipping per run, the same process
+#: alternating level by level, 0.97 of the time (separate processes showed 0.88-0.92, within
+#: this machine's drift).
 CLIP_BATCH = 16000
 #: :func:`trace_blocks` sets a block's internal beams aside for the joint tail once fewer than
 #: this many are left.
