@@ -103,10 +103,13 @@ class ConeSettings:
     kernel_tol : float
         Kernels between two anchor kernels are blended from them (each anchor is one map, one
         FFT) while each one's L1 shape error × its mass stays below this × the mean kernel
-        mass: the map's error from blending is below this fraction. 0.01 → 0.001 (2026-12-22,
-        against the 2^26 lattice reference): S3 at 0.5° tables 0.480 → 0.411 %, at 0.7° 0.759 →
-        0.702 %, at 0.25° 0.341 → 0.254 %; anchors 50 → 101 (S2: 37 → 59) for about the same
-        CPU (each anchor's map spans fewer rows); 0.0003 gains 0.003 % more.
+        mass: the map's error from blending is below this fraction.
+    column_kernel_tol : float
+        The same for ``column`` laws, whose blending was most of the cone's floor: 0.01 → 0.001
+        (2026-12-22, against the 2^26 lattice reference) took S3 at 0.5° tables 0.480 → 0.411 %,
+        at 0.7° 0.759 → 0.702 %, at 0.25° 0.341 → 0.254 % (anchors 50 → 101, each one FFT);
+        0.0003 gains 0.003 % more. Plates gain nothing from it (S2 at 0.5° 1.654 → 1.651 %,
+        at 1° 2.9 → 3.8 CPU-s).
     splat_spacing_px : float
         Largest spacing, in pixels, of the points a polar bin's power is splatted from. Three
         suits maps the caller convolves with the solar disk (0.53° = 4 fine pixels smooths
@@ -146,7 +149,8 @@ class ConeSettings:
     arc_target_deg: float = 0.1
     column_arc_target_deg: float = 0.4
     kernel_samples: int = 1 << 20
-    kernel_tol: float = 0.001
+    kernel_tol: float = 0.01
+    column_kernel_tol: float = 0.001
     splat_spacing_px: float = 3.0
     faint_power: float = 1e-3
     alpha_tent: bool = True
@@ -782,7 +786,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     # half 1 needs no kernels of its own: half the anchors and FFTs.
     mirror = halves == 2 and np.array_equal(hist[1], hist[0][:, ::-1])
     planned = kern[:2 * n_bands_dom] if mirror else kern
-    src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(planned, halves == 1, q.kernel_tol)
+    tol = q.column_kernel_tol if orientation.kind == "column" else q.kernel_tol
+    src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(planned, halves == 1, tol)
 
     # Rows beyond D = 0 and π wide enough for every part's trapezoid (folded back at the end).
     spread = np.minimum(np.abs(grad_d[:, 0]) * table.d_theta_rad + np.abs(grad_d[:, 1]) * table.d_phi_rad,
