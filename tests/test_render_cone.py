@@ -211,6 +211,31 @@ def test_faint_beams_merged_rows_keep_energy_and_move_only_their_light(shared_ta
     assert 0.0 < diff <= 2.0 * share, (diff, share)
 
 
+#: Folded, class 1's parts use class 0's anchors and blends; apart, anchors of their own: each
+#: map's blending error is below the blending tolerance (L1, ConeSettings.kernel_tol), so the
+#: two differ by at most twice it (the kernels themselves agree to 1e-13).
+FOLD_L1_TOL = 2.0 * TEST_SETTINGS.column_kernel_tol
+
+
+@pytest.mark.parametrize("h_deg", [2.0, 25.0, 70.0])
+def test_columns_folded_into_one_class_give_the_unfolded_map(shared_table_cache, monkeypatch, h_deg):
+    """A column axis has no sign: class 1's kernels are class 0's reversed, so both classes'
+    parts go into class 0's maps (half the anchors), the same map as integrating them apart."""
+    import halo_addon.core.render_cone as rc
+
+    table = _table(shared_table_cache, COLUMN, 2.0)
+    s = _sun(h_deg)
+    folded, _ = cone_polar_map(table, COLUMN.orientation, s, None, TEST_SETTINGS)
+    monkeypatch.setattr(rc, "FOLD_RTOL", -1.0)  # nothing counts as reversed: no fold
+    apart, _ = cone_polar_map(table, COLUMN.orientation, s, None, TEST_SETTINGS)
+    w = _polar_solid_angles(apart.shape)
+    total = float(np.sum(apart * w))
+    assert total > 0.0
+    diff = float(np.sum(np.abs(folded - apart) * w)) / total
+    print(f"sun {h_deg}°: folded vs apart L1 {diff:.2e}")
+    assert diff <= FOLD_L1_TOL
+
+
 # --- the random law against the exact 1-D profile --------------------------------------------
 
 #: Both integrate the same first-order cells exactly along D; the cone's bands are half cells

@@ -688,6 +688,17 @@ def render_cone(table, population, s_world, disk_diameter_rad, projection, path_
     return polar_to_projection(polar, s_world, projection, q), forward
 
 
+#: Largest L1 difference, relative to a kernel's mass, at which two kernels count as mirror
+#: images (rounding: S3's columns differ by 1e-13; at σ = 0.1° the quadrature differs by 5 %).
+FOLD_RTOL = 1e-9
+
+
+def _reversed_to_rounding(a, b):
+    """Whether every kernel (row) of ``a`` is the reverse in α of the same row of ``b``."""
+    scale = np.maximum(b.sum(axis=1), 1e-300)
+    return bool(np.all(np.abs(a - b[:, ::-1]).sum(axis=1) <= FOLD_RTOL * scale))
+
+
 def _band_edges(table, orientation, q):
     """Edges of the θ bands over [0, π/2] (nested in the table's cells, which are halves at the ends)."""
     cell = table.d_theta_rad
@@ -785,7 +796,12 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     # end, so half-1 parts go into half 0's maps at −α (the tent's weights mirror exactly) and
     # half 1 needs no kernels of its own: half the anchors and FFTs.
     mirror = halves == 2 and np.array_equal(hist[1], hist[0][:, ::-1])
-    planned = kern[:2 * n_bands_dom] if mirror else kern
+    # A column's axis has no sign (f̃(π − θ, β + π) = f̃(θ, β)) and β₀(π − θ) = π − β₀(θ), so
+    # class 1's half-0 kernels are class 0's reversed (half 1's equal to them): where the
+    # quadrature gives that to rounding (not at σ ≈ 0.1°, whose peaks span a bin or two), every
+    # slot's parts go into class 0's half-0 maps, at −α for the reversed ones: half the anchors.
+    fold = mirror and _reversed_to_rounding(kern[n_bands_dom:2 * n_bands_dom], kern[:n_bands_dom])
+    planned = kern[:n_bands_dom] if fold else kern[:2 * n_bands_dom] if mirror else kern
     tol = q.column_kernel_tol if orientation.kind == "column" else q.kernel_tol
     src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(planned, halves == 1, tol)
 
@@ -828,7 +844,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
             # split kernels are measured from their peak ±β₀(θ), θ = the band's angle to s
             peak = {cls: column_peak_rad(math.pi - th_c if cls else th_c, s_world) for cls in (0, 1)}
         for v in range(n_slots):
-            kslot = v % 2 if mirror else v
+            kslot = 0 if fold else v % 2 if mirror else v
             k = kmap[jb, kslot]
             cls, sign = v % 2, (0.0 if halves == 1 else (1.0 if v < 2 else -1.0))
             for dim, tent in ((False, q.alpha_tent), (True, q.alpha_tent and q.faint_alpha_tent)):
@@ -839,7 +855,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                 a_v = al[sel] + cls * math.pi
                 if sign != 0.0:
                     a_v = a_v + sign * peak[cls][sel]
-                if mirror and v >= 2:
+                if (fold and v in (1, 2)) or (mirror and not fold and v >= 2):
                     a_v = -a_v
                 idx, w = _alpha_impulses(rows8[sel], g8[sel], a_v / a_step + shift[kk], n_alpha, tent)
                 w = w * (faint_rows[3][jb[sel], kslot] if dim and faint_rows is not None else kmass_live[kk])[:, None]
