@@ -104,13 +104,13 @@ class HexPrism:
         ``Σ_k<3 A_prism |n_k·s| + A_basal |s_z|`` (four normals, not eight).
         """
         s = np.asarray(towards_light, dtype=float)
-        n = self.normals
-        a_prism, a_basal = self.face_areas[0], self.face_areas[6]
-        out = np.abs(s @ n[0])
-        out += np.abs(s @ n[1])
-        out += np.abs(s @ n[2])
-        out *= a_prism
-        out += a_basal * np.abs(s[..., 2])
+        x, y = s[..., 0], s[..., 1]
+        n = self.normals  # prism normals lie in the basal plane
+        out = np.abs(n[0, 0] * x + n[0, 1] * y)
+        out += np.abs(n[1, 0] * x + n[1, 1] * y)
+        out += np.abs(n[2, 0] * x + n[2, 1] * y)
+        out *= self.face_areas[0]
+        out += self.face_areas[6] * np.abs(s[..., 2])
         return out
 
     def mean_cross_section(self):
