@@ -434,19 +434,37 @@ def _plan_kernels(kern, roll, tol):
     hi = np.arange(n)
     lam = np.zeros(n)
     anchors = [0] if n else []
+
+    def blend(k0, c):
+        """Weights of kernels k0+1 … c−1 blended from k0 and c, or None if one is off."""
+        d = norm[c] - norm[k0]
+        inner = norm[k0 + 1:c]
+        w = np.clip(((inner - norm[k0]) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
+        err = np.abs(inner - norm[k0] - w[:, None] * d[None, :]).sum(axis=1)
+        return w if np.all(err <= allowed[k0 + 1:c]) else None
+
     k0 = 0
     while k0 < n - 1:
-        k1 = k0 + 1
-        best = None
-        while k1 + 1 < n:
-            c = k1 + 1
-            d = norm[c] - norm[k0]
-            inner = norm[k0 + 1:c]
-            w = np.clip(((inner - norm[k0]) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
-            err = np.abs(inner - norm[k0] - w[:, None] * d[None, :]).sum(axis=1)
-            if not np.all(err <= allowed[k0 + 1:c]):
+        # The next anchor: the farthest kernel c found by doubling the gap, then bisecting,
+        # whose blends with k0 hold every kernel between (each accepted span is checked, so
+        # the bound holds even where feasibility is not monotone in c). Cost ∝ log of the gap.
+        k1, best = k0 + 1, None
+        bad = n
+        step = 1
+        while k1 + step < n:
+            w = blend(k0, k1 + step)
+            if w is None:
+                bad = k1 + step
                 break
-            k1, best = c, w
+            k1, best = k1 + step, w
+            step *= 2
+        while bad - k1 > 1:
+            c = (k1 + bad) // 2
+            w = blend(k0, c)
+            if w is None:
+                bad = c
+            else:
+                k1, best = c, w
         if best is not None:
             lo[k0 + 1:k1] = len(anchors) - 1
             hi[k0 + 1:k1] = len(anchors)
