@@ -603,8 +603,14 @@ def _alpha_impulses(rows8, g8, x_alpha, n_alpha, tent=True):
     fa = (x_alpha - a0)[:, None]
     a0 %= n_alpha
     a1 = (a0 + 1) % n_alpha
-    return (np.concatenate([rows8 + a0[:, None], rows8 + a1[:, None]], axis=1),
-            np.concatenate([g8 * (1.0 - fa), g8 * fa], axis=1))
+    m = rows8.shape[1]
+    idx = np.empty((rows8.shape[0], 2 * m), dtype=np.int64)
+    w = np.empty((rows8.shape[0], 2 * m))
+    np.add(rows8, a0[:, None], out=idx[:, :m])
+    np.add(rows8, a1[:, None], out=idx[:, m:])
+    np.multiply(g8, fa, out=w[:, m:])
+    np.subtract(g8, w[:, m:], out=w[:, :m])
+    return idx, w
 
 
 def _faint_row_groups(row_all_band, edges, kmap, kmass):
@@ -861,22 +867,29 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
         if halves == 2:
             # split kernels are measured from their peak ±β₀(θ), θ = the band's angle to s
             peak = {cls: column_peak_rad(math.pi - th_c if cls else th_c, s_world) for cls in (0, 1)}
+        # Per (kernel slot, faint or not): the parts with a kernel there, their kernels, and
+        # their D-impulses weighted by the kernel mass; slots sharing a kernel slot (the
+        # folds) share them.
+        picked = {}
         for v in range(n_slots):
             kslot = 0 if fold else v % 2 if mirror else v
-            k = kmap[jb, kslot]
             cls, sign = v % 2, (0.0 if halves == 1 else (1.0 if v < 2 else -1.0))
             for dim, tent in ((False, q.alpha_tent), (True, q.alpha_tent and q.faint_alpha_tent)):
-                sel = np.flatnonzero((k >= 0) & (faint == dim))
+                if (kslot, dim) not in picked:
+                    k = kmap[jb, kslot]
+                    sel = np.flatnonzero((k >= 0) & (faint == dim))
+                    kk = k[sel]
+                    mass_k = faint_rows[3][jb[sel], kslot] if dim and faint_rows is not None else kmass_live[kk]
+                    picked[kslot, dim] = (sel, kk, rows8[sel], g8[sel] * mass_k[:, None])
+                sel, kk, rows_sel, g_sel = picked[kslot, dim]
                 if sel.size == 0:
                     continue
-                kk = k[sel]
                 a_v = al[sel] + cls * math.pi
                 if sign != 0.0:
                     a_v = a_v + sign * peak[cls][sel]
                 if (fold and v in (1, 2)) or (mirror and not fold and v >= 2):
                     a_v = -a_v
-                idx, w = _alpha_impulses(rows8[sel], g8[sel], a_v / a_step + shift[kk], n_alpha, tent)
-                w = w * (faint_rows[3][jb[sel], kslot] if dim and faint_rows is not None else kmass_live[kk])[:, None]
+                idx, w = _alpha_impulses(rows_sel, g_sel, a_v / a_step + shift[kk], n_alpha, tent)
                 _splat_groups(pending, size, idx, w, kk, nearest if (dim and q.faint_nearest_anchor) else blends, span)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
