@@ -37,6 +37,11 @@ def parse_args(argv):
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--quality", choices=("PREVIEW", "FINAL"), default="FINAL")
     parser.add_argument("--monochrome", action="store_true", help="one wavelength instead of 8 (faster)")
+    parser.add_argument("--preset", default=None, metavar="KEY",
+                        help="crystal preset instead of the default 22° + 46° halos (e.g. TANGENT_ARCS, PARRY_ARCS; "
+                             "the panel's Crystals presets)")
+    parser.add_argument("--integrator", choices=("LATTICE", "CONE"), default="LATTICE",
+                        help="Quality ▸ Integrator (CONE: plate and column crystals without orientation grain)")
     parser.add_argument("--no-blend", action="store_true", help="do not save the .blend next to the PNG")
     return parser.parse_args(argv)
 
@@ -96,8 +101,16 @@ def main(argv=None):
 
     halo_addon.register()
     scene = build_scene(bpy)
+    if args.preset is not None:
+        from halo_addon.blender.ops import PRESETS
+
+        keys = [p[0] for p in PRESETS]
+        if args.preset not in keys:
+            raise SystemExit(f"unknown preset {args.preset!r}; choose one of {', '.join(keys)}")
+        bpy.ops.halo.preset(preset=args.preset)
     scene.world.halo.quality = args.quality
     scene.world.halo.spectral = not args.monochrome
+    scene.world.halo.integrator = args.integrator
 
     started = time.perf_counter()
     if bpy.ops.halo.bake() != {"FINISHED"}:
