@@ -826,6 +826,15 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     # slot's parts go into class 0's half-0 maps, at −α for the reversed ones: half the anchors.
     fold = mirror and _reversed_to_rounding(kern[n_bands_dom:2 * n_bands_dom], kern[:n_bands_dom])
     planned = kern[:n_bands_dom] if fold else kern[:2 * n_bands_dom] if mirror else kern
+    # Per slot v = class + 2·half: the kernel slot whose maps take its parts, and whether they go
+    # in as mirror images (at −α): a half-1 kernel is its half 0's reverse (mirror); folded, class
+    # 1's half-0 kernel is class 0's reverse and its half-1 kernel equals class 0's.
+    if fold:
+        route = ((0, False), (0, True), (0, True), (0, False))
+    elif mirror:
+        route = ((0, False), (1, False), (0, True), (1, True))
+    else:
+        route = tuple((v, False) for v in range(2 * halves))
     tol = q.column_kernel_tol if orientation.kind == "column" else q.kernel_tol
     src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(planned, halves == 1, tol)
 
@@ -872,7 +881,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
         # folds) share them.
         picked = {}
         for v in range(n_slots):
-            kslot = 0 if fold else v % 2 if mirror else v
+            kslot, negate = route[v]
             cls, sign = v % 2, (0.0 if halves == 1 else (1.0 if v < 2 else -1.0))
             for dim, tent in ((False, q.alpha_tent), (True, q.alpha_tent and q.faint_alpha_tent)):
                 if (kslot, dim) not in picked:
@@ -887,7 +896,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                 a_v = al[sel] + cls * math.pi
                 if sign != 0.0:
                     a_v = a_v + sign * peak[cls][sel]
-                if (fold and v in (1, 2)) or (mirror and not fold and v >= 2):
+                if negate:
                     a_v = -a_v
                 idx, w = _alpha_impulses(rows_sel, g_sel, a_v / a_step + shift[kk], n_alpha, tent)
                 _splat_groups(pending, size, idx, w, kk, nearest if (dim and q.faint_nearest_anchor) else blends, span)

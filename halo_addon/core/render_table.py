@@ -327,14 +327,13 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
             _warn_narrow_tilt(pop, q, info)
             cone = pop.orientation.kind != "random" and _use_cone(pop, q, is_equirect)
-            if q.integrator == "cone" and pop.orientation.kind != "random" and not cone:
-                info.setdefault("integrators", []).append("lattice")
+            if q.integrator == "cone" and pop.orientation.kind != "random":
+                info.setdefault("integrators", []).append("cone" if cone else "lattice")
             if cone:
                 from .render_cone import render_cone
 
                 m, fwd = render_cone(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter)
                 oriented += w * m
-                info.setdefault("integrators", []).append("cone")
             elif pop.orientation.kind == "random":
                 if rings is None:
                     rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)

@@ -768,13 +768,18 @@ def _half_ok(a):
     return bool(np.all(np.isfinite(a))) and (a.size == 0 or float(np.abs(a).max()) <= _HALF_MAX)
 
 
+def _stored_precision(table):
+    """``{field: "half" or "float"}`` for :data:`_HALF_FIELDS`: how :func:`save_table` stores them."""
+    return {f: ("half" if _half_ok(getattr(table, f)) else "float") for f in _HALF_FIELDS}
+
+
 def as_stored(table):
     """``table`` as :func:`load_table` returns it after :func:`save_table`: the fields stored as
     half (:data:`_HALF_FIELDS`) rounded through binary16, so a process that bakes a table and
     one that loads it render the same (a fresh 0.7° aspect-2 table's jacobian differed from
     its reload by up to 0.019, which moved the cone's S3 map by 0.02 %)."""
     rounded = {f: getattr(table, f).astype(np.float16).astype(np.float32)
-               for f in _HALF_FIELDS if _half_ok(getattr(table, f))}
+               for f, kind in _stored_precision(table).items() if kind == "half"}
     return replace(table, derived={}, **rounded) if rounded else table
 
 
@@ -836,7 +841,7 @@ def save_table(path, table, compression=None):
     def beams(values, dtype=np.float32):
         return _rows(values, n_beams, dtype)
 
-    precision = {f: ("half" if _half_ok(getattr(table, f)) else "float") for f in _HALF_FIELDS}
+    precision = _stored_precision(table)
     jac_t = np.float16 if precision["jacobian"] == "half" else np.float32
     grad_t = np.float16 if precision["power_grad"] == "half" else np.float32
     channels = {"beam.power": beams(table.power), "beam.path_id": beams(path_id.view(np.float32)),
