@@ -32,7 +32,8 @@ SUN_AZ_RAD = math.radians(90.0)
 TABLE_DEG = 1.0
 #: A coarser polar grid than the default keeps the tests fast; the coarse metric (1° bins after
 #: a 0.5° blur) cannot see the difference.
-TEST_SETTINGS = ConeSettings(d_step_deg=0.2, alpha_step_deg=0.5, kernel_samples=1 << 18)
+TEST_SETTINGS = ConeSettings(d_step_deg=0.2, alpha_step_deg=0.5, plate_alpha_sigma_fraction=0.5, band_sigma_fraction=0.125,
+                             kernel_samples=1 << 18)
 COARSE = (720, 360)
 PLATE = Population(0.2, Orientation("plate", math.radians(1.0)))
 COLUMN = Population(2.0, Orientation("column", math.radians(1.0)))
@@ -280,7 +281,9 @@ def test_sundog_inner_edge_at_the_bravais_offset(h_deg, offset_deg, shared_table
     # along the almucantar: azimuth offset from the sun, same elevation
     d = np.stack([np.cos(h) * np.sin(SUN_AZ_RAD + az), np.cos(h) * np.cos(SUN_AZ_RAD + az), np.full(az.size, np.sin(h))], 1)
 
-    q = ConeSettings(d_step_deg=0.1, alpha_step_deg=0.25, kernel_samples=1 << 18)
+    # The grid of the default settings before the plates' finer ones (the edge test needs no finer).
+    q = ConeSettings(d_step_deg=0.1, alpha_step_deg=0.25, plate_alpha_sigma_fraction=1.25, band_sigma_fraction=0.125,
+                     kernel_samples=1 << 18)
     # every path: in plates this thin the sundog light at high suns also meets a basal face
     p, _ = cone_polar_map(table, pop.orientation, s, None, q)
     line = polar_lookup(p, s, d)

@@ -83,7 +83,17 @@ class ConeSettings:
     alpha_step_deg : float
         Position-angle step of the polar grid (and of the kernels).
     band_sigma_fraction : float
-        θ-band width as a fraction of the tilt σ where f̃ is not shifted (plates).
+        θ-band width as a fraction of the tilt σ where f̃ is not shifted (plates). A plate's
+        tilt τ is half-normal per unit τ, so f̃ has a 1/τ cusp per steradian at τ = 0 (the
+        subsun's and the sundogs' peaks), and a blur of width b misplaces mass ∝ b/σ: first
+        order, not second. S2 at 0.5° tables (against its 2^22 reference, box bins, α step
+        0.125°): σ/8 1.03 %, σ/16 0.545 %.
+    plate_alpha_sigma_fraction : float
+        The polar grid's α step for ``plate`` laws, as a fraction of σ, between
+        ``min_plate_alpha_step_deg`` and ``alpha_step_deg`` (the same cusp: S2 at 0.5° tables,
+        bands σ/16, box bins: α step 0.25° 1.10 %, 0.125° 0.545 %).
+    min_plate_alpha_step_deg : float
+        Finest α step of the polar grid for plates (the maps' size and FFTs grow as 1/step).
     min_band_deg : float
         Narrowest θ band (σ → 0 puts the whole law into one band this wide).
     column_bands_per_cell : int
@@ -142,7 +152,9 @@ class ConeSettings:
 
     d_step_deg: float = 0.1
     alpha_step_deg: float = 0.25
-    band_sigma_fraction: float = 0.125
+    band_sigma_fraction: float = 0.0625
+    plate_alpha_sigma_fraction: float = 0.125
+    min_plate_alpha_step_deg: float = 0.125
     min_band_deg: float = 0.02
     column_bands_per_cell: int = 2
     max_phi_parts: int = 8
@@ -346,15 +358,22 @@ def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
             b0 = column_peak_rad(theta, s_world)
             half = (beta >= math.pi).astype(np.int64)
             beta = np.mod(np.where(half == 0, beta - b0, beta + b0), 2.0 * math.pi)
-        # Bands: exact (a band is a box in θ already); bins: a tent, since a lattice's counts
-        # per narrow bin fluctuate by a few points and the tent smooths that aliasing away.
+        # Bands: exact (a band is a box in θ already). Bins: split laws a tent, since a
+        # lattice's counts per narrow bin fluctuate by a few points and the tent smooths that
+        # aliasing away; plates exact boxes: the tent's extra bin of blur lies on f̃'s cusp
+        # (S2 at 0.5° tables 1.653 → 1.452 %, and the same at 2^22 and 2^24 samples: the
+        # lattice's counts are not the noise).
         jj = np.clip(np.searchsorted(edges, theta, side="right") - 1, 0, n_bands - 1)
+        base = half * size + jj * n_alpha
+        if not split:
+            a0 = np.floor(beta / alpha_step_rad).astype(np.int64) % n_alpha
+            hist += np.bincount(base + a0, minlength=halves * size)
+            continue
         y = beta / alpha_step_rad - 0.5
         a0 = np.floor(y).astype(np.int64)
         fa = y - a0
         a0 %= n_alpha
         a1 = (a0 + 1) % n_alpha
-        base = half * size + jj * n_alpha
         hist += np.bincount(base + a0, weights=1.0 - fa, minlength=halves * size)
         hist += np.bincount(base + a1, weights=fa, minlength=halves * size)
     return hist.reshape(halves, n_bands, n_alpha) / samples
@@ -723,6 +742,14 @@ def _reversed_to_rounding(a, b):
     return bool(np.all(np.abs(a - b[:, ::-1]).sum(axis=1) <= FOLD_RTOL * scale))
 
 
+def alpha_step_deg(orientation, q):
+    """The polar grid's α step for a law, degrees (plates: :attr:`ConeSettings.plate_alpha_sigma_fraction`)."""
+    if orientation.kind != "plate":
+        return float(q.alpha_step_deg)
+    want = q.plate_alpha_sigma_fraction * math.degrees(float(orientation.tilt_sigma_rad))
+    return float(max(min(q.alpha_step_deg, want), min(q.min_plate_alpha_step_deg, q.alpha_step_deg)))
+
+
 def _band_edges(table, orientation, q):
     """Edges of the θ bands over [0, π/2] (nested in the table's cells, which are halves at the ends)."""
     cell = table.d_theta_rad
@@ -758,7 +785,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     d_step = math.radians(q.d_step_deg)
     n_d = int(round(math.pi / d_step))
     d_step = math.pi / n_d
-    n_alpha = int(round(360.0 / q.alpha_step_deg))
+    n_alpha = int(round(360.0 / alpha_step_deg(orientation, q)))
     a_step = 2.0 * math.pi / n_alpha
     edges = _band_edges(table, orientation, q)
     hist = law_kernels(orientation, s_world, np.concatenate([edges, math.pi - edges[::-1][1:]]), a_step,
