@@ -593,3 +593,46 @@ def test_mirror_mean_equals_the_column_permutation(azimuth_deg):
     assert perm is not None and np.array_equal(np.sort(perm), np.arange(48))
     image = np.random.default_rng(4).random((24, 48))
     np.testing.assert_array_equal(render_table._mirror_mean(image, perm), 0.5 * (image + image[:, perm]))
+
+
+def test_cone_kinds_leave_the_other_kinds_to_the_lattice_and_cone_settings_reach_the_cone():
+    """``cone_kinds=("column",)`` on a plates + columns mixture: the plates' share of the map is
+    the lattice's own plate map and the columns' the cone's own column map (the mixture is linear
+    in its populations; bit-identical, the same calls), and ``cone_settings`` is the grid the cone
+    runs on (a coarser α step gives another map); unknown kinds and fields are refused."""
+    plate, column = POPULATIONS["plate"], POPULATIONS["column"]
+    scene = _scene(20.0, [plate, column])
+    proj = EquirectProjection(*COARSE)
+    mixed_q = TableQuality("test", 2.0, 1 << 12, "cone", cone_kinds=("column",))
+    mixed = render_table.render_table(scene, proj, [N_ICE], quality=mixed_q)
+    assert mixed.info["integrators"] == ["lattice", "cone"]
+    lat = render_table.render_table(_scene(20.0, [plate]), proj, [N_ICE], quality=TableQuality("test", 2.0, 1 << 12))
+    cone = render_table.render_table(_scene(20.0, [column]), proj, [N_ICE], quality=TableQuality("test", 2.0, 1 << 12, "cone"))
+    w = np.array([plate.weight, column.weight]) / (plate.weight + column.weight)
+    expect = w[0] * lat.maps[0].astype(float) + w[1] * cone.maps[0].astype(float)
+    # float32 maps summed in another order: a few ulps of the brightest pixel
+    assert np.max(np.abs(mixed.maps[0] - expect)) <= 1e-5 * float(np.max(expect))
+    coarse_grid = TableQuality("test", 2.0, 1 << 12, "cone", cone_settings=(("alpha_step_deg", 1.0),))
+    other = render_table.render_table(_scene(20.0, [column]), proj, [N_ICE], quality=coarse_grid)
+    assert np.all(np.isfinite(other.maps[0])) and not np.allclose(other.maps[0], cone.maps[0])
+    with pytest.raises(ValueError, match="cone_kinds"):
+        TableQuality("test", 2.0, 1 << 12, "cone", cone_kinds=("parry",))
+    with pytest.raises(ValueError, match="cone_settings"):
+        TableQuality("test", 2.0, 1 << 12, "cone", cone_settings=(("no_such_field", 1.0),))
+
+
+def test_spectral_cone_mixed_on_the_polar_grid_equals_mixing_the_wavelengths_maps():
+    """With ``mix``, the cone's polar maps are mixed before their splat (linear), so the C maps
+    must equal ``Σ_l mix[l, c] · map_l`` of the unmixed render — including weights < 0, as the
+    Rec.709 weights of spectral colours have (float32 maps: a few ulps of the brightest pixel)."""
+    scene = _scene(20.0, [POPULATIONS["plate"], POPULATIONS["column"]])
+    proj = EquirectProjection(*COARSE)
+    q = TableQuality("test", 2.0, 1 << 12, "cone")
+    n_values = [1.3062, 1.3185]
+    mix = np.array([[0.9, -0.2, -1.0], [0.1, 1.2, 0.0]])  # channel 2: −map_0, every bin negative
+    each = render_table.render_table(scene, proj, n_values, quality=q)
+    mixed = render_table.render_table(scene, proj, n_values, quality=q, mix=mix)
+    expect = np.einsum("lc,lhw->chw", mix, each.maps.astype(float))
+    assert mixed.maps.shape == expect.shape
+    assert np.max(np.abs(mixed.maps - expect)) <= 1e-5 * float(np.max(np.abs(expect)))
+    assert np.min(mixed.maps[2]) < 0.0

@@ -49,13 +49,19 @@ class Setting:
     beam_tiers: tuple | None = None  # table lattice: render_table.BEAM_TIERS when None
     lattice_offset: int | None = None  # table lattice: TableQuality.lattice_offset (its scramble), 0 when None
     exit_model: str | None = None  # table lattice: render_table.EXIT_MODELS, the renderer's default when None
+    cone_kinds: tuple | None = None  # table cone: TableQuality.cone_kinds (every kind the cone covers when None)
+    cone_settings: tuple = ()  # table cone: TableQuality.cone_settings, (ConeSettings field, value) pairs
 
     def label(self, random_only=False):
         if self.method == "table":
             if random_only:
                 return f"table {self.table_resolution_deg:g}°"
+            if self.integrator == "cone" and self.cone_kinds is not None:
+                fine = " fine" if self.cone_settings else ""
+                return (f"table cone{fine} ({'+'.join(self.cone_kinds)}) {self.table_resolution_deg:g}° "
+                        f"+ lattice 2^{int(round(np.log2(self.orientations)))}")
             if self.integrator == "cone":
-                return f"table cone {self.table_resolution_deg:g}°"
+                return f"table cone {self.table_resolution_deg:g}°" + (" fine" if self.cone_settings else "")
             tiers = "" if self.beam_tiers is None else (" exact" if tuple(self.beam_tiers) == EXACT_TIERS else
                                                        " tiers " + "/".join(str(st) for _, st in self.beam_tiers))
             exits = "" if self.exit_model is None else f" {self.exit_model} exits"
@@ -76,12 +82,19 @@ class Setting:
             d["lattice_offset"] = int(self.lattice_offset)
         if self.exit_model is not None:
             d["exit_model"] = self.exit_model
+        if self.cone_kinds is not None:
+            d["cone_kinds"] = list(self.cone_kinds)
+        if self.cone_settings:
+            d["cone_settings"] = {k: v for k, v in self.cone_settings}
         return d
 
     def quality(self):
         extra = {} if self.exit_model is None else {"exit_model": self.exit_model}
+        if self.cone_kinds is not None:
+            extra["cone_kinds"] = tuple(self.cone_kinds)
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
-                            self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0), **extra)
+                            self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
+                            cone_settings=tuple(self.cone_settings), **extra)
 
 
 def _mix(wavelengths):

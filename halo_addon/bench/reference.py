@@ -15,7 +15,7 @@ committed: 4–12 MB each); ``scripts/build_reference.py`` rebuilds them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import hashlib
 import json
 import math
@@ -27,7 +27,7 @@ import numpy as np
 from ..core.render_table import EXACT_TIERS
 from ..core.scene_json import scene_to_dict
 from .measure import Setting, bench_dir, error, render_rgb, scene_sun_dir, table_cache
-from .scenes import PAPER_SCENES, build_scenes, is_random_only
+from .scenes import PAPER_SCENES, S6_WAVELENGTHS, build_scenes, is_random_only
 
 #: The independent Monte Carlo references (read-only): ``shared/reference/independent_mc``
 #: beside the project (``$HALO_INDEPENDENT_MC`` overrides).
@@ -53,6 +53,15 @@ REFERENCE_LATTICE_OFFSET = 1000
 CROSSCHECK_RAYS = 1 << 22
 #: … and for the 16-wavelength S6 (every ray is traced once per wavelength).
 CROSSCHECK_RAYS_SPECTRAL = 1 << 20
+#: The cone's polar grid in the references that use it (S6's columns): D and α steps halved and
+#: a tenth of the column blending tolerance. S3 on 0.25° tables against its 2^26 lattice
+#: reference (standard metric; 2026-12-22): 0.140 % in 38 CPU-s, where the default grid gives
+#: 0.255 % in 12 — the two independent integrations agree to within the lattice reference's
+#: own noise.
+FINE_CONE = (("d_step_deg", 0.05), ("alpha_step_deg", 0.125), ("column_kernel_tol", 0.0003))
+#: S6's plates: lattice orientations per wavelength (each wavelength its own points: S2's 2^22
+#: reference differs from its 2^21 replicate by 0.054 %).
+SPECTRAL_PLATE_ORIENTATIONS_PER_INDEX = 1 << 21
 #: Radial-profile bins for the S1 check against the independent profile, degrees.
 PROFILE_BIN_DEG = 0.5
 PROFILE_RANGE_DEG = (3.0, 60.0)
@@ -87,12 +96,14 @@ def full_reference_specs():
     table-resolution error into the figures. S3, whose columns converge slowest: (0.25°, 2^26)
     on lattice offset 1000, checked against an independent replicate at 2^24 (offset 1001; the
     2^24 reference of version 5 could not rank points below ~0.5 %: 0.264 % from this one).
-    S5 (a one-parameter law, ξx only): (0.25°, 2^21) against 2^20. S6 needs 48 tables
-    (3 aspects × 16 wavelengths), so on this machine its reference is on 1° tables, (1°, 2^23)
-    on offset 1000 (the wavelengths share the lattice, 2^19 points each), checked against an
-    independent replicate at 2^22 (until version 6 it was on 2° tables, which left the 2°
-    benchmark points' table-resolution error out of their figures). Oriented references
-    evaluate every beam at every orientation (``EXACT_TIERS``).
+    S5 (a one-parameter law, ξx only): (0.25°, 2^21) against 2^20. S6 (48 tables: 3 aspects ×
+    16 wavelengths) is on 0.25° tables too, each law by what converges fastest for it: the
+    random columns' exact profile, the plates on the lattice with 2^21 orientations per
+    wavelength (offset 1000), the columns by the cone on a refined polar grid (``FINE_CONE``);
+    checked against an independent replicate with half the plates' orientations (offset 1001)
+    and the cone's default grid. (Until 2026-12-22 S6 was (1°, 2^23) on the lattice alone: its
+    replicate differed by 0.76 % and a 2° table by 1.27 %, more than the target it judged.)
+    Oriented references evaluate every beam at every orientation (``EXACT_TIERS``).
     """
     specs = {}
     x = EXACT_TIERS  # oriented references thin no beams
@@ -104,8 +115,13 @@ def full_reference_specs():
         if is_random_only(scene):
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS)
         elif scene.optics.spectral:
-            specs[name] = ReferenceSpec(name, Setting("table", 1.0, 1 << 23, beam_tiers=x, lattice_offset=ref_offset),
-                                        Setting("table", 1.0, 1 << 22, beam_tiers=x, lattice_offset=check_offset),
+            # 0.25° tables; the lattice for the plates (2^21 orientations per wavelength, unsplit
+            # noise), the cone on a refined polar grid for the columns, the random profile exact.
+            n = SPECTRAL_PLATE_ORIENTATIONS_PER_INDEX * S6_WAVELENGTHS
+            mixed = dict(integrator="cone", cone_kinds=("column",), beam_tiers=x)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, n, cone_settings=FINE_CONE, lattice_offset=ref_offset,
+                                                      **mixed),
+                                        Setting("table", 0.25, n // 2, lattice_offset=check_offset, **mixed),
                                         CROSSCHECK_RAYS_SPECTRAL)
         elif name == "S3":
             # 2^26: 31 min CPU on this machine (2026-12-15, under load 3), its check 2^24 another 8.
@@ -239,8 +255,7 @@ def resolution_check(spec, scenes=None, root=None, cache=None, log=print):
     rgb, meta = got
     if is_random_only(scene) or "resolution_check" in meta:
         return meta
-    coarse = Setting("table", 2.0 * spec.setting.table_resolution_deg, spec.setting.orientations,
-                     beam_tiers=spec.setting.beam_tiers)
+    coarse = replace(spec.setting, table_resolution_deg=2.0 * spec.setting.table_resolution_deg)  # same lattice
     metric = meta["error_estimate_metric"]
     t0 = time.perf_counter()
     other, _ = render_rgb(scene, coarse, spec.width, spec.height, cache=cache or table_cache(os.path.join(root, "tables")))

@@ -720,6 +720,14 @@ def render_cone(table, population, s_world, disk_diameter_rad, projection, path_
     forward_fraction : float
         Cross-section-weighted power of the forward beams.
     """
+    polar, forward, q = cone_polar(table, population, s_world, disk_diameter_rad, path_filter, settings)
+    return polar_to_projection(polar, s_world, projection, q), forward
+
+
+def cone_polar(table, population, s_world, disk_diameter_rad, path_filter, settings=None):
+    """:func:`render_cone` up to its polar map: ``(polar map, forward fraction, settings for
+    polar_to_projection)``. The splat onto a projection is linear in the polar map, so a
+    spectral render mixes its wavelengths' polar maps first and splats C of them, not L."""
     q = settings or DEFAULT_SETTINGS
     if disk_diameter_rad <= 0.0 and q.splat_spacing_px > 1.0:
         # no solar disk will smooth a sparse splat (ConeSettings.splat_spacing_px)
@@ -728,7 +736,7 @@ def render_cone(table, population, s_world, disk_diameter_rad, projection, path_
     if not cone_supported(o):
         raise ValueError(f"cone integration does not cover orientation kind {o.kind!r}")
     polar, forward = cone_polar_map(table, o, s_world, path_filter, q)
-    return polar_to_projection(polar, s_world, projection, q), forward
+    return polar, forward, q
 
 
 #: Largest L1 difference, relative to a kernel's mass, at which two kernels count as mirror
@@ -1011,7 +1019,8 @@ SPLAT_TILE = (20, 16)
 
 
 def _tiled_nonzero(m, tile=SPLAT_TILE):
-    """``np.nonzero(m > 0)`` of a 2-D array, ordered tile by tile (``tile`` rows × columns)."""
+    """``np.nonzero(m)`` of a 2-D array, ordered tile by tile (``tile`` rows × columns); a map mixed
+    with colour weights may hold negative bins, which count (a mono map's masses are ≥ 0)."""
     td, ta = tile
     h, w = m.shape
     hp, wp = -(-h // td) * td, -(-w // ta) * ta
@@ -1019,5 +1028,5 @@ def _tiled_nonzero(m, tile=SPLAT_TILE):
         padded = np.zeros((hp, wp))
         padded[:h, :w] = m
         m = padded
-    big_i, big_a, i, a = np.nonzero(m.reshape(hp // td, td, wp // ta, ta).transpose(0, 2, 1, 3) > 0.0)
+    big_i, big_a, i, a = np.nonzero(m.reshape(hp // td, td, wp // ta, ta).transpose(0, 2, 1, 3) != 0.0)
     return big_i * td + i, big_a * ta + a

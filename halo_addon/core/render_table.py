@@ -67,8 +67,10 @@ ORIENTATION_CHUNK = 1 << 15
 #: sun, for laws set by the c-axis alone — plates, columns — on equirect maps). Measured on S2
 #: against 2^24 Monte Carlo rays (notes in README): the cone converges in the table cell
 #: (0.67 % at 1°, 0.20 % at 0.5° against its own 0.25°) but its polar grid blurs sharp
-#: features (subsun peak 3 % low), so it is opt-in. With ``cone`` chosen, populations it does
-#: not cover (other laws, or a projection other than equirect) use the lattice:
+#: features (subsun peak 3 % low), so it is opt-in. (Since then the plates' tilt cusp is
+#: resolved: S2 at 0.5° 0.545 % against its 2^22 reference, render_cone.ConeSettings.) With
+#: ``cone`` chosen, populations it does not cover (other laws, or a projection other than
+#: equirect, or a kind left out of ``TableQuality.cone_kinds``) use the lattice:
 #: ``info["integrators"]`` names, per oriented population and refractive index, which one ran.
 INTEGRATORS = ("lattice", "cone")
 #: How the lattice evaluates a beam's exit direction inside its table cell: ``exact`` (the
@@ -116,6 +118,13 @@ class TableQuality:
         lattice of what it judges).
     exit_model : str
         One of :data:`EXIT_MODELS` (the lattice's exit directions).
+    cone_kinds : tuple of str or None
+        With ``integrator="cone"``: the law kinds the cone integrates (None: every kind it
+        covers, :data:`render_cone.CONE_KINDS`); the other laws use the lattice. A mixture of
+        plates and columns can so take the lattice for its plates and the cone for its columns.
+    cone_settings : tuple of (str, value)
+        :class:`render_cone.ConeSettings` fields that differ from its defaults (the references
+        refine the cone's polar grid this way).
     """
 
     name: str = "final"
@@ -125,6 +134,8 @@ class TableQuality:
     beam_tiers: tuple | None = None
     lattice_offset: int = 0
     exit_model: str = "exact"
+    cone_kinds: tuple | None = None
+    cone_settings: tuple = ()
 
     def __post_init__(self):
         if self.integrator not in INTEGRATORS:
@@ -135,6 +146,27 @@ class TableQuality:
             object.__setattr__(self, "beam_tiers", check_beam_tiers(self.beam_tiers))
         if not (isinstance(self.lattice_offset, (int, np.integer)) and self.lattice_offset >= 0):
             raise ValueError(f"lattice_offset must be an integer ≥ 0, got {self.lattice_offset!r}")
+        if self.cone_kinds is None and not self.cone_settings:
+            return
+        from .render_cone import CONE_KINDS, ConeSettings  # not at import: the presets below are built first
+
+        if self.cone_kinds is not None:
+            kinds = tuple(self.cone_kinds)
+            if not kinds or any(k not in CONE_KINDS for k in kinds):
+                raise ValueError(f"cone_kinds must be a non-empty tuple of {CONE_KINDS}, got {self.cone_kinds!r}")
+            object.__setattr__(self, "cone_kinds", kinds)
+        try:
+            pairs = tuple((str(k), v) for k, v in self.cone_settings)
+            ConeSettings(**dict(pairs))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"cone_settings must be (ConeSettings field, value) pairs, got {self.cone_settings!r}") from exc
+        object.__setattr__(self, "cone_settings", pairs)
+
+    def cone(self):
+        """The :class:`render_cone.ConeSettings` in use (None: its defaults)."""
+        from .render_cone import ConeSettings
+
+        return ConeSettings(**dict(self.cone_settings)) if self.cone_settings else None
 
     @property
     def tiers(self):
@@ -315,6 +347,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         mixed_oriented = np.zeros((mix.shape[1], fine.height, fine.width)) if any_oriented else None
     maps = np.zeros((n_values.size if mix is None else mix.shape[1], projection.height, projection.width))
     bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
+    mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
         oriented = np.zeros((fine.height, fine.width)) if any_oriented else None
@@ -329,10 +362,18 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             cone = pop.orientation.kind != "random" and _use_cone(pop, q, is_equirect)
             if q.integrator == "cone" and pop.orientation.kind != "random":
                 info.setdefault("integrators", []).append("cone" if cone else "lattice")
-            if cone:
+            if cone and mix is not None:
+                from .render_cone import cone_polar
+
+                # Mixed on the polar grid, splatted once per channel and grid at the end.
+                polar, fwd, q_splat = cone_polar(table, pop, s_world, sun.disk_diameter_rad, scene.path_filter, q.cone())
+                slot = mixed_polar.setdefault((polar.shape, q_splat), np.zeros((mix.shape[1],) + polar.shape))
+                for c in range(mix.shape[1]):
+                    slot[c] += (w * mix[li, c]) * polar
+            elif cone:
                 from .render_cone import render_cone
 
-                m, fwd = render_cone(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter)
+                m, fwd = render_cone(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter, q.cone())
                 oriented += w * m
             elif pop.orientation.kind == "random":
                 if rings is None:
@@ -357,6 +398,14 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             continue
         t1 = time.perf_counter()
         maps[li] = acc + _finish_oriented(oriented, sun, is_equirect, fine, projection)
+        t_render += time.perf_counter() - t1
+    if mixed_polar:
+        from .render_cone import polar_to_projection
+
+        t1 = time.perf_counter()
+        for (_, q_splat), polar in mixed_polar.items():
+            for c in range(mix.shape[1]):
+                mixed_oriented[c] += polar_to_projection(polar[c], s_world, fine, q_splat)
         t_render += time.perf_counter() - t1
     if mix is not None and mixed_oriented is not None:
         t1 = time.perf_counter()
@@ -401,6 +450,9 @@ def _use_cone(population, quality, is_equirect):
         return False
     from .render_cone import cone_supported
 
+    kinds = quality.cone_kinds
+    if kinds is not None and population.orientation.kind not in kinds:
+        return False
     return bool(is_equirect and cone_supported(population.orientation))
 
 
