@@ -117,12 +117,14 @@ def main(argv=None):
     ap.add_argument("--band-sigma-fraction", type=float, default=None)
     ap.add_argument("--d-step", type=float, default=None)
     ap.add_argument("--alpha-step", type=float, default=None)
+    ap.add_argument("--plate-alpha-fraction", type=float, default=None, help="plates' α step as a fraction of σ")
     ap.add_argument("--column-bands", type=int, default=None)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     overrides = {k: v for k, v in (("max_phi_parts", args.max_phi_parts), ("arc_target_deg", args.arc_target),
                                    ("band_sigma_fraction", args.band_sigma_fraction), ("d_step_deg", args.d_step),
-                                   ("alpha_step_deg", args.alpha_step), ("column_bands_per_cell", args.column_bands))
+                                   ("alpha_step_deg", args.alpha_step), ("column_bands_per_cell", args.column_bands),
+                                   ("plate_alpha_sigma_fraction", args.plate_alpha_fraction))
                  if v is not None}
     settings = ConeSettings(**overrides)
     scenes = build_scenes()

@@ -341,3 +341,19 @@ def test_cone_matches_montecarlo(pop, h_deg, paths, shared_table_cache):
     err = relative_l1(m, mc, s, metric="coarse", disk_diameter_rad=0.0)
     print(f"{pop.orientation.kind} h={h_deg}: cone vs Monte Carlo ({MC_RAYS} rays) coarse L1 {err:.4f}")
     assert err <= CONE_VS_MC_TOL
+
+
+def test_kernel_cache_returns_the_laws_own_kernels_read_only():
+    """A spectral render asks for one law's kernels once per wavelength: the cache hands back
+    exactly :func:`law_kernels`' array, the same object for the same inputs, and not writable."""
+    from halo_addon.core.render_cone import _cached_law_kernels, law_kernels
+
+    s = _sun(25.0)
+    edges = np.linspace(0.0, math.pi, 181)
+    step = math.radians(0.5)
+    a = _cached_law_kernels(COLUMN.orientation, s, edges, step, 1 << 14)
+    assert np.array_equal(a, law_kernels(COLUMN.orientation, s, edges, step, 1 << 14))
+    assert _cached_law_kernels(COLUMN.orientation, s.copy(), edges.copy(), step, 1 << 14) is a
+    assert _cached_law_kernels(COLUMN.orientation, _sun(26.0), edges, step, 1 << 14) is not a
+    with pytest.raises(ValueError):
+        a[0, 0, 0] = 1.0

@@ -55,7 +55,10 @@ def full_plan(name, scene):
                  Setting("table", 2.0, 1 << 21), Setting("table", 1.0, 1 << 19),  # Final
                  Setting("table", 1.0, 1 << 20), Setting("table", 1.0, 1 << 21),
                  # the first-order exit directions of sessions before the exact ones
-                 Setting("table", 2.0, 1 << 21, exit_model="linear")]
+                 Setting("table", 2.0, 1 << 21, exit_model="linear"),
+                 # the cone for the columns (their lattice noise falls slowest), the lattice for the plates
+                 Setting("table", 2.0, 1 << 20, integrator="cone", cone_kinds=("column",)),
+                 Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",))]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:

@@ -320,6 +320,27 @@ def c_axes_from_unit_square(orientation, u):
     raise ValueError(f"no closed-form c-axis for orientation kind {orientation.kind!r}")
 
 
+#: Kernels of the last few (law, sun, bands, α step, samples): a spectral render asks for the same
+#: ones once per wavelength (S6's columns: 0.2 CPU-s each time).
+_KERNEL_CACHE = {}
+KERNEL_CACHE_SIZE = 8
+
+
+def _cached_law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
+    """:func:`law_kernels`, kept for its exact inputs (read-only result)."""
+    s = np.asarray(s_world, dtype=float)
+    e = np.asarray(edges_rad, dtype=float)
+    key = (orientation, s.tobytes(), e.tobytes(), float(alpha_step_rad), int(samples))
+    hit = _KERNEL_CACHE.get(key)
+    if hit is None:
+        hit = law_kernels(orientation, s, e, alpha_step_rad, samples)
+        hit.setflags(write=False)
+        while len(_KERNEL_CACHE) >= KERNEL_CACHE_SIZE:
+            _KERNEL_CACHE.pop(next(iter(_KERNEL_CACHE)))
+        _KERNEL_CACHE[key] = hit
+    return hit
+
+
 def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
     """Mass of the law's c-axis in bands of θ (from s) × bins of position angle about s.
 
@@ -796,8 +817,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     n_alpha = int(round(360.0 / alpha_step_deg(orientation, q)))
     a_step = 2.0 * math.pi / n_alpha
     edges = _band_edges(table, orientation, q)
-    hist = law_kernels(orientation, s_world, np.concatenate([edges, math.pi - edges[::-1][1:]]), a_step,
-                       q.kernel_samples)
+    hist = _cached_law_kernels(orientation, s_world, np.concatenate([edges, math.pi - edges[::-1][1:]]), a_step,
+                               q.kernel_samples)
     halves = hist.shape[0]
     n_bands_dom = hist.shape[1] // 2
     # Class 0: θ = θ_d (band j); class 1: θ = π − θ_d (band n − 1 − j); per half of f̃.
