@@ -187,3 +187,28 @@ def test_an_auto_bake_with_the_cone_renders_once_without_a_trial_unless_a_law_ne
     result, note = ops.compute_halo(mixed, quality)
     assert result.info["auto_check"]["renders"] == 2
     assert sorted(set(result.info["integrators"])) == ["cone", "lattice"]
+
+
+def test_cone_for_columns_integrates_columns_by_the_cone_and_plates_by_the_lattice():
+    """Quality ▸ Integrator ▸ Cone for Columns: the table quality takes the cone for column laws
+    only, so a plates + columns scene runs both integrators (and, with Auto, keeps its trial
+    check: the plates are lattice-sampled), while columns alone render once without a trial."""
+    from halo_addon.core.auto import AutoPlan
+    from halo_addon.core.scene import Optics, Orientation, Population, Scene, Sun
+
+    plates = Population(0.2, Orientation("plate", math.radians(1.0)))
+    columns = Population(2.0, Orientation("column", math.radians(1.0)))
+    preview = gather.quality_settings("PREVIEW", integrator="CONE_COLUMNS")["table_quality"]
+    assert (preview.integrator, preview.cone_kinds) == ("cone", ("column",))
+    auto = AutoPlan(180, 90, 2.0, 2.0, 1 << 16, 1, 0.05, 0.02, 0.0, trial_orientations=1 << 14, lattice_budget=1.0)
+    quality = gather.quality_settings("AUTO", auto, None, "CONE_COLUMNS")
+    assert quality["table_quality"].cone_kinds == ("column",)
+    mixed = Scene(Sun(math.radians(25.0)), (plates, columns), Optics(1.31))
+    result, _ = ops.compute_halo(mixed, quality)
+    assert result.info["auto_check"]["renders"] == 2
+    assert sorted(set(result.info["integrators"])) == ["cone", "lattice"]
+    only_columns = Scene(Sun(math.radians(25.0)), (columns,), Optics(1.31))
+    result, note = ops.compute_halo(only_columns, quality)
+    assert note == "" and "auto_check" not in result.info and result.info["integrators"] == ["cone"]
+    with pytest.raises(ValueError, match="integrator"):
+        gather.quality_settings("PREVIEW", integrator="CONES")

@@ -182,6 +182,10 @@ def auto_bake_scene(settings, scene, sun, core_scene, elevations=None):
     return planned_scene(core_scene, auto), auto
 
 
+#: ``props.INTEGRATOR_ITEMS`` keys → (TableQuality.integrator, TableQuality.cone_kinds).
+INTEGRATOR_CHOICES = {"LATTICE": ("lattice", None), "CONE": ("cone", None), "CONE_COLUMNS": ("cone", ("column",))}
+
+
 def quality_settings(quality, auto=None, camera=None, integrator="LATTICE"):
     """Bake settings (``width``, ``height``, ``rays``, ``table_quality``) of a quality key.
 
@@ -191,22 +195,24 @@ def quality_settings(quality, auto=None, camera=None, integrator="LATTICE"):
     (:func:`halo_addon.core.auto.render_verified`). ``integrator`` (a key of
     ``props.INTEGRATOR_ITEMS``) sets the table quality's integrator.
     """
-    if integrator not in ("LATTICE", "CONE"):
-        raise ValueError(f"integrator must be LATTICE or CONE, got {integrator!r}")
+    if integrator not in INTEGRATOR_CHOICES:
+        raise ValueError(f"integrator must be one of {tuple(INTEGRATOR_CHOICES)}, got {integrator!r}")
+    core_integrator, cone_kinds = INTEGRATOR_CHOICES[integrator]
     if quality != "AUTO":
         q = QUALITY_SETTINGS[quality]
         if integrator == "LATTICE":
             return q
         from ..core.render_table import QUALITY_PRESETS
 
-        return dict(q, table_quality=dataclasses.replace(QUALITY_PRESETS[q["table_quality"]], integrator="cone"))
+        return dict(q, table_quality=dataclasses.replace(QUALITY_PRESETS[q["table_quality"]], integrator=core_integrator,
+                                                         cone_kinds=cone_kinds))
     if auto is None:
         raise ValueError("the AUTO quality needs its plan")
     return {
         "width": auto.map_width,
         "height": auto.map_height,
         "rays": QUALITY_SETTINGS["FINAL"]["rays"],
-        "table_quality": planned_quality(auto, integrator=integrator.lower()),
+        "table_quality": planned_quality(auto, integrator=core_integrator, cone_kinds=cone_kinds),
         "auto": auto,
         "camera": camera,
     }

@@ -109,11 +109,11 @@ def compute_halo(core_scene, quality):
 def _lattice_runs(core_scene, table_quality):
     """Whether any oriented population of ``core_scene`` is sampled by the orientation lattice
     (the cone integrator, where it covers the law, has no orientation noise to verify)."""
-    from ..core.render_cone import cone_supported
+    from ..core.render_table import uses_cone
 
     if isinstance(table_quality, str) or table_quality.integrator != "cone":
         return True
-    return any(p.orientation.kind != "random" and not cone_supported(p.orientation) for p in core_scene.populations)
+    return any(p.orientation.kind != "random" and not uses_cone(p, table_quality) for p in core_scene.populations)
 
 
 def bake_problem(scene):

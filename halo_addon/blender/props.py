@@ -39,6 +39,8 @@ INTEGRATOR_ITEMS = (
     ("LATTICE", "Lattice", "Sample crystal orientations on a lattice: every orientation law; the wavelengths of a spectral bake share the orientations"),
     ("CONE", "Cone", "Integrate plate and column orientations exactly along the turn about the sun: no orientation grain, "
                      "2-3x lower error for oriented columns at the same time; one pass per wavelength. Other laws use the lattice"),
+    ("CONE_COLUMNS", "Cone for Columns", "The cone for column laws (where it beats the lattice most), the lattice for plates "
+                                         "(faster for their error at tilts of a few degrees or less) and every other law"),
 )
 
 

@@ -642,11 +642,12 @@ def planned_scene(scene, auto):
     return replace(scene, optics=optics, path_filter=scene.path_filter if auto.path_filter is None else auto.path_filter)
 
 
-def planned_quality(auto, integrator="lattice"):
-    """The ``table`` method's quality of the plan (:class:`render_table.TableQuality`)."""
+def planned_quality(auto, integrator="lattice", cone_kinds=None):
+    """The ``table`` method's quality of the plan (:class:`render_table.TableQuality`; ``cone_kinds``
+    as there)."""
     from .render_table import TableQuality
 
-    return TableQuality("auto", auto.table_resolution_deg, auto.orientations, integrator)
+    return TableQuality("auto", auto.table_resolution_deg, auto.orientations, integrator, cone_kinds=cone_kinds)
 
 
 def view_difference(a, b, camera, sun_dir):

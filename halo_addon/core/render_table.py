@@ -359,7 +359,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             t_tables += t1 - t0
             info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
             _warn_narrow_tilt(pop, q, info)
-            cone = pop.orientation.kind != "random" and _use_cone(pop, q, is_equirect)
+            cone = pop.orientation.kind != "random" and uses_cone(pop, q, is_equirect)
             if q.integrator == "cone" and pop.orientation.kind != "random":
                 info.setdefault("integrators", []).append("cone" if cone else "lattice")
             if cone and mix is not None:
@@ -443,9 +443,10 @@ def _finish_oriented(oriented, sun, is_equirect, fine, projection):
     return oriented
 
 
-def _use_cone(population, quality, is_equirect):
+def uses_cone(population, quality, is_equirect=True):
     """Whether ``population`` is integrated by :mod:`render_cone` at ``quality``: the cone is
-    chosen and covers its law on this projection (else the lattice runs, :data:`INTEGRATORS`)."""
+    chosen, its ``cone_kinds`` take the law, and it covers the law on this projection (else the
+    lattice runs, :data:`INTEGRATORS`)."""
     if quality.integrator != "cone":
         return False
     from .render_cone import cone_supported
