@@ -40,8 +40,9 @@ def parse_args(argv):
     parser.add_argument("--preset", default=None, metavar="KEY",
                         help="crystal preset instead of the default 22° + 46° halos (e.g. TANGENT_ARCS, PARRY_ARCS; "
                              "the panel's Crystals presets)")
-    parser.add_argument("--integrator", choices=("LATTICE", "CONE"), default="LATTICE",
-                        help="Quality ▸ Integrator (CONE: plate and column crystals without orientation grain)")
+    parser.add_argument("--integrator", choices=("LATTICE", "CONE", "CONE_COLUMNS"), default="LATTICE",
+                        help="Quality ▸ Integrator (CONE: plate and column crystals without orientation grain; "
+                             "CONE_COLUMNS: the cone for columns, the lattice for plates and the rest)")
     parser.add_argument("--no-blend", action="store_true", help="do not save the .blend next to the PNG")
     return parser.parse_args(argv)
 

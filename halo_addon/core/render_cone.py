@@ -29,7 +29,9 @@ Symmetry images
 Discretisation
     Kernels ``K_j(β)`` = the law's mass in θ band j × β bin: for plates a histogram of the
     c-axes of a deterministic R2 lattice (:func:`c_axes_from_unit_square`, the law's own
-    inverse CDFs), bands σ/8 wide (f̃ varies on the scale σ in θ); for columns, whose f̃ has
+    inverse CDFs) in exact box bins, bands σ/16 wide and the polar grid's α step σ/8 (within
+    0.125–0.25°): f̃ varies on the scale σ, but has a 1/τ cusp at zero tilt whose blur is an
+    error of first order (:class:`ConeSettings`); for columns, whose f̃ has
     two narrow peaks ±β₀(θ) in β, each half measured from its own peak (so every kernel is
     centred) by Gauss quadrature of the closed-form density, two bands per table cell;
     ``random`` exactly (uniform). Table cells are cut into those bands and, per beam, into
@@ -140,7 +142,8 @@ class ConeSettings:
     faint_rows : tuple of str
         Law kinds whose faint beams get one part per table row in θ (its kernel the row's bands'
         summed kernels, the first band's shape), not one per band: S3 at 0.5° 0.272 → 0.280 %,
-        18 % less CPU; plates' σ/8 bands do not merge as well (S2 +0.09 %).
+        18 % less CPU; plates' bands do not merge as well (S2 +0.09 % at σ/8 bands, 0.545 →
+        0.672 % at σ/16 for 2 % less CPU).
     exact_exits : bool
         A part's deviation and position angle at its centre exactly from the beam's path
         (:mod:`.exit_geometry`; its spread stays first order), else the node's first-order model.
