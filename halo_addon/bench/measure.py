@@ -90,11 +90,9 @@ class Setting:
 
     def quality(self):
         extra = {} if self.exit_model is None else {"exit_model": self.exit_model}
-        if self.cone_kinds is not None:
-            extra["cone_kinds"] = tuple(self.cone_kinds)
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
-                            cone_settings=tuple(self.cone_settings), **extra)
+                            cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings), **extra)
 
 
 def _mix(wavelengths):

@@ -350,7 +350,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
-        oriented = np.zeros((fine.height, fine.width)) if any_oriented else None
+        # The fine-grid map of this index's lattice (and unmixed cone) populations, allocated by
+        # the first one: a spectral render whose oriented laws all go through the cone's mixed
+        # polar maps has none to mix.
+        oriented = None
         for pop, w in zip(scene.populations, weights):
             t0 = time.perf_counter()
             spec = TableSpec(pop.aspect, float(n), q.table_resolution_deg, scene.max_internal)
@@ -374,7 +377,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 from .render_cone import render_cone
 
                 m, fwd = render_cone(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter, q.cone())
-                oriented += w * m
+                oriented = w * m if oriented is None else np.add(oriented, w * m, out=oriented)
             elif pop.orientation.kind == "random":
                 if rings is None:
                     rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
@@ -386,7 +389,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                                           per_index * n_values.size, disk_in_samples=not is_equirect,
                                           lattice_segment=q.lattice_offset, beam_tiers=q.tiers,
                                           wavelength_bin=joint, exit_model=q.exit_model, bin_cache=bin_cache)
-                oriented += w * m
+                oriented = w * m if oriented is None else np.add(oriented, w * m, out=oriented)
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
         if mix is not None:
