@@ -68,8 +68,9 @@ def test_half_fields_within_binary16_rounding(table, reloaded):
     _, back = reloaded
     for f in ("jacobian", "power_grad"):
         exact, got = getattr(table, f).astype(np.float64), getattr(back, f)
-        assert got.dtype == np.float32 and got.shape == exact.shape
-        err = np.abs(got - exact)
+        # Held as stored (no conversion on reload): binary16, C-contiguous, shaped per beam.
+        assert got.dtype == np.float16 and got.shape == exact.shape and got.flags.c_contiguous
+        err = np.abs(got.astype(np.float64) - exact)
         assert np.all(err <= HALF_REL_TOL * np.abs(exact) + HALF_ABS_TOL), f
         # Stored as half indeed: some values rounded.
         assert err.max() > 0.0, f
@@ -77,7 +78,7 @@ def test_half_fields_within_binary16_rounding(table, reloaded):
     # moves a beam by at most the propagated binary16 bound, here a few percent of the cell.
     h_t, h_p = table.d_theta_rad / 2, table.d_phi_rad / 2
     j = table.jacobian.astype(np.float64)
-    dj = back.jacobian - j
+    dj = back.jacobian.astype(np.float64) - j
     shift_rad = np.linalg.norm(dj[:, 0] * h_t + dj[:, 1] * h_p, axis=1)
     bound_rad = np.linalg.norm(HALF_REL_TOL * (np.abs(j[:, 0]) * h_t + np.abs(j[:, 1]) * h_p)
                                + HALF_ABS_TOL * (h_t + h_p), axis=1)
@@ -101,14 +102,24 @@ def test_header_records_inputs_normalisation_units_version_and_format(table, rel
     layout = json.loads(header["halo.table.layout"])
     assert (layout["beams"], layout["nodes"], layout["paths"]) == (table.power.size, table.n_nodes,
                                                                   table.path_codes.size)
-    # Two parts: the beams, and the per-node and per-path index (no padding to the beam count).
+    # One part per array length (1, 3, 2×3 and 2 values per beam), each array flat in one
+    # channel, and the per-node and per-path index (no padding to the beam count).
     parts = exr_io.read_exr_parts(path)
-    assert list(parts) == ["beams", "index"]
+    assert list(parts) == ["beams", "beams.direction", "beams.jacobian", "beams.power_grad", "index"]
     index_bytes = sum(c.nbytes for c in parts["index"][0].values())
     assert index_bytes < 8 * 8 * (table.n_nodes + table.path_codes.size + 2 * table3d._EXR_WIDTH)
+    n_beams = table.power.size
+    for part, name, per_beam in (("beams.direction", "beam.direction", 3), ("beams.jacobian", "beam.jacobian", 6),
+                                 ("beams.power_grad", "beam.power_grad", 2)):
+        (only,) = parts[part][0]
+        assert only == name and parts[part][0][name].size - per_beam * n_beams < table3d._EXR_WIDTH
+    # Element i of the flat channel is component i % 3 of beam i // 3 (C order).
+    flat_dir = parts["beams.direction"][0]["beam.direction"].reshape(-1)
+    np.testing.assert_array_equal(flat_dir[:3 * n_beams].reshape(-1, 3), table.direction)
     # Stored types: half where precision allows, float32 elsewhere; uncompressed by default.
-    assert channels["beam.jacobian_theta.R"].dtype == np.float16
-    assert channels["beam.direction.R"].dtype == np.float32
+    assert parts["beams.jacobian"][0]["beam.jacobian"].dtype == np.float16
+    assert parts["beams.power_grad"][0]["beam.power_grad"].dtype == np.float16
+    assert channels["beam.power"].dtype == np.float32 and flat_dir.dtype == np.float32
     import OpenEXR
 
     with OpenEXR.File(str(path), header_only=True) as f:

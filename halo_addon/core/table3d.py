@@ -51,7 +51,7 @@ from .runtime import computes, limit_blas_threads, small_pages
 #: Beams below this power fraction are not stored (their power is reported as ``pruned``).
 TABLE_PRUNE_TOL = 1e-5
 #: Bump when the stored layout or the physics changes: cached tables are keyed by it.
-TABLE_FORMAT_VERSION = 6
+TABLE_FORMAT_VERSION = 7
 #: A beam whose direction is within this angle of the incident travel direction is the forward
 #: beam (through parallel faces): left out of maps, reported as ``forward_fraction``. Far above
 #: the float32 storage error of directions (~1e-7) and far below any real deviation.
@@ -128,10 +128,11 @@ class IncidenceTable:
     cross_section, truncated, pruned, forward : ndarray, shape (nθ·nφ,)
         Intercepted area (diameter-1 crystal); untraced remainder; dropped beams; power of the
         forward beams (all fractions of the intercepted power).
-    power : ndarray float32 (B,); direction float32 (B, 3); jacobian float32 (B, 2, 3)
-        (∂e/∂θ, ∂e/∂φ); power_grad float32 (B, 2) (∂P/∂θ, ∂P/∂φ), per radian. In a table
-        read by :func:`load_table` these are views (jacobian and power_grad of per-derivative
-        blocks, so not C-contiguous) and jacobian, power_grad carry half-precision values.
+    power : ndarray float32 (B,); direction float32 (B, 3); jacobian (B, 2, 3)
+        (∂e/∂θ, ∂e/∂φ); power_grad (B, 2) (∂P/∂θ, ∂P/∂φ), per radian. A bake's jacobian and
+        power_grad are float32; a table from :func:`load_table` or :func:`as_stored` holds
+        them as float16 where they fit half's range (consumers convert what they gather), and
+        its arrays are views of the decoded channels.
     path_id : uint32 (B,) into ``path_codes`` (int64, base-9 face digits);
     length : uint16 (B,) (the adaptive rule traces paths longer than 255 faces);
     entry_face, exit_face : uint8 (B,); forward : bool (B,)
@@ -742,8 +743,11 @@ def reduce_to_domain(towards_light):
 
 # --- storage ----------------------------------------------------------------------------
 
-#: Pixels per row of the stored images; every array lies flat along the rows of its channel(s).
-_EXR_WIDTH = 1024
+#: Pixels per row of the stored images; every array lies flat along the rows of its channel.
+#: Wide rows mean few scanline chunks for OpenEXR to walk: reading 235 MB of flat channels
+#: took 0.35 s at 1024 pixels per row and 0.16 s at 16384 (65536: 0.15 s) on the project's
+#: 2-core machine; the padding costs at most one row per array.
+_EXR_WIDTH = 16384
 #: Compression of cached tables. Reloading a 0.25° table (aspect 0.2, 4.5 M beams) on the
 #: project's 2-core machine: uncompressed (164 MB) 0.19 s CPU, of which 0.06 s decoding; ZIP
 #: (69 MB) 0.55 s. The cache trades disk for the ≤ 0.5 s reload target.
@@ -775,10 +779,10 @@ def _stored_precision(table):
 
 def as_stored(table):
     """``table`` as :func:`load_table` returns it after :func:`save_table`: the fields stored as
-    half (:data:`_HALF_FIELDS`) rounded through binary16, so a process that bakes a table and
-    one that loads it render the same (a fresh 0.7° aspect-2 table's jacobian differed from
-    its reload by up to 0.019, which moved the cone's S3 map by 0.02 %)."""
-    rounded = {f: getattr(table, f).astype(np.float16).astype(np.float32)
+    half (:data:`_HALF_FIELDS`) held as binary16, so a process that bakes a table and one that
+    loads it render the same (a fresh 0.7° aspect-2 table's jacobian differed from its reload
+    by up to 0.019, which moved the cone's S3 map by 0.02 %) and hold the same bytes."""
+    rounded = {f: getattr(table, f).astype(np.float16)
                for f, kind in _stored_precision(table).items() if kind == "half"}
     return replace(table, derived={}, **rounded) if rounded else table
 
@@ -792,7 +796,7 @@ def _rows(values, n_values, dtype):
 
 
 def save_table(path, table, compression=None):
-    """Write ``table`` as a two-part scanline EXR (format :data:`TABLE_FORMAT_VERSION`).
+    """Write ``table`` as a five-part scanline EXR (format :data:`TABLE_FORMAT_VERSION`).
 
     Parameters
     ----------
@@ -804,17 +808,19 @@ def save_table(path, table, compression=None):
 
     Notes
     -----
-    Arrays lie flat along the rows of images :data:`_EXR_WIDTH` wide (element i at row
-    i // width, column i % width), one channel per component. Part ``beams`` (its header
-    carries every ``halo.*`` attribute): ``beam.direction.{R,G,B}`` (x, y, z; float32),
-    ``beam.power`` (float32), ``beam.path_id`` (uint32 bit patterns in a FLOAT channel),
-    ``beam.jacobian_theta.{R,G,B}``, ``beam.jacobian_phi.{R,G,B}``, ``beam.power_grad_theta``,
-    ``beam.power_grad_phi`` (HALF, or FLOAT when a value is out of half's range). Part
-    ``index``: ``node.start`` (int64), ``node.cross_section``, ``node.truncated``,
-    ``node.pruned`` (float64), ``path.code`` (int64), ``path.faces`` (uint32, length | entry
-    << 16 | exit << 24), each as little-endian 32-bit words in a FLOAT channel, so they
-    round-trip exactly. A beam's length and faces come from its path; a table whose paths do
-    not fix them also stores ``beam.faces``. The header records the spec (inputs), grid,
+    Every array lies flat, in C order, along the rows of images :data:`_EXR_WIDTH` wide
+    (element i at row i // width, column i % width), one channel per array, so a reload hands
+    out views of the decoded channels with no conversion or interleaving. Part ``beams`` (its
+    header carries every ``halo.*`` attribute): ``beam.power`` (float32), ``beam.path_id``
+    (uint32 bit patterns in a FLOAT channel). Part ``beams.direction``: ``beam.direction``,
+    (B, 3) float32 (x, y, z per beam). Part ``beams.jacobian``: ``beam.jacobian``, (B, 2, 3)
+    (∂e/∂θ, ∂e/∂φ per beam). Part ``beams.power_grad``: ``beam.power_grad``, (B, 2). These two
+    are HALF, or FLOAT when a value is out of half's range, and load as such. Part ``index``:
+    ``node.start`` (int64), ``node.cross_section``, ``node.truncated``, ``node.pruned``
+    (float64), ``path.code`` (int64), ``path.faces`` (uint32, length | entry << 16 | exit <<
+    24), each as little-endian 32-bit words in a FLOAT channel, so they round-trip exactly. A
+    beam's length and faces come from its path; a table whose paths do not fix them also
+    stores ``beam.faces`` in part ``beams``. The header records the spec (inputs), grid,
     layout, normalisation, units, precision and the code version.
     """
     from . import exr_io
@@ -844,15 +850,13 @@ def save_table(path, table, compression=None):
     precision = _stored_precision(table)
     jac_t = np.float16 if precision["jacobian"] == "half" else np.float32
     grad_t = np.float16 if precision["power_grad"] == "half" else np.float32
-    channels = {"beam.power": beams(table.power), "beam.path_id": beams(path_id.view(np.float32)),
-                "beam.power_grad_theta": beams(table.power_grad[:, 0], grad_t),
-                "beam.power_grad_phi": beams(table.power_grad[:, 1], grad_t)}
-    for i, c in enumerate("RGB"):
-        channels[f"beam.direction.{c}"] = beams(table.direction[:, i])
-        channels[f"beam.jacobian_theta.{c}"] = beams(table.jacobian[:, 0, i], jac_t)
-        channels[f"beam.jacobian_phi.{c}"] = beams(table.jacobian[:, 1, i], jac_t)
+    channels = {"beam.power": beams(table.power), "beam.path_id": beams(path_id.view(np.float32))}
     if not faces_by_path:
         channels["beam.faces"] = beams(faces.view(np.float32))
+    flat = {"direction": (table.direction, np.float32), "jacobian": (table.jacobian, jac_t),
+            "power_grad": (table.power_grad, grad_t)}
+    flat_parts = {f"beams.{name}": ({f"beam.{name}": _rows(np.ascontiguousarray(a, dtype=t).reshape(-1), a.size, t)}, {})
+                  for name, (a, t) in flat.items()}
     layout = {"beams": n_beams, "nodes": n_nodes, "paths": n_paths, "width": _EXR_WIDTH,
               "faces": "path.faces" if faces_by_path else "beam.faces",
               "index": {name: [a.dtype.name, int(a.size)] for name, a in index.items()}}
@@ -868,9 +872,9 @@ def save_table(path, table, compression=None):
         "halo.table.normalisation": "beam.power: fraction of the power intercepted from that direction; "
                                     "per node sum(power) + truncated + pruned = 1; node.cross_section: "
                                     "intercepted area of a crystal of diameter 1",
-        "halo.table.units": "angles rad; beam.direction: unit travel direction, crystal frame, R G B = x y z; "
-                            "jacobian_theta/phi: d(direction)/d(theta), d(direction)/d(phi) per rad; "
-                            "power_grad_theta/phi: d(power)/d(theta), d(power)/d(phi) per rad",
+        "halo.table.units": "angles rad; beam.direction: unit travel direction, crystal frame, (x, y, z) per beam; "
+                            "beam.jacobian: (d(direction)/d(theta), d(direction)/d(phi)) per beam, per rad; "
+                            "beam.power_grad: (d(power)/d(theta), d(power)/d(phi)) per beam, per rad",
         "halo.table.precision": json.dumps({"beam.jacobian": precision["jacobian"],
                                             "beam.power_grad": precision["power_grad"],
                                             "beam.direction": "float", "beam.power": "float",
@@ -878,20 +882,21 @@ def save_table(path, table, compression=None):
         "halo.table.integers": "beam.path_id, beam.faces and every channel of part 'index': little-endian "
                                "uint32 words as bit patterns in FLOAT channels (int64/float64: two words per "
                                "value; dtype and count in halo.table.layout 'index'); faces = length | "
-                               "entry << 16 | exit << 24; element i at row i // width, column i % width",
+                               "entry << 16 | exit << 24; every array flat in C order, element i at row "
+                               "i // width, column i % width",
         "halo.table.stats": json.dumps({"bake_seconds": table.bake_seconds, **table.stats}),
         "halo.code_version": __version__,
     }
-    exr_io.write_exr_parts(path, {"beams": (channels, header), "index": (index_channels, {})},
+    exr_io.write_exr_parts(path, {"beams": (channels, header), **flat_parts, "index": (index_channels, {})},
                            compression=compression or TABLE_COMPRESSION)
 
 
 def load_table(path):
     """Read a table written by :func:`save_table`.
 
-    Per-beam arrays are views of the decoded channels where the layout allows (direction,
-    power, path ids); ``jacobian`` (B, 2, 3) and ``power_grad`` (B, 2) are float32 views of
-    (2, B, 3) and (2, B) blocks (one contiguous half → float32 conversion each, no interleave).
+    Per-beam arrays are C-contiguous views of the decoded channels (direction, power, path
+    ids, jacobian, power_grad); jacobian and power_grad keep their stored precision (float16
+    where :func:`save_table` could store them as half), as :func:`as_stored` gives a bake.
 
     Raises
     ------
@@ -905,7 +910,7 @@ def load_table(path):
 def _read_table(path):
     from . import exr_io
 
-    parts = exr_io.read_exr_parts(path, layers=True)
+    parts = exr_io.read_exr_parts(path)
     channels, header = parts["beams"]
     if header.get("halo.kind") != "incidence_table":
         raise ValueError(f"{path} is not a halo incidence table")
@@ -915,12 +920,13 @@ def _read_table(path):
     layout = json.loads(header["halo.table.layout"])
     n_beams, n_nodes, n_paths = int(layout["beams"]), int(layout["nodes"]), int(layout["paths"])
 
-    def beam(name, cols=0):
-        a = channels[name]
-        flat = a.reshape(-1, cols) if cols else a.reshape(-1)
-        if a.ndim != (3 if cols else 2) or flat.shape[0] < n_beams:
+    def beam(name, shape=()):
+        size = n_beams * math.prod(shape)
+        part = parts.get("beams." + name[len("beam."):], (channels,))[0] if shape else channels
+        a = part[name]
+        if a.ndim != 2 or a.size < size:
             raise ValueError(f"{path}: channel {name!r} has shape {a.shape}, too small for {n_beams} beams")
-        return flat[:n_beams]
+        return a.reshape(-1)[:size].reshape(n_beams, *shape)
 
     def index(name):
         dtype, count = layout["index"][name]
@@ -941,12 +947,6 @@ def _read_table(path):
             or np.any(np.diff(node_start) < 0) or path_codes.size != n_paths
             or (n_beams and int(path_id.max()) >= n_paths)):
         raise ValueError(f"{path}: inconsistent table layout")
-    jacobian = np.empty((2, n_beams, 3), dtype=np.float32)
-    jacobian[0] = beam("beam.jacobian_theta", 3)
-    jacobian[1] = beam("beam.jacobian_phi", 3)
-    power_grad = np.empty((2, n_beams), dtype=np.float32)
-    power_grad[0] = beam("beam.power_grad_theta")
-    power_grad[1] = beam("beam.power_grad_phi")
     length = np.empty(n_beams, dtype=np.uint16)
     entry, exit_ = (np.empty(n_beams, dtype=np.uint8) for _ in range(2))
     per_beam = layout["faces"] == "beam.faces"
@@ -964,8 +964,8 @@ def _read_table(path):
     return IncidenceTable(
         spec=spec, theta_rad=theta, phi_rad=phi, node_start=node_start,
         cross_section=index("node.cross_section"), truncated=index("node.truncated"), pruned=index("node.pruned"),
-        power=beam("beam.power"), direction=beam("beam.direction", 3),
-        jacobian=jacobian.transpose(1, 0, 2), power_grad=power_grad.T, path_id=path_id,
+        power=beam("beam.power"), direction=beam("beam.direction", (3,)),
+        jacobian=beam("beam.jacobian", (2, 3)), power_grad=beam("beam.power_grad", (2,)), path_id=path_id,
         length=length, entry_face=entry, exit_face=exit_, path_codes=path_codes,
         bake_seconds=float(stats.pop("bake_seconds", 0.0)), stats=stats,
     )
