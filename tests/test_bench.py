@@ -192,3 +192,16 @@ def test_merged_runs_keep_every_scene_and_its_code_version(tmp_path):
     assert list(merged["scenes"]) == ["S1", "S2", "S6"]  # DESIGN §4's order, not the runs'
     assert merged["scenes"]["S6"]["code"]["head"] == "bbb" and merged["scenes"]["S1"]["code"]["head"] == "aaa"
     assert [p["started_utc"] for p in merged["parts"]] == ["t1", "t2"] and merged["elapsed_s"] == 2.0
+
+
+def test_cone_wavelengths_reach_the_quality_label_and_json():
+    from halo_addon.bench.measure import Setting
+
+    s = Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",), cone_wavelengths=8)
+    assert s.quality().cone_wavelengths == 8 and s.quality().cone_kinds == ("column",)
+    assert s.label() == "table cone 8 λ (column) 1° + lattice 2^20"
+    assert s.as_dict()["cone_wavelengths"] == 8
+    plain = Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",))
+    assert plain.quality().cone_wavelengths is None and "cone_wavelengths" not in plain.as_dict()
+    assert plain.label() == "table cone (column) 1° + lattice 2^20"
+    assert Setting("table", 0.5, 1, integrator="cone").label() == "table cone 0.5°"

@@ -8,6 +8,7 @@ the symmetry itself is tested below for the table). Tables are baked once per se
 shared temporary cache.
 """
 
+from dataclasses import replace
 import pathlib
 import json
 import math
@@ -636,3 +637,53 @@ def test_spectral_cone_mixed_on_the_polar_grid_equals_mixing_the_wavelengths_map
     assert mixed.maps.shape == expect.shape
     assert np.max(np.abs(mixed.maps - expect)) <= 1e-5 * float(np.max(np.abs(expect)))
     assert np.min(mixed.maps[2]) < 0.0
+
+
+def test_cone_wavelength_weights_are_linear_interpolation_in_the_refractive_index():
+    """Rows are a partition of unity on the nodes (ends included, evenly spread), reproduce any
+    function linear in n exactly, and fall back to the identity where no interval exists."""
+    n = np.array([1.3185, 1.3150, 1.3121, 1.3100, 1.3085, 1.3073, 1.3062])  # falling with λ
+    h = render_table.cone_wavelength_weights(n, 3)
+    nodes = np.flatnonzero(h.any(axis=0))
+    assert nodes.tolist() == [0, 3, 6]
+    np.testing.assert_allclose(h.sum(axis=1), 1.0, rtol=0, atol=1e-15)
+    assert np.all(h >= 0.0)
+    np.testing.assert_allclose(h @ n, n, rtol=0, atol=1e-15)  # f(n) = n
+    np.testing.assert_allclose(h @ (2.0 - 5.0 * n), 2.0 - 5.0 * n, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(h[nodes], np.eye(n.size)[nodes])  # nodes are themselves
+    # a wavelength between nodes 0 and 3 draws on those two only
+    assert set(np.flatnonzero(h[1])) == {0, 3}
+    for count in (None, n.size, n.size + 3):
+        np.testing.assert_array_equal(render_table.cone_wavelength_weights(n, count), np.eye(n.size))
+    np.testing.assert_array_equal(render_table.cone_wavelength_weights(n[[0, 2, 1]], 2), np.eye(3))
+    with pytest.raises(ValueError, match="cone_wavelengths"):
+        TableQuality("test", 2.0, 1 << 12, "cone", cone_wavelengths=1)
+
+
+def test_cone_wavelengths_fold_the_interpolation_into_the_mix():
+    """With ``cone_wavelengths`` the cone runs at the nodes only: the mixed maps equal the mix of
+    the unmixed render's node maps, each wavelength taking its interpolation weights (and the
+    forward fractions the same interpolation); the lattice and random laws keep every
+    wavelength; every wavelength a node gives the full render."""
+    pops = [POPULATIONS["random"], POPULATIONS["column"]]
+    scene = _scene(20.0, pops)
+    proj = EquirectProjection(*COARSE)
+    n_values = [1.3185, 1.3140, 1.3105, 1.3080, 1.3062]
+    mix = np.array([[0.1, 0.0, 0.9], [0.3, 0.2, 0.5], [0.5, 0.6, 0.0], [0.8, 0.4, -0.1], [1.0, 0.1, 0.0]])
+    q = TableQuality("test", 2.0, 1 << 12, "cone", cone_wavelengths=3)
+    mixed = render_table.render_table(scene, proj, n_values, quality=q, mix=mix)
+    assert mixed.info["integrators"].count("cone") == 3 and mixed.info["integrators"].count("cone (interpolated)") == 2
+    # the unmixed render's populations one at a time (the mixture is linear in them)
+    w = np.array([p.weight for p in pops]) / sum(p.weight for p in pops)
+    full = TableQuality("test", 2.0, 1 << 12, "cone")
+    rnd = render_table.render_table(_scene(20.0, [pops[0]]), proj, n_values, quality=full)
+    col = render_table.render_table(_scene(20.0, [pops[1]]), proj, n_values, quality=full)
+    h = render_table.cone_wavelength_weights(n_values, 3)
+    col_interp = np.einsum("lg,ghw->lhw", h, col.maps.astype(float))
+    expect = np.einsum("lc,lhw->chw", mix, w[0] * rnd.maps.astype(float) + w[1] * col_interp)
+    assert np.max(np.abs(mixed.maps - expect)) <= 1e-5 * float(np.max(np.abs(expect)))
+    np.testing.assert_allclose(mixed.forward_fraction, w[0] * rnd.forward_fraction + w[1] * (h @ col.forward_fraction),
+                               rtol=1e-12, atol=1e-15)
+    every = render_table.render_table(scene, proj, n_values, quality=replace(q, cone_wavelengths=5), mix=mix)
+    none = render_table.render_table(scene, proj, n_values, quality=full, mix=mix)
+    np.testing.assert_array_equal(every.maps, none.maps)

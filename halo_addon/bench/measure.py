@@ -51,17 +51,19 @@ class Setting:
     exit_model: str | None = None  # table lattice: render_table.EXIT_MODELS, the renderer's default when None
     cone_kinds: tuple | None = None  # table cone: TableQuality.cone_kinds (every kind the cone covers when None)
     cone_settings: tuple = ()  # table cone: TableQuality.cone_settings, (ConeSettings field, value) pairs
+    cone_wavelengths: int | None = None  # table cone: TableQuality.cone_wavelengths (every wavelength when None)
 
     def label(self, random_only=False):
         if self.method == "table":
             if random_only:
                 return f"table {self.table_resolution_deg:g}°"
+            fine = " fine" if self.cone_settings else ""
+            nodes = "" if self.cone_wavelengths is None else f" {self.cone_wavelengths} λ"
             if self.integrator == "cone" and self.cone_kinds is not None:
-                fine = " fine" if self.cone_settings else ""
-                return (f"table cone{fine} ({'+'.join(self.cone_kinds)}) {self.table_resolution_deg:g}° "
+                return (f"table cone{fine}{nodes} ({'+'.join(self.cone_kinds)}) {self.table_resolution_deg:g}° "
                         f"+ lattice 2^{int(round(np.log2(self.orientations)))}")
             if self.integrator == "cone":
-                return f"table cone {self.table_resolution_deg:g}°" + (" fine" if self.cone_settings else "")
+                return f"table cone{nodes} {self.table_resolution_deg:g}°{fine}"
             tiers = "" if self.beam_tiers is None else (" exact" if tuple(self.beam_tiers) == EXACT_TIERS else
                                                        " tiers " + "/".join(str(st) for _, st in self.beam_tiers))
             exits = "" if self.exit_model is None else f" {self.exit_model} exits"
@@ -86,13 +88,16 @@ class Setting:
             d["cone_kinds"] = list(self.cone_kinds)
         if self.cone_settings:
             d["cone_settings"] = {k: v for k, v in self.cone_settings}
+        if self.cone_wavelengths is not None:
+            d["cone_wavelengths"] = int(self.cone_wavelengths)
         return d
 
     def quality(self):
         extra = {} if self.exit_model is None else {"exit_model": self.exit_model}
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
-                            cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings), **extra)
+                            cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings),
+                            cone_wavelengths=self.cone_wavelengths, **extra)
 
 
 def _mix(wavelengths):

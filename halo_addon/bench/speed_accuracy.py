@@ -58,7 +58,11 @@ def full_plan(name, scene):
                  Setting("table", 2.0, 1 << 21, exit_model="linear"),
                  # the cone for the columns (their lattice noise falls slowest), the lattice for the plates
                  Setting("table", 2.0, 1 << 20, integrator="cone", cone_kinds=("column",)),
-                 Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",))]
+                 Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",)),
+                 # … at 8 and 5 of the 16 wavelengths, the others interpolated in n
+                 # (TableQuality.cone_wavelengths: the cone's cost is per wavelength)
+                 Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",), cone_wavelengths=8),
+                 Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",), cone_wavelengths=5)]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:

@@ -125,6 +125,13 @@ class TableQuality:
     cone_settings : tuple of (str, value)
         :class:`render_cone.ConeSettings` fields that differ from its defaults (the references
         refine the cone's polar grid this way).
+    cone_wavelengths : int or None
+        With ``integrator="cone"`` and a render that mixes its wavelengths (``mix``): the cone
+        computes its polar maps at this many of the render's wavelengths (evenly spread, the
+        ends included) and takes the others by linear interpolation in the refractive index,
+        folded into the mixing weights (:func:`cone_wavelength_weights`). None (default):
+        every wavelength. The cone's cost is per wavelength and its result noise-free, so it
+        is where dropping wavelengths pays; the lattice already shares one budget among them.
     """
 
     name: str = "final"
@@ -136,8 +143,12 @@ class TableQuality:
     exit_model: str = "exact"
     cone_kinds: tuple | None = None
     cone_settings: tuple = ()
+    cone_wavelengths: int | None = None
 
     def __post_init__(self):
+        if self.cone_wavelengths is not None and not (isinstance(self.cone_wavelengths, (int, np.integer))
+                                                      and self.cone_wavelengths >= 2):
+            raise ValueError(f"cone_wavelengths must be None or an integer ≥ 2, got {self.cone_wavelengths!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         if self.exit_model not in EXIT_MODELS:
@@ -172,6 +183,29 @@ class TableQuality:
     def tiers(self):
         """The beam tiers in use."""
         return BEAM_TIERS if self.beam_tiers is None else self.beam_tiers
+
+
+def cone_wavelength_weights(n_values, count):
+    """Linear interpolation in the refractive index from ``count`` of ``n_values``: (L, L) ``h``.
+
+    Row l holds the weights of map l on the node wavelengths (columns of the others are 0):
+    ``map_l ≈ Σ_g h[l, g] map_g``. Nodes are ``count`` indices spread evenly over 0 … L − 1,
+    the ends included; between two nodes a wavelength's weights are its fraction of their
+    refractive-index interval. The identity when ``count`` is None or ≥ L, or when the
+    indices are not monotonic (then no interval is defined).
+    """
+    n = np.asarray(n_values, dtype=float)
+    size = n.size
+    d = np.diff(n)
+    if count is None or count >= size or not (np.all(d > 0) or np.all(d < 0)):
+        return np.eye(size)
+    nodes = np.unique(np.round(np.linspace(0, size - 1, int(count))).astype(int))
+    h = np.zeros((size, size))
+    for a, b in zip(nodes[:-1], nodes[1:]):  # per node interval (count − 1 of them)
+        t = (n[a:b + 1] - n[a]) / (n[b] - n[a])
+        h[a:b + 1, a] = 1.0 - t
+        h[a:b + 1, b] = t
+    return h
 
 
 def check_beam_tiers(tiers):
@@ -348,13 +382,23 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     maps = np.zeros((n_values.size if mix is None else mix.shape[1], projection.height, projection.width))
     bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
     mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
+    if mix is not None:
+        # The cone's wavelengths: cone_mix[g] mixes node g's polar map (zero rows: not a node).
+        cone_h = cone_wavelength_weights(n_values, q.cone_wavelengths)
+        cone_mix = cone_h.T @ mix
+        cone_forward = np.zeros((len(scene.populations), n_values.size))  # per population and node
     for li, n in enumerate(n_values):
         acc = np.zeros((projection.height, projection.width))
         # The fine-grid map of this index's lattice (and unmixed cone) populations, allocated by
         # the first one: a spectral render whose oriented laws all go through the cone's mixed
         # polar maps has none to mix.
         oriented = None
-        for pop, w in zip(scene.populations, weights):
+        for pi, (pop, w) in enumerate(zip(scene.populations, weights)):
+            cone = pop.orientation.kind != "random" and uses_cone(pop, q, is_equirect)
+            if cone and mix is not None and not cone_h[:, li].any():
+                if q.integrator == "cone":
+                    info.setdefault("integrators", []).append("cone (interpolated)")
+                continue  # this wavelength's cone map comes from its neighbouring nodes
             t0 = time.perf_counter()
             spec = TableSpec(pop.aspect, float(n), q.table_resolution_deg, scene.max_internal)
             table, hit = cache.get(spec)
@@ -362,7 +406,6 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             t_tables += t1 - t0
             info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
             _warn_narrow_tilt(pop, q, info)
-            cone = pop.orientation.kind != "random" and uses_cone(pop, q, is_equirect)
             if q.integrator == "cone" and pop.orientation.kind != "random":
                 info.setdefault("integrators", []).append("cone" if cone else "lattice")
             if cone and mix is not None:
@@ -372,7 +415,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 polar, fwd, q_splat = cone_polar(table, pop, s_world, sun.disk_diameter_rad, scene.path_filter, q.cone())
                 slot = mixed_polar.setdefault((polar.shape, q_splat), np.zeros((mix.shape[1],) + polar.shape))
                 for c in range(mix.shape[1]):
-                    slot[c] += (w * mix[li, c]) * polar
+                    slot[c] += (w * cone_mix[li, c]) * polar
+                cone_forward[pi, li] = fwd
+                t_render += time.perf_counter() - t1
+                continue  # its forward fraction is interpolated like its map, after the loop
             elif cone:
                 from .render_cone import render_cone
 
@@ -402,6 +448,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         t1 = time.perf_counter()
         maps[li] = acc + _finish_oriented(oriented, sun, is_equirect, fine, projection)
         t_render += time.perf_counter() - t1
+    if mix is not None:
+        forward += (weights[:, None] * (cone_forward @ cone_h.T)).sum(axis=0)
     if mixed_polar:
         from .render_cone import polar_to_projection
 
