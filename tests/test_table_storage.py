@@ -263,3 +263,33 @@ def test_openimageio_fallback_writes_and_reads_the_same_table(table, reloaded, t
     for other in (via_oiio, written_by_oiio, read_by_openexr):
         for f in table3d._ARRAY_FIELDS:
             _assert_same(getattr(other, f), getattr(back, f))
+
+
+def test_cache_removes_tables_of_other_formats_before_it_saves(table, tmp_path, monkeypatch):
+    """An upgrade's first bake frees the disk of tables no version of this code can read; files
+    of this format, foreign files and unreadable files stay."""
+    current = tmp_path / f"table_{table.spec.key()}.exr"
+    save_table(current, table)
+    old = tmp_path / "table_0123456789abcdef.exr"
+    save_table(old, table)
+    monkeypatch.setattr(table3d, "TABLE_FORMAT_VERSION", TABLE_FORMAT_VERSION + 1)
+    newer = tmp_path / "table_fedcba9876543210.exr"
+    save_table(newer, table)  # as a later version would write it
+    monkeypatch.setattr(table3d, "TABLE_FORMAT_VERSION", TABLE_FORMAT_VERSION)
+    exr_io.write_exr(tmp_path / "table_notatable.exr", {"R": np.zeros((2, 2))}, {"halo.kind": "something_else"})
+    (tmp_path / "table_broken.exr").write_bytes(b"not an exr")
+    (tmp_path / "notes.txt").write_text("mine")
+    assert exr_io.read_exr_header(old)["halo.table.format"] == str(TABLE_FORMAT_VERSION)
+    # The file written as "old" is the current format: nothing of another format yet but `newer`.
+    removed = TableCache(str(tmp_path)).remove_other_formats()
+    assert removed == [str(newer)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [current.name, old.name, "table_notatable.exr", "table_broken.exr", "notes.txt"])
+    # Through a bake: the first save in this process and folder runs the check.
+    monkeypatch.setattr(table3d, "_CHECKED_FORMATS", set())
+    monkeypatch.setattr(table3d, "TABLE_FORMAT_VERSION", TABLE_FORMAT_VERSION + 1)
+    spec = TableSpec(1.0, N_ICE, 6.0, None)
+    TableCache(str(tmp_path), workers=1).get(spec)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert current.name not in names and old.name not in names
+    assert {"table_notatable.exr", "table_broken.exr", "notes.txt"} <= set(names) and len(names) == 4

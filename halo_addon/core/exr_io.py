@@ -283,6 +283,33 @@ def read_exr(path, *, backend=None, layers=False):
     return next(iter(_read(path, backend, layers, first_only=True).values()))
 
 
+def read_exr_header(path, *, backend=None):
+    """The string attributes of the first part's header, without reading any pixels.
+
+    Raises
+    ------
+    FileNotFoundError, OSError
+        As :func:`read_exr`.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no such EXR file: {path!r}")
+    name, module = _import_backend(backend)
+    try:
+        if name == "openexr":
+            with module.File(path, header_only=True) as f:
+                return _string_attributes(f.header().items())
+        inp = module.ImageInput.open(path)
+        if inp is None:
+            raise OSError(module.geterror())
+        try:
+            return _string_attributes((a.name, a.value) for a in inp.spec().extra_attribs)
+        finally:
+            inp.close()
+    except (RuntimeError, ValueError) as exc:
+        raise OSError(f"cannot read EXR file {path!r}: {exc}") from exc
+
+
 def read_exr_parts(path, *, backend=None, layers=False):
     """Read every part of an EXR file.
 

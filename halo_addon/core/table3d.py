@@ -979,6 +979,10 @@ def default_cache_dir():
     return os.path.join(os.path.expanduser("~"), ".cache", "halo_addon", "tables")
 
 
+#: Cache folders whose tables of other formats this process has removed (TableCache.remove_other_formats).
+_CHECKED_FORMATS = set()
+
+
 class TableCache:
     """Tables on disk keyed by their inputs (:meth:`TableSpec.key`), plus an in-memory layer."""
 
@@ -990,6 +994,34 @@ class TableCache:
 
     def path_for(self, spec):
         return os.path.join(self.root, f"table_{spec.key()}.exr")
+
+    def remove_other_formats(self):
+        """Delete the cache's tables of other :data:`TABLE_FORMAT_VERSION` s (no version of this
+        code can read them, and a 0.25° table holds 170–240 MB); unreadable files are left.
+        Called before the first save per cache folder and process: an upgrade frees the disk
+        of the tables it obsoletes. Returns the paths removed."""
+        removed = []
+        try:
+            names = sorted(os.listdir(self.root))
+        except OSError:
+            return removed
+        from . import exr_io
+
+        for name in names:
+            if not (name.startswith("table_") and name.endswith(".exr")):
+                continue
+            path = os.path.join(self.root, name)
+            try:
+                header = exr_io.read_exr_header(path)
+            except (OSError, ValueError, ImportError):
+                continue
+            if header.get("halo.kind") == "incidence_table" and header.get("halo.table.format") != str(TABLE_FORMAT_VERSION):
+                try:
+                    os.remove(path)
+                    removed.append(path)
+                except OSError:
+                    pass
+        return removed
 
     def get(self, spec):
         """Return ``(table, hit)``: loaded from memory or disk, else baked and saved."""
@@ -1009,6 +1041,10 @@ class TableCache:
         if table is None:
             table = bake_table(spec, workers=self.workers)
             os.makedirs(self.root, exist_ok=True)
+            root = os.path.abspath(self.root)
+            if root not in _CHECKED_FORMATS:
+                _CHECKED_FORMATS.add(root)
+                self.remove_other_formats()
             save_table(path, table, compression=self.compression)
             table = as_stored(table)  # a bake renders as its reload will
         self._memory[key] = table
