@@ -52,8 +52,13 @@ class Setting:
     cone_kinds: tuple | None = None  # table cone: TableQuality.cone_kinds (every kind the cone covers when None)
     cone_settings: tuple = ()  # table cone: TableQuality.cone_settings, (ConeSettings field, value) pairs
     cone_wavelengths: int | None = None  # table cone: TableQuality.cone_wavelengths (every wavelength when None)
+    supersample: int | None = None  # table: TableQuality.supersample (render_table.DEFAULT_SUPERSAMPLE when None)
 
     def label(self, random_only=False):
+        base = self._label(random_only)
+        return base if self.supersample is None else f"{base} {self.supersample}× grid"
+
+    def _label(self, random_only):
         if self.method == "table":
             if random_only:
                 return f"table {self.table_resolution_deg:g}°"
@@ -90,10 +95,14 @@ class Setting:
             d["cone_settings"] = {k: v for k, v in self.cone_settings}
         if self.cone_wavelengths is not None:
             d["cone_wavelengths"] = int(self.cone_wavelengths)
+        if self.supersample is not None:
+            d["supersample"] = int(self.supersample)
         return d
 
     def quality(self):
         extra = {} if self.exit_model is None else {"exit_model": self.exit_model}
+        if self.supersample is not None:
+            extra["supersample"] = int(self.supersample)
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
                             cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings),

@@ -46,7 +46,14 @@ INDEPENDENT_DIR = os.environ.get(
 #: S2–S5 references on 0.25° tables (keyed by their setting, no version bump needed).
 #: 6: the lattice's exit directions exact from the path (render_table.EXIT_MODELS): at 0.25°
 #: the maps moved by 0.013 / 0.028 / 0.030 % (S2 / S3 / S4, common lattice); S6 on 1° tables.
-REFERENCE_MAP_VERSION = 6
+#: 7: oriented maps on a 3× fine grid by default (render_table.DEFAULT_SUPERSAMPLE), the
+#: references on 4× (REFERENCE_SUPERSAMPLE): the 2× grid of version 6 blurred narrow features
+#: (a σ 1° subsun by 1.9 % against its closed form), unseen by references sharing that grid.
+REFERENCE_MAP_VERSION = 7
+#: Fine-grid factor of the oriented references (render_table.TableQuality.supersample): against
+#: the closed-form subsun, 4× gives 1.85 / 0.58 / 0.41 % where the benchmarked 3× gives 3.14 /
+#: 0.94 / 0.52 % (σ, sun = 0.5°, 10° / 1°, 20° / 2°, 30°), so the points carry their grid's error.
+REFERENCE_SUPERSAMPLE = 4
 #: Lattice offset of the references built on the scrambled lattice (S3, S6); their check is offset + 1.
 REFERENCE_LATTICE_OFFSET = 1000
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
@@ -107,6 +114,7 @@ def full_reference_specs():
     """
     specs = {}
     x = EXACT_TIERS  # oriented references thin no beams
+    ss = REFERENCE_SUPERSAMPLE
     # Lattice offsets of the rebuilt references (S3, S6): no benchmark point shares them, and
     # the check is an independent replicate, so the difference bounds the reference's own error
     # (against its own first half it over-read: S3 1.03 % where a replicate differed by 0.65 %).
@@ -118,22 +126,24 @@ def full_reference_specs():
             # 0.25° tables; the lattice for the plates (2^21 orientations per wavelength, unsplit
             # noise), the cone on a refined polar grid for the columns, the random profile exact.
             n = SPECTRAL_PLATE_ORIENTATIONS_PER_INDEX * S6_WAVELENGTHS
-            mixed = dict(integrator="cone", cone_kinds=("column",), beam_tiers=x)
+            mixed = dict(integrator="cone", cone_kinds=("column",), beam_tiers=x, supersample=ss)
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, n, cone_settings=FINE_CONE, lattice_offset=ref_offset,
                                                       **mixed),
                                         Setting("table", 0.25, n // 2, lattice_offset=check_offset, **mixed),
                                         CROSSCHECK_RAYS_SPECTRAL)
         elif name == "S3":
             # 2^26: 31 min CPU on this machine (2026-12-15, under load 3), its check 2^24 another 8.
-            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 26, beam_tiers=x, lattice_offset=ref_offset),
-                                        Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=check_offset),
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 26, beam_tiers=x, lattice_offset=ref_offset,
+                                                      supersample=ss),
+                                        Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=check_offset,
+                                                supersample=ss),
                                         CROSSCHECK_RAYS)
         elif name in PAPER_SCENES:
-            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x),
-                                        Setting("table", 0.25, 1 << 20, beam_tiers=x), CROSSCHECK_RAYS)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x, supersample=ss),
+                                        Setting("table", 0.25, 1 << 20, beam_tiers=x, supersample=ss), CROSSCHECK_RAYS)
         else:
-            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 22, beam_tiers=x),
-                                        Setting("table", 0.25, 1 << 21, beam_tiers=x), CROSSCHECK_RAYS)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 22, beam_tiers=x, supersample=ss),
+                                        Setting("table", 0.25, 1 << 21, beam_tiers=x, supersample=ss), CROSSCHECK_RAYS)
     return specs
 
 

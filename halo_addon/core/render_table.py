@@ -62,6 +62,19 @@ MIN_ORIENTATIONS_PER_INDEX = 1 << 15
 ORIENTATION_CHUNK = 1 << 15
 
 
+#: Oriented maps are splatted bilinearly onto a grid this many times finer, convolved with the
+#: solar disk there, then binned by solid angle (DESIGN §1 asks for pixel means). The fine grid
+#: still blurs: the splat's tent (variance 1/6 fine pixel² per axis) and the disk convolution's
+#: constant pixels (1/12). Against the closed-form subsun of tilted plates (disk by quadrature,
+#: tests/test_closed_form_subsun.py), the window's relative L1 at 0.25° pixels went, for
+#: (σ, sun) = (0.5°, 10°) / (1°, 20°) / (2°, 30°): 6.60 / 1.91 / 0.82 % at 2×, 3.14 / 0.94 / 0.52 %
+#: at 3×, 1.85 / 0.58 / 0.41 % at 4× — the same for the lattice at 0.5° and 1° tables and 2^19 or
+#: 2^21 orientations, so the benchmark's references, sharing the grid, could not see it. 3×
+#: cost S2 (0.5°, 2^19) 13 % more CPU and 279 → 513 MiB peak (S3's cone 0–12 %, 532 → 585);
+#: 4× (the references' choice) costs more memory again. Pixel-mean maps from the random
+#: profile (:func:`profile_to_projection`) are exact and take no fine grid.
+DEFAULT_SUPERSAMPLE = 3
+
 #: How oriented populations are integrated: ``lattice`` (the orientation lattice, every law and
 #: projection; the default) or ``cone`` (:mod:`render_cone`: exact along the turn about the
 #: sun, for laws set by the c-axis alone — plates, columns — on equirect maps). Measured on S2
@@ -132,6 +145,9 @@ class TableQuality:
         folded into the mixing weights (:func:`cone_wavelength_weights`). None (default):
         every wavelength. The cone's cost is per wavelength and its result noise-free, so it
         is where dropping wavelengths pays; the lattice already shares one budget among them.
+    supersample : int
+        Oriented maps are splatted on a grid this many times finer each way, convolved with the
+        solar disk there and binned (:data:`DEFAULT_SUPERSAMPLE`; the reference preset: 4).
     """
 
     name: str = "final"
@@ -144,8 +160,11 @@ class TableQuality:
     cone_kinds: tuple | None = None
     cone_settings: tuple = ()
     cone_wavelengths: int | None = None
+    supersample: int = DEFAULT_SUPERSAMPLE
 
     def __post_init__(self):
+        if not (isinstance(self.supersample, (int, np.integer)) and 1 <= self.supersample <= 8):
+            raise ValueError(f"supersample must be an integer in 1…8, got {self.supersample!r}")
         if self.cone_wavelengths is not None and not (isinstance(self.cone_wavelengths, (int, np.integer))
                                                       and self.cone_wavelengths >= 2):
             raise ValueError(f"cone_wavelengths must be None or an integer ≥ 2, got {self.cone_wavelengths!r}")
@@ -226,7 +245,7 @@ def check_beam_tiers(tiers):
 QUALITY_PRESETS = {
     "preview": TableQuality("preview", 2.0, 1 << 16),
     "final": TableQuality("final", 1.0, 1 << 19),
-    "reference": TableQuality("reference", 0.5, 1 << 22, beam_tiers=EXACT_TIERS),
+    "reference": TableQuality("reference", 0.5, 1 << 22, beam_tiers=EXACT_TIERS, supersample=4),
 }
 
 
@@ -370,7 +389,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     # 2^20: 0.72% — the colour weights' lobes leave each bin's own noise in the RGB map.
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
-    fine = _finer_projection(projection, SUPERSAMPLE) or projection
+    fine = _finer_projection(projection, q.supersample) or projection
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
     if mix is not None:
@@ -490,7 +509,7 @@ def _finish_oriented(oriented, sun, is_equirect, fine, projection):
 
         oriented = convolve_solar_disk(oriented, sun.disk_diameter_rad)  # linear: once per map
     if fine is not projection:
-        oriented = _bin_to(oriented, fine, projection, SUPERSAMPLE)
+        oriented = _bin_to(oriented, fine, projection, fine.width // projection.width)
     return oriented
 
 
@@ -1125,11 +1144,6 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     return out / total_area, forward / total_area
 
 
-#: Oriented maps are splatted bilinearly onto a grid this many times finer, convolved with the
-#: solar disk there, then binned by solid angle: pixel means of a map blurred by a tent of
-#: 1/SUPERSAMPLE pixel (DESIGN §1 asks for pixel means; a bilinear splat at the map's own size
-#: blurs by a whole pixel, and a disk of one pixel's radius is poorly resolved on the map's grid).
-SUPERSAMPLE = 2
 
 
 def _finer_projection(projection, k):
