@@ -205,3 +205,21 @@ def test_cone_wavelengths_reach_the_quality_label_and_json():
     assert plain.quality().cone_wavelengths is None and "cone_wavelengths" not in plain.as_dict()
     assert plain.label() == "table cone (column) 1° + lattice 2^20"
     assert Setting("table", 0.5, 1, integrator="cone").label() == "table cone 0.5°"
+
+
+def test_supersample_reaches_the_quality_label_and_json():
+    from halo_addon.bench.measure import Setting
+    from halo_addon.bench.reference import REFERENCE_SUPERSAMPLE, full_reference_specs
+    from halo_addon.core.render_table import DEFAULT_SUPERSAMPLE, TableQuality
+
+    s = Setting("table", 0.5, 1 << 19, supersample=2)
+    assert s.quality().supersample == 2 and s.as_dict()["supersample"] == 2
+    assert s.label() == "table 0.5° 2^19 2× grid"
+    assert Setting("table", 0.5, 1 << 19).quality().supersample == DEFAULT_SUPERSAMPLE
+    # every oriented reference and its check on the finer grid; the random profile needs none
+    for name, spec in full_reference_specs().items():
+        if name != "S1":
+            assert spec.setting.supersample == spec.check.supersample == REFERENCE_SUPERSAMPLE > DEFAULT_SUPERSAMPLE
+    for bad in (0, 9, 2.5):
+        with pytest.raises(ValueError, match="supersample"):
+            TableQuality("t", 1.0, 1 << 12, supersample=bad)

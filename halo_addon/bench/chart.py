@@ -8,8 +8,11 @@ STYLE = {"table": ("tab:blue", "o"), "montecarlo": ("tab:red", "s"), "paper": ("
 #: Series drawn from the table/paper points: (method, legend label, which settings, marker or
 #: None for the method's, joined by a line).
 _TABLE_SERIES = (
-    ("table", "table", lambda st: st.get("integrator") != "cone" and st.get("exit_model") != "linear", None, True),
-    ("table", "table, cone", lambda st: st.get("integrator") == "cone", "^", True),
+    ("table", "table", lambda st: st.get("integrator") != "cone" and st.get("exit_model") != "linear"
+     and st.get("supersample") is None, None, True),
+    ("table", "table, cone", lambda st: st.get("integrator") == "cone" and st.get("supersample") is None, "^", True),
+    ("table", "table, other map grid", lambda st: st.get("supersample") is not None and st.get("integrator") != "cone",
+     "x", False),
     ("table", "table, first-order exits", lambda st: st.get("exit_model") == "linear", "o", False),
     ("paper", "paper", lambda st: True, None, True),
 )

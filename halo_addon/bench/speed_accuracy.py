@@ -72,7 +72,9 @@ def full_plan(name, scene):
                  # 0.25° table's resolution error (0.5° against 0.25° is 0.18 % on S4).
                  Setting("table", 0.25, 1 << 20),
                  # the first-order exit directions of sessions before the exact ones
-                 Setting("table", 1.0, 1 << 19, exit_model="linear"), Setting("table", 0.5, 1 << 19, exit_model="linear")]
+                 Setting("table", 1.0, 1 << 19, exit_model="linear"), Setting("table", 0.5, 1 << 19, exit_model="linear"),
+                 # the map grid (TableQuality.supersample): the former 2× and the references' 4×
+                 Setting("table", 0.5, 1 << 19, supersample=2), Setting("table", 0.5, 1 << 19, supersample=4)]
         if all(p.orientation.kind in ("plate", "column") for p in scene.populations):
             # The opt-in cone integration (no orientation count).
             table += [Setting("table", r, 1, integrator="cone") for r in (1.0, 0.7, 0.5)]
