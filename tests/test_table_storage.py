@@ -280,6 +280,10 @@ def test_cache_removes_tables_of_other_formats_before_it_saves(table, tmp_path, 
     (tmp_path / "table_broken.exr").write_bytes(b"not an exr")
     (tmp_path / "notes.txt").write_text("mine")
     assert exr_io.read_exr_header(old)["halo.table.format"] == str(TABLE_FORMAT_VERSION)
+    with pytest.raises(OSError, match="cannot read"):
+        exr_io.read_exr_header(tmp_path / "table_broken.exr")
+    with pytest.raises(FileNotFoundError):
+        exr_io.read_exr_header(tmp_path / "missing.exr")
     # The file written as "old" is the current format: nothing of another format yet but `newer`.
     removed = TableCache(str(tmp_path)).remove_other_formats()
     assert removed == [str(newer)]

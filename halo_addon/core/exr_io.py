@@ -29,6 +29,7 @@ difference: OpenImageIO's reader drops attributes whose value is the empty strin
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 import os
 import tempfile
 
@@ -291,23 +292,18 @@ def read_exr_header(path, *, backend=None):
     FileNotFoundError, OSError
         As :func:`read_exr`.
     """
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"no such EXR file: {path!r}")
-    name, module = _import_backend(backend)
-    try:
+    path, name, module = _existing(path, backend)
+    with _corrupt_as_oserror(path):
         if name == "openexr":
             with module.File(path, header_only=True) as f:
                 return _string_attributes(f.header().items())
         inp = module.ImageInput.open(path)
         if inp is None:
-            raise OSError(module.geterror())
+            raise OSError(f"OpenImageIO cannot read {path!r}: {module.geterror()}")
         try:
             return _string_attributes((a.name, a.value) for a in inp.spec().extra_attribs)
         finally:
             inp.close()
-    except (RuntimeError, ValueError) as exc:
-        raise OSError(f"cannot read EXR file {path!r}: {exc}") from exc
 
 
 def read_exr_parts(path, *, backend=None, layers=False):
@@ -327,20 +323,32 @@ def read_exr_parts(path, *, backend=None, layers=False):
     return _read(path, backend, layers, first_only=False)
 
 
-def _read(path, backend, layers, first_only):
+def _existing(path, backend):
+    """``(path as str, backend name, module)`` for a file that exists (else FileNotFoundError)."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no such EXR file: {path!r}")
-    name, module = _import_backend(backend)
+    return (path,) + _import_backend(backend)
+
+
+@contextmanager
+def _corrupt_as_oserror(path):
+    """The libraries' ways of saying "corrupt" (RuntimeError, ValueError) as OSError."""
     try:
+        yield
+    except (RuntimeError, ValueError) as exc:
+        raise OSError(f"cannot read EXR file {path!r}: {exc}") from exc
+
+
+def _read(path, backend, layers, first_only):
+    path, name, module = _existing(path, backend)
+    with _corrupt_as_oserror(path):
         if name == "openexr":
             parts = _read_openexr(module, path, layers, first_only)
         else:
             parts = _read_oiio(module, path, layers, first_only)
             if layers:  # layers whose channels OpenImageIO did not list together
                 parts = {k: (_group_layers(c), h) for k, (c, h) in parts.items()}
-    except (RuntimeError, ValueError) as exc:  # the libraries' ways of saying "corrupt"
-        raise OSError(f"cannot read EXR file {path!r}: {exc}") from exc
     if not parts:  # OpenEXR reports a truncated file as one without parts
         raise OSError(f"cannot read EXR file {path!r}: no readable part")
     return {k: (dict(sorted(c.items())), h) for k, (c, h) in parts.items()}
