@@ -209,8 +209,8 @@ def test_cone_wavelengths_reach_the_quality_label_and_json():
 
 def test_supersample_reaches_the_quality_label_and_json():
     from halo_addon.bench.measure import Setting
-    from halo_addon.bench.reference import REFERENCE_SUPERSAMPLE, full_reference_specs
-    from halo_addon.core.render_table import DEFAULT_SUPERSAMPLE, TableQuality
+    from halo_addon.bench.reference import full_reference_specs
+    from halo_addon.core.render_table import DEFAULT_SUPERSAMPLE, REFERENCE_SUPERSAMPLE, TableQuality
 
     s = Setting("table", 0.5, 1 << 19, supersample=2)
     assert s.quality().supersample == 2 and s.as_dict()["supersample"] == 2

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from ..core.render_table import EXACT_TIERS
+from ..core.render_table import EXACT_TIERS, REFERENCE_SUPERSAMPLE
 from ..core.scene_json import scene_to_dict
 from .measure import Setting, bench_dir, error, render_rgb, scene_sun_dir, table_cache
 from .scenes import PAPER_SCENES, S6_WAVELENGTHS, build_scenes, is_random_only
@@ -50,10 +50,6 @@ INDEPENDENT_DIR = os.environ.get(
 #: references on 4× (REFERENCE_SUPERSAMPLE): the 2× grid of version 6 blurred narrow features
 #: (a σ 1° subsun by 1.9 % against its closed form), unseen by references sharing that grid.
 REFERENCE_MAP_VERSION = 7
-#: Fine-grid factor of the oriented references (render_table.TableQuality.supersample): against
-#: the closed-form subsun, 4× gives 1.85 / 0.58 / 0.41 % where the benchmarked 3× gives 3.14 /
-#: 0.94 / 0.52 % (σ, sun = 0.5°, 10° / 1°, 20° / 2°, 30°), so the points carry their grid's error.
-REFERENCE_SUPERSAMPLE = 4
 #: Lattice offset of the references built on the scrambled lattice (S3, S6); their check is offset + 1.
 REFERENCE_LATTICE_OFFSET = 1000
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).

@@ -27,8 +27,7 @@ import numpy as np
 
 from ..core.beams import direction_from_angles, trace_beams
 from ..core.exr_io import COMPRESSIONS
-from ..core.table3d import (TABLE_COMPRESSION, TABLE_FORMAT_VERSION, TABLE_PRUNE_TOL, TableSpec, as_stored, bake_table,
-                            load_table, save_table)
+from ..core.table3d import TABLE_COMPRESSION, TABLE_FORMAT_VERSION, TABLE_PRUNE_TOL, TableSpec, bake_table, load_table, save_table
 
 BAKE_TARGET_S = 10.0
 RELOAD_TARGET_S = 0.5
@@ -136,11 +135,12 @@ def table_figures(aspect, resolution_deg, workers=None, tmpdir=None, compression
             t0, c0 = time.perf_counter(), time.process_time()
             back = load_table(path)
             reloads.append((time.perf_counter() - t0, time.process_time() - c0))
+            loaded_bytes = back.nbytes  # what a render holds (half-precision fields as stored)
             del back
         fresh_wall, fresh_cpu = fresh_process_reload(path) if fresh else (math.nan, math.nan)
         load_after = os.getloadavg()[0]
     wall, cpu = sorted(reloads)[len(reloads) // 2]
-    return {**summary, "bake_target_s": BAKE_TARGET_S, "bake_cpu_seconds": bake_cpu, "bytes_in_memory": as_stored(table).nbytes,
+    return {**summary, "bake_target_s": BAKE_TARGET_S, "bake_cpu_seconds": bake_cpu, "bytes_in_memory": loaded_bytes,
             "bytes_on_disk": disk_bytes, "compression": compression, "table_format": TABLE_FORMAT_VERSION,
             "save_seconds": save_s, "reload_seconds": wall, "reload_cpu_seconds": cpu,
             "reload_seconds_all": [r[0] for r in reloads], "reload_cpu_seconds_all": [r[1] for r in reloads],

@@ -71,9 +71,12 @@ ORIENTATION_CHUNK = 1 << 15
 #: at 3×, 1.85 / 0.58 / 0.41 % at 4× — the same for the lattice at 0.5° and 1° tables and 2^19 or
 #: 2^21 orientations, so the benchmark's references, sharing the grid, could not see it. 3×
 #: cost S2 (0.5°, 2^19) 13 % more CPU and 279 → 513 MiB peak (S3's cone 0–12 %, 532 → 585);
-#: 4× (the references' choice) costs more memory again. Pixel-mean maps from the random
+#: 4× (REFERENCE_SUPERSAMPLE) costs more memory again. Pixel-mean maps from the random
 #: profile (:func:`profile_to_projection`) are exact and take no fine grid.
 DEFAULT_SUPERSAMPLE = 3
+#: The fine grid of the reference preset and of the benchmark's references (2.8 GB peak for S2
+#: at 1440 × 720): the benchmarked points, on DEFAULT_SUPERSAMPLE, carry their grid's error.
+REFERENCE_SUPERSAMPLE = 4
 
 #: How oriented populations are integrated: ``lattice`` (the orientation lattice, every law and
 #: projection; the default) or ``cone`` (:mod:`render_cone`: exact along the turn about the
@@ -147,7 +150,8 @@ class TableQuality:
         is where dropping wavelengths pays; the lattice already shares one budget among them.
     supersample : int
         Oriented maps are splatted on a grid this many times finer each way, convolved with the
-        solar disk there and binned (:data:`DEFAULT_SUPERSAMPLE`; the reference preset: 4).
+        solar disk there and binned (:data:`DEFAULT_SUPERSAMPLE`; the reference preset
+        :data:`REFERENCE_SUPERSAMPLE`).
     """
 
     name: str = "final"
@@ -245,7 +249,7 @@ def check_beam_tiers(tiers):
 QUALITY_PRESETS = {
     "preview": TableQuality("preview", 2.0, 1 << 16),
     "final": TableQuality("final", 1.0, 1 << 19),
-    "reference": TableQuality("reference", 0.5, 1 << 22, beam_tiers=EXACT_TIERS, supersample=4),
+    "reference": TableQuality("reference", 0.5, 1 << 22, beam_tiers=EXACT_TIERS, supersample=REFERENCE_SUPERSAMPLE),
 }
 
 
@@ -1142,8 +1146,6 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     if total_area <= 0.0:
         return out, 0.0
     return out / total_area, forward / total_area
-
-
 
 
 def _finer_projection(projection, k):

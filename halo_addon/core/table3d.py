@@ -921,9 +921,9 @@ def _read_table(path):
     n_beams, n_nodes, n_paths = int(layout["beams"]), int(layout["nodes"]), int(layout["paths"])
 
     def beam(name, shape=()):
+        """Channel ``name`` (``beam.<field>``) as (B, *shape): per-beam vectors have a part of their own."""
         size = n_beams * math.prod(shape)
-        part = parts.get("beams." + name[len("beam."):], (channels,))[0] if shape else channels
-        a = part[name]
+        a = (parts["beams." + name[len("beam."):]][0] if shape else channels)[name]
         if a.ndim != 2 or a.size < size:
             raise ValueError(f"{path}: channel {name!r} has shape {a.shape}, too small for {n_beams} beams")
         return a.reshape(-1)[:size].reshape(n_beams, *shape)
