@@ -201,10 +201,15 @@ def test_no_nan_or_inf_for_any_kind_mixture_or_spectrum():
 
 
 def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps():
-    """``mix``: the solar disk and binning are linear, so mixing before them changes nothing."""
+    """``mix``: the solar disk and binning are linear, so mixing before them changes nothing —
+    nor does gathering the lattice laws' splats per wavelength and taking density and mirror
+    image once per channel (the ``axes`` law, not mirror-symmetric, is gathered apart)."""
+    from halo_addon.core.scene import AxisLaw
     from halo_addon.core.spectrum import spectral_rgb_weights
 
-    pops = [POPULATIONS["random"], POPULATIONS["plate"], POPULATIONS["column"]]
+    axes = Population(0.5, Orientation("axes", 0.0, (AxisLaw("uniform"), AxisLaw("normal", 0.0, 0.3),
+                                                     AxisLaw("uniform"))))
+    pops = [POPULATIONS["random"], POPULATIONS["plate"], POPULATIONS["column"], axes]
     optics = Optics(None, (400.0, 550.0, 700.0))
     scene = _scene(25.0, pops, disk_deg=0.53, optics=optics)
     n_values = [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm]

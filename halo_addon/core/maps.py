@@ -74,11 +74,19 @@ def _balance(R, offsets, target):
     return d
 
 
+#: Output rows per block of :func:`_apply` (bounds its FFT arrays: 9 MB each per channel on the
+#: 3× grid's 4322-column rows, instead of the map's 75 MB).
+APPLY_BLOCK_ROWS = 256
+
+
 def _apply(p, spectra, offsets, omega_row):
     """q_i = (1/Ω_i) Σ_k S_hat[i, k] * rfft(p)[i + off_k], back to real space.
 
-    ``spectra`` holds each real kernel spectrum twice per frequency, (H, n_offsets, 2M),
-    so the complex products run as real ones on float views, one channel at a time.
+    ``spectra`` holds the real kernel spectra of the northern rows only, (H/2, n_offsets, M)
+    (all H rows when H is odd): the kernel is symmetric about the equator, so row i ≥ H/2 at
+    offset ``off`` is row H − 1 − i at ``−off`` (:func:`_spectra_rows`); numpy multiplies
+    complex by real as fast as the float views of spectra stored twice did (2026-12-22: 7.9
+    against 7.1 ms per 1080 × 2161 block), at a quarter of the memory with the mirroring.
     """
     H, W = p.shape[:2]
     # Channels first so every FFT runs along contiguous memory.
@@ -91,23 +99,43 @@ def _apply(p, spectra, offsets, omega_row):
         reach = max(abs(off) for off in offsets)
         r0, r1 = int(filled[0]), int(filled[-1]) + 1
         o0, o1 = max(0, r0 - reach), min(H, r1 + reach)
-        P = np.zeros((pc.shape[0], H, W // 2 + 1), dtype=np.complex128)
-        P[:, r0:r1] = np.fft.rfft(pc[:, r0:r1], axis=-1)
-        Q = np.zeros((pc.shape[0], o1 - o0, W // 2 + 1), dtype=np.complex128)
-        Pf, Qf = P.view(np.float64), Q.view(np.float64)
-        tmp = np.empty(Qf.shape[1:])
-        for c in range(P.shape[0]):
-            for k, off in enumerate(offsets):
-                lo, hi = max(o0, -off), min(o1, H - off)
-                if hi <= lo:
-                    continue
-                t = tmp[: hi - lo]
-                np.multiply(Pf[c, lo + off : hi + off], spectra[lo:hi, k], out=t)
-                Qf[c, lo - o0 : hi - o0] += t
-        del P, Pf, tmp
-        q[:, o0:o1] = np.fft.irfft(Q, n=W, axis=-1)
-        q /= omega_row[None, :, None]
+        M = W // 2 + 1
+        tmp = np.empty((APPLY_BLOCK_ROWS, M), dtype=np.complex128)
+        # Output rows block by block, each from the input rows within the kernel's reach of it:
+        # the FFTs' arrays stay a block's size (a few per cent more row transforms).
+        for a0 in range(o0, o1, APPLY_BLOCK_ROWS):
+            b0 = min(o1, a0 + APPLY_BLOCK_ROWS)
+            ia, ib = max(r0, a0 - reach), min(r1, b0 + reach)
+            if ib <= ia:
+                continue
+            P = np.fft.rfft(pc[:, ia:ib], axis=-1)
+            Q = np.zeros((pc.shape[0], b0 - a0, M), dtype=np.complex128)
+            for c in range(pc.shape[0]):
+                for k, off in enumerate(offsets):
+                    # output rows whose input row i + off is one of ia:ib
+                    lo, hi = max(a0, ia - off), min(b0, ib - off)
+                    for a, b, s_rows in _spectra_rows(spectra, H, k, lo, hi):
+                        t = tmp[: b - a]
+                        np.multiply(P[c, a + off - ia : b + off - ia], s_rows, out=t)  # complex × real
+                        Q[c, a - a0 : b - a0] += t
+            q[:, a0:b0] = np.fft.irfft(Q, n=W, axis=-1)
+        q[:, o0:o1] /= omega_row[None, o0:o1, None]
     return np.moveaxis(q, 0, -1).copy() if p.ndim == 3 else q[0]
+
+
+def _spectra_rows(spectra, H, k, lo, hi):
+    """Output rows ``lo:hi`` of offset slot ``k`` as (a, b, spectra of rows a:b) runs: the
+    northern rows stored, the southern ones the mirror images (row H − 1 − i, slot n − 1 − k)."""
+    half = spectra.shape[0]
+    runs = []
+    a, b = lo, min(hi, half)
+    if b > a:
+        runs.append((a, b, spectra[a:b, k]))
+    a = max(lo, half)
+    if hi > a:
+        n_off = spectra.shape[1]
+        runs.append((a, hi, spectra[H - hi:H - a, n_off - 1 - k][::-1]))
+    return runs
 
 
 def _mirror(spectra, offsets):
@@ -119,35 +147,58 @@ def _mirror(spectra, offsets):
             spectra[-off:, k] = spectra[: H + off, kp]
 
 
-def _symmetrise(spectra, offsets):
-    """S ← (S + Sᵀ)/2 in the row-pair layout: S(i, o) and S(i + o, −o) are one pair."""
-    H = spectra.shape[0]
+def _stored_rows(H):
+    """Rows of a kernel's spectra kept: the northern half (the southern ones are their mirror
+    images about the equator), all of them when H is odd (its middle row is its own mirror)."""
+    return H if H % 2 else H // 2
+
+
+def _storage(rows, k, H, n_off):
+    """Where the spectrum of output row(s) ``rows`` at offset slot ``k`` is kept: (row, slot)."""
+    south = rows >= _stored_rows(H)
+    return np.where(south, H - 1 - rows, rows), np.where(south, n_off - 1 - k, k)
+
+
+def _symmetrise(spectra, offsets, H):
+    """S ← (S + Sᵀ)/2 in the row-pair layout: S(i, o) and S(i + o, −o) are one pair (rows
+    ≥ :func:`_stored_rows` read and written through their mirror images)."""
+    n_off = len(offsets)
     for k, off in enumerate(offsets):
         if off <= 0:
             continue
         km = offsets.index(-off)
-        mean = 0.5 * (spectra[: H - off, k] + spectra[off:, km])
-        spectra[: H - off, k] = mean
-        spectra[off:, km] = mean
+        i = np.arange(H - off)
+        ra, ka = _storage(i, k, H, n_off)
+        rb, kb = _storage(i + off, km, H, n_off)
+        mean = 0.5 * (spectra[ra, ka] + spectra[rb, kb])
+        spectra[ra, ka] = mean
+        spectra[rb, kb] = mean
 
 
 def _finalise(spectra, offsets, omega_row):
-    d = _balance(spectra[:, :, 0], offsets, omega_row)
-    H = spectra.shape[0]
-    out = spectra  # scaled in place: the caller's fresh array
+    """Balance ``spectra`` (all H rows, or the :func:`_stored_rows` of a kernel symmetric
+    about the equator) and return the stored rows, read-only (the layout :func:`_apply` reads)."""
+    H = omega_row.size
+    half = _stored_rows(H)
+    R = spectra[:, :, 0]
+    if spectra.shape[0] < H:  # the southern rows' zero frequency, mirrored
+        R = np.concatenate([R, R[: H - half][::-1, ::-1]])
+    d = _balance(R, offsets, omega_row)
+    out = spectra[:half]  # scaled in place: the caller's fresh array
     for k, off in enumerate(offsets):
-        lo, hi = max(0, -off), min(H, H - off)
+        lo, hi = max(0, -off), min(half, H - off)
         out[lo:hi, k] *= (d[lo:hi] * d[lo + off : hi + off])[:, None]
         out[:lo, k] = 0.0
         out[hi:, k] = 0.0
-    out = np.repeat(out, 2, axis=-1)  # (re, im) pairs, see _apply
+    out = np.ascontiguousarray(out)
     out.setflags(write=False)
     return out
 
 
-@lru_cache(maxsize=3)  # ~42 MB each at 1440x720 for the 0.53° sun
+@lru_cache(maxsize=3)  # 14 MB at 1440x720 for the 0.53° sun, 196 MB at 4320x2160 (the 3× grid)
 def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_INPUT_NODES):
-    """Row-pair kernel spectra of a uniform disk: (H, n_offsets, W//2 + 1) and offsets."""
+    """Row-pair kernel spectra of a uniform disk: (stored rows, n_offsets, W//2 + 1) — the
+    northern half, :func:`_stored_rows` — and offsets."""
     edges, mu_edges, omega_row = _row_geometry(H, W)
     a = 2.0 * np.pi / W
     dtheta = np.pi / H
@@ -173,8 +224,9 @@ def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_I
     # the half-width h ∝ sqrt(ρ² − (θ' − θ)²) is smooth in t, so Gauss nodes in t resolve
     # the cap's edge that nodes in θ' would not.
     rows, slots, halfw, weight = [], [], [], []
+    stored = _stored_rows(H)  # the southern rows are the northern ones' mirror images
     for k, off in enumerate(offsets):
-        i = all_rows[max(0, -off) : min(H, H - off)]
+        i = all_rows[max(0, -off) : min(stored, H - off)]
         r = i + off
         for g in range(nodes_out):
             th = theta_out[i, g]
@@ -209,7 +261,7 @@ def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_I
     N_unique, N_index = np.unique(N_all, return_inverse=True)
     Nw_unique = N_unique[:, None] * omega[None, :]
     sin_table, cos_table = np.sin(Nw_unique), np.cos(Nw_unique)
-    spectra = np.zeros((H * n_off, M))
+    spectra = np.zeros((stored * n_off, M))
     chunk = 1024
     for s0 in range(0, flat.size, chunk):
         fl, h, w = flat[s0 : s0 + chunk], h_all[s0 : s0 + chunk], w_all[s0 : s0 + chunk]
@@ -230,8 +282,8 @@ def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_I
         G *= w[:, None]
         starts = np.flatnonzero(np.r_[True, fl[1:] != fl[:-1]])
         spectra[fl[starts]] += np.add.reduceat(G, starts, axis=0)
-    spectra = spectra.reshape(H, n_off, M)
-    _symmetrise(spectra, offsets)
+    spectra = spectra.reshape(stored, n_off, M)
+    _symmetrise(spectra, offsets, H)
     return _finalise(spectra, offsets, omega_row), offsets, omega_row
 
 

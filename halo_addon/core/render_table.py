@@ -401,7 +401,12 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         if mix.ndim != 2 or mix.shape[0] != n_values.size or not np.all(np.isfinite(mix)):
             raise ValueError(f"mix must be a finite (L, C) array with L = {n_values.size} refractive indices, "
                              f"got shape {mix.shape}")
-        mixed_oriented = np.zeros((mix.shape[1], fine.height, fine.width)) if any_oriented else None
+    # Spectral lattice populations splat into one buffer per wavelength (two when some laws are
+    # mirrored at the end and some not), mixed into C accumulators in the buffers' own layout:
+    # mass, density and mirror image are taken once per channel at the end instead of once per
+    # population and wavelength (S6, 16 λ: 32 full-map passes of each on the 3× grid).
+    lattice_buffers = {}  # mirrored at the end? -> this wavelength's _SplatBuffer
+    mixed_acc = {}  # mirrored? -> C arrays of the buffer's size: Σ_l mix[l, c] · buffer_l
     maps = np.zeros((n_values.size if mix is None else mix.shape[1], projection.height, projection.width))
     bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
     mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
@@ -454,37 +459,64 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 acc += w * m
             else:
                 joint = (li, n_values.size) if n_values.size > 1 else None
+                into = None
+                if mix is not None:
+                    mirrored = _population_mirror_columns(pop, fine, s_world) is not None
+                    into = lattice_buffers.get(mirrored) or lattice_buffers.setdefault(mirrored, _SplatBuffer(fine))
                 m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter,
                                           per_index * n_values.size, disk_in_samples=not is_equirect,
                                           lattice_segment=q.lattice_offset, beam_tiers=q.tiers,
-                                          wavelength_bin=joint, exit_model=q.exit_model, bin_cache=bin_cache)
-                oriented = w * m if oriented is None else np.add(oriented, w * m, out=oriented)
+                                          wavelength_bin=joint, exit_model=q.exit_model, bin_cache=bin_cache,
+                                          into=into, scale=w)
+                if into is None:
+                    oriented = w * m if oriented is None else np.add(oriented, w * m, out=oriented)
             forward[li] += w * fwd
             t_render += time.perf_counter() - t1
         if mix is not None:
             # Everything after the splat is linear: mix first, convolve and bin C maps at the end.
+            # (Mixed, every oriented law went into a lattice buffer or a mixed polar map.)
+            assert oriented is None
             for c in range(mix.shape[1]):
                 maps[c] += mix[li, c] * acc
-                if oriented is not None:
-                    mixed_oriented[c] += mix[li, c] * oriented
+            t1 = time.perf_counter()
+            for mirrored, buf in lattice_buffers.items():
+                lo, hi = buf.lo, buf.hi
+                if hi <= lo:
+                    continue
+                total = mixed_acc.setdefault(mirrored, [np.zeros(buf.acc.size) for _ in range(mix.shape[1])])
+                part = buf.acc[lo:hi]
+                scratch = np.empty_like(part)
+                for c in range(mix.shape[1]):
+                    total[c][lo:hi] += np.multiply(part, mix[li, c], out=scratch)
+                buf.clear()  # the next wavelength's
+            t_render += time.perf_counter() - t1
             continue
         t1 = time.perf_counter()
         maps[li] = acc + _finish_oriented(oriented, sun, is_equirect, fine, projection)
         t_render += time.perf_counter() - t1
     if mix is not None:
         forward += (weights[:, None] * (cone_forward @ cone_h.T)).sum(axis=0)
-    if mixed_polar:
-        from .render_cone import polar_to_projection
-
+    if mix is not None and any_oriented:
+        # Channel by channel, each accumulator dropped once read: one fine map at a time.
         t1 = time.perf_counter()
-        for (_, q_splat), polar in mixed_polar.items():
-            for c in range(mix.shape[1]):
-                mixed_oriented[c] += polar_to_projection(polar[c], s_world, fine, q_splat)
-        t_render += time.perf_counter() - t1
-    if mix is not None and mixed_oriented is not None:
-        t1 = time.perf_counter()
+        template = next(iter(lattice_buffers.values()), None)
+        columns = _equirect_mirror_columns(fine, s_world)
         for c in range(mix.shape[1]):
-            maps[c] += _finish_oriented(mixed_oriented[c], sun, is_equirect, fine, projection)
+            oriented = None
+            for mirrored, total in mixed_acc.items():
+                density = template.density(total[c])
+                total[c] = None
+                if mirrored:
+                    density = _mirror_mean(density, columns)
+                oriented = density if oriented is None else np.add(oriented, density, out=oriented)
+            if mixed_polar:
+                from .render_cone import polar_to_projection
+
+                for (_, q_splat), polar in mixed_polar.items():
+                    m = polar_to_projection(polar[c], s_world, fine, q_splat)
+                    oriented = m if oriented is None else np.add(oriented, m, out=oriented)
+            maps[c] += _finish_oriented(oriented, sun, is_equirect, fine, projection)
+            del oriented
         t_render += time.perf_counter() - t1
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info, mixed=mix is not None)
@@ -1031,13 +1063,19 @@ def _tier_samples(tiers, k, index, n_total):
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
                      n_orientations, disk_in_samples, lattice_segment=0, beam_tiers=BEAM_TIERS,
-                     wavelength_bin=None, exit_model="exact", bin_cache=None):
+                     wavelength_bin=None, exit_model="exact", bin_cache=None, into=None, scale=1.0):
     """One oriented population's map on ``projection``: the lattice quadrature.
 
     ``n_orientations`` points of the scrambled lattice; with ``wavelength_bin = (l, L)`` the
     lattice has one more dimension, the wavelength's, and only its points in bin l of L are
     used (about n / L): the L wavelengths of a spectral render share one joint lattice (and,
     through ``bin_cache``, a dict kept by the caller, one computation of its bins).
+
+    With ``into`` (a :class:`_SplatBuffer` on ``projection``, or None) the population's power,
+    times ``scale`` and normalised, is splatted there and the map is None: the caller turns the
+    buffer's mass into a density (and, where :func:`_population_mirror_columns` is not None, averages it with its
+    mirror image) once for every population and wavelength it gathered — a spectral render
+    saves two full-map passes per population and wavelength (:func:`render_table`).
     """
     from .orientation import rotations_from_unit_cube
 
@@ -1050,7 +1088,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     # sun's vertical (known_values.md): average the map with its mirror image (half the
     # lattice noise, for free), or splat each beam's mirror image too.
     symmetric = population.orientation.kind != "axes"
-    mirror_columns = _equirect_mirror_columns(projection, s_world) if symmetric else None
+    mirror_columns = _population_mirror_columns(population, projection, s_world)
     mirror_normal = None
     if symmetric and mirror_columns is None and abs(s_world[2]) < 1.0 - 1e-12:
         h = np.array([s_world[0], s_world[1], 0.0])
@@ -1105,12 +1143,16 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
             orient[_SD] = direction_from_angles(theta, phi).T
         hit[k] = True
         chunks.append((index, k.astype(np.int32), orient))
+    if into is not None and total_area > 0.0:
+        factor = np.float32(scale / total_area)
+        for _, _, orient in chunks:
+            orient[_AREA] *= factor  # every splat's weight carries the area
     reached = keep & hit[table.node]
     layouts = [("linear", reached)]
     if exit_model == "exact":
         _, known = _group_elements(table)
         layouts = [("exact", reached & known), ("linear", reached & ~known)]
-    buffer = _SplatBuffer(projection)
+    buffer = _SplatBuffer(projection) if into is None else into
     n = np.float32(table.spec.refractive_index)
     for layout, beams in layouts:
         if not beams.any():
@@ -1140,6 +1182,8 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
                     view = np.concatenate([view, flipped], axis=1)
                     pw = np.concatenate([pw, pw]) * np.float32(0.5)
                 buffer.add_components(view[0], view[1], view[2], pw)
+    if into is not None:
+        return None, (forward / total_area if total_area > 0.0 else 0.0)
     out = buffer.density()
     if mirror_columns is not None:
         out = _mirror_mean(out, mirror_columns)
@@ -1205,11 +1249,13 @@ class _SplatBuffer:
             self.acc = np.zeros((self.height + 2) * pw)
         else:
             self.acc = np.zeros(self.width * self.height)
+        self.lo, self.hi = self.acc.size, 0  # the span of flat indices splatted so far
 
     def add(self, d, w):
         """Splat weights ``w`` (N,) at unit directions ``d`` (N, 3)."""
         if not self.fast:
             self.acc += (self.projection.splat(d, w, mode="bilinear") * self.projection.solid_angles()).ravel()
+            self.lo, self.hi = 0, self.acc.size
             return
         d = np.asarray(d)
         self.add_components(d[:, 0], d[:, 1], d[:, 2], np.asarray(w))
@@ -1242,6 +1288,9 @@ class _SplatBuffer:
         # Corner by corner (four long rows, not N rows of four): numpy's broadcasting and
         # ufunc.at run fastest on long contiguous inner loops.
         index = base[None, :] + self.offsets[:, None]
+        if base.size:
+            self.lo = min(self.lo, int(base.min()))
+            self.hi = max(self.hi, int(base.max()) + int(self.offsets[-1]) + 1)
         wy1 = w * y
         wy0 = w - wy1
         wx0 = 1.0 - x
@@ -1252,15 +1301,23 @@ class _SplatBuffer:
         np.multiply(wy1, x, out=weights[3])
         scatter_add(self.acc, index.ravel(), weights.ravel())
 
-    def mass(self):
-        """Accumulated weight per pixel, shape (H, W)."""
-        if not self.fast:
-            return self.acc.reshape(self.height, self.width)
-        return self.projection._fold(self.acc.reshape(self.height + 2, self.width + 2).copy())
+    def clear(self):
+        """Zero what was splatted (its span only), for the next map."""
+        if self.hi > self.lo:
+            self.acc[self.lo:self.hi] = 0.0
+        self.lo, self.hi = self.acc.size, 0
 
-    def density(self):
+    def mass(self, acc=None):
+        """Accumulated weight per pixel, shape (H, W) — of ``acc`` (an accumulator of this
+        buffer's layout, e.g. a sum of several buffers' ``acc``) when given."""
+        acc = self.acc if acc is None else acc
+        if not self.fast:
+            return acc.reshape(self.height, self.width)
+        return self.projection._fold(acc.reshape(self.height + 2, self.width + 2).copy())
+
+    def density(self, acc=None):
         omega = self.projection.solid_angles()
-        return np.divide(self.mass(), omega, out=np.zeros(omega.shape), where=omega > 0.0)
+        return np.divide(self.mass(acc), omega, out=np.zeros(omega.shape), where=omega > 0.0)
 
 
 def _bin_to(fine_map, fine, coarse, k):
@@ -1284,6 +1341,15 @@ def _equirect_mirror_columns(projection, s_world):
     if abs(twice - round(twice)) > 1e-6:
         return None
     return (int(round(twice)) - 1 - np.arange(width)) % width
+
+
+def _population_mirror_columns(population, projection, s_world):
+    """The column permutation the lattice's map of ``population`` is averaged over at the end
+    (:func:`_equirect_mirror_columns`), or None: laws with a uniform azimuth (all but ``axes``)
+    are mirror-symmetric about the sun's vertical."""
+    if population.orientation.kind == "axes":
+        return None
+    return _equirect_mirror_columns(projection, s_world)
 
 
 def _mirror_mean(image, mirror_columns):
