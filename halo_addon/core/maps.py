@@ -147,6 +147,17 @@ def _mirror(spectra, offsets):
             spectra[-off:, k] = spectra[: H + off, kp]
 
 
+#: Row pairs (output row × offset) per block of the disk kernel's build (bounds its arrays:
+#: near the poles a row pair's profile spans the whole row).
+KERNEL_BUILD_PAIRS = 64
+
+
+def _triangle_cdf(x):
+    """CDF of the difference u − v of two uniform [0, 1] variables (the triangle on [−1, 1])."""
+    x = np.clip(x, -1.0, 1.0)
+    return np.where(x < 0.0, 0.5 * (1.0 + x) ** 2, 1.0 - 0.5 * (1.0 - x) ** 2)
+
+
 def _stored_rows(H):
     """Rows of a kernel's spectra kept: the northern half (the southern ones are their mirror
     images about the equator), all of them when H is odd (its middle row is its own mirror)."""
@@ -195,7 +206,7 @@ def _finalise(spectra, offsets, omega_row):
     return out
 
 
-@lru_cache(maxsize=3)  # 14 MB at 1440x720 for the 0.53° sun, 196 MB at 4320x2160 (the 3× grid)
+@lru_cache(maxsize=3)  # 0.53° sun: 14 MB at 1440x720, 196 MB at 4320x2160 (the 3× grid), 411 MB at 4×
 def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_INPUT_NODES):
     """Row-pair kernel spectra of a uniform disk: (stored rows, n_offsets, W//2 + 1) — the
     northern half, :func:`_stored_rows` — and offsets."""
@@ -212,10 +223,6 @@ def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_I
     theta_out = np.arccos(mu)
     xt, wt = np.polynomial.legendre.leggauss(nodes_in)
     M = W // 2 + 1
-    omega = 2.0 * np.pi * np.arange(M) / W
-    cot_half = np.zeros(M)
-    cot_half[1:] = 1.0 / np.tan(0.5 * omega[1:])
-    cos_w, sin_w = np.cos(omega), np.sin(omega)
     cos_rho = np.cos(radius_rad)
     n_off = len(offsets)
     all_rows = np.arange(H)
@@ -256,32 +263,29 @@ def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_I
     flat = np.concatenate(rows) * n_off + np.concatenate(slots)
     order = np.argsort(flat, kind="stable")
     flat, h_all, w_all = flat[order], np.concatenate(halfw)[order], np.concatenate(weight)[order]
-    # sin(Nω), cos(Nω) for the few distinct integer parts N, gathered per entry.
-    N_all = np.floor(h_all)
-    N_unique, N_index = np.unique(N_all, return_inverse=True)
-    Nw_unique = N_unique[:, None] * omega[None, :]
-    sin_table, cos_table = np.sin(Nw_unique), np.cos(Nw_unique)
+    # Each entry's longitude profile in real space: the overlap of a box of half-width h with
+    # two unit pixels, Δ ↦ ∫∫ 1[|u − v − Δ| < h] du dv = T(Δ + h) − T(Δ − h), T the CDF of the
+    # triangle u − v; zero for |Δ| ≥ h + 1. Summed per row pair on its row of W columns
+    # (wrapped: the DFT at ω = 2πm/W is then the DTFT of the unwrapped profile), the real FFT
+    # gives the pair's spectrum (real: the profile is even). 2026-12-22: 0.4 s instead of
+    # 2.8 s for the DTFT in closed form per entry on the 3× grid, the same kernel to 1e-15.
     spectra = np.zeros((stored * n_off, M))
-    chunk = 1024
-    for s0 in range(0, flat.size, chunk):
-        fl, h, w = flat[s0 : s0 + chunk], h_all[s0 : s0 + chunk], w_all[s0 : s0 + chunk]
-        idx = N_index[s0 : s0 + chunk]
-        f = h - N_all[s0 : s0 + chunk]
-        f2 = (f * f)[:, None]
-        # G(ω) = sin(Nω) cot(ω/2) + 2 cos(Nω)(f − f²/2) + cos((N+1)ω) f²: the DTFT of
-        # Δ ↦ ∫∫ 1[|u − v − Δ| < h] du dv over two unit pixels (box(h) ⊗ triangle, sampled);
-        # at ω = 2πm/W it is the DFT of the kernel wrapped round the row.
-        G = sin_table[idx]
-        cN = cos_table[idx]
-        A = cot_half[None, :] - f2 * sin_w[None, :]
-        B = (2.0 * f - f * f)[:, None] + f2 * cos_w[None, :]
-        G *= A
-        cN *= B
-        G += cN
-        G[:, 0] = 2.0 * h
-        G *= w[:, None]
-        starts = np.flatnonzero(np.r_[True, fl[1:] != fl[:-1]])
-        spectra[fl[starts]] += np.add.reduceat(G, starts, axis=0)
+    reach = np.ceil(h_all).astype(np.int64) + 1
+    bounds = np.searchsorted(flat, np.arange(0, stored * n_off + KERNEL_BUILD_PAIRS, KERNEL_BUILD_PAIRS))
+    for p0, (e0, e1) in enumerate(zip(bounds[:-1], bounds[1:])):
+        if e1 <= e0:
+            continue
+        base = p0 * KERNEL_BUILD_PAIRS
+        n_pairs = min(KERNEL_BUILD_PAIRS, stored * n_off - base)
+        count = 2 * reach[e0:e1] + 1
+        entry = np.repeat(np.arange(e0, e1), count)
+        first = np.cumsum(count) - count
+        delta = (np.arange(entry.size) - np.repeat(first, count) - np.repeat(reach[e0:e1], count)).astype(float)
+        h = h_all[entry]
+        value = w_all[entry] * (_triangle_cdf(delta + h) - _triangle_cdf(delta - h))
+        cell = (flat[entry] - base) * W + np.mod(delta, W).astype(np.int64)
+        profile = np.bincount(cell, weights=value, minlength=n_pairs * W).reshape(n_pairs, W)
+        spectra[base:base + n_pairs] = np.fft.rfft(profile, axis=1).real
     spectra = spectra.reshape(stored, n_off, M)
     _symmetrise(spectra, offsets, H)
     return _finalise(spectra, offsets, omega_row), offsets, omega_row
@@ -349,8 +353,10 @@ def convolve_solar_disk(equirect, disk_diameter_rad):
     (``θ' = θ + ρ sin t``, which removes the square-root edge). Against a brute-force
     quadrature the kernel is right to ~1 % per pixel when ρ is one pixel and ~0.3 % when
     ρ is several pixels (random pixel-scale maps, the worst case); the integral is conserved
-    exactly either way. A 1440×720×3 map takes ~0.1–0.2 s plus ~0.2 s to build the kernel
-    once per (size, diameter) (cached, 3 entries; :func:`clear_kernel_cache`).
+    exactly either way. A 1440×720×3 map takes ~0.1–0.2 s plus ~0.06 s to build the kernel
+    once per (size, diameter) (cached, 3 entries; :func:`clear_kernel_cache`); the 3× grid's
+    4320×2160 one 0.3 s per channel, its kernel 0.7 s and 196 MB (2026-12-22, this VM with
+    another job on the second core).
     The operator is linear: apply it once to a sum of maps rather than to each term.
 
         """
