@@ -4,10 +4,12 @@ Per scene (S1–S6, DESIGN §4), in one run on one machine: ``table`` at several
 orientations) settings, ``paper`` on S5, ``montecarlo`` at several ray counts. Each point is
 rendered at 1440×720 and scored at the standard metric against the scene's reference
 (:mod:`.reference`). Time is the median of ≥ 3 runs; the first run is traced by tracemalloc
-for the peak memory (numpy reports its buffers; the tracing costs a few per cent on these
-array-heavy loops). The process's CPU time (``cpu_s``, median) and the 1-minute load average are
-recorded beside the wall time: on a shared machine they show how much of it was waiting. ``table`` points load their tables before the runs (reported as
-``tables_seconds``: disk reload, or a bake the first time), so every run is a warm render.
+for the peak memory, with the solar disk's cached kernel dropped first so that it counts (numpy
+reports its buffers; the tracing costs a few per cent on these array-heavy loops). The
+process's CPU time (``cpu_s``, median) and the 1-minute load average are recorded beside the
+wall time: on a shared machine they show how much of it was waiting. ``table`` points load
+their tables before the runs (reported as ``tables_seconds``: disk reload, or a bake the first
+time), so every run but the first is a warm render.
 
 Monte Carlo beyond the ray counts run is extrapolated as N^−½ from the largest measured point,
 its time as linear in N; those points are flagged ``extrapolated`` and drawn hollow and dashed.
@@ -28,6 +30,7 @@ import time
 
 import numpy as np
 
+from ..core.maps import clear_kernel_cache
 from .measure import DEFAULT_REPEATS, Setting, bench_dir, error, preload_tables, render_rgb, table_cache
 from .reference import full_reference_specs, get_reference, quick_reference_spec
 from .reference_cli import select_scenes
@@ -103,6 +106,9 @@ def measure_point(scene, setting, ref_rgb, metric, width, height, cache, repeats
 
     tables_s = preload_tables(scene, setting, cache) if setting.method == "table" else 0.0
     load = _load_average()
+    # The first run builds the solar disk's kernel as a fresh process would (it is cached for
+    # the others): every point's peak includes it, not only the scene's first point's.
+    clear_kernel_cache()
     tracemalloc.start()
     c0, t0 = time.process_time(), time.perf_counter()
     rgb, info = render_rgb(scene, setting, width, height, cache=cache)
