@@ -200,10 +200,13 @@ def test_no_nan_or_inf_for_any_kind_mixture_or_spectrum():
     assert np.all(np.isfinite(res.rgb)) and np.isfinite(res.forward_fraction)
 
 
-def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps():
+@pytest.mark.parametrize("view", ["equirect", "pinhole"])
+def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps(view):
     """``mix``: the solar disk and binning are linear, so mixing before them changes nothing —
     nor does gathering the lattice laws' splats per wavelength and taking density and mirror
-    image once per channel (the ``axes`` law, not mirror-symmetric, is gathered apart)."""
+    image once per channel (the ``axes`` law, not mirror-symmetric, is gathered apart; a
+    pinhole view mirrors each splat instead, and samples the disk)."""
+    from halo_addon.core.projection import PinholeProjection
     from halo_addon.core.scene import AxisLaw
     from halo_addon.core.spectrum import spectral_rgb_weights
 
@@ -214,7 +217,10 @@ def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps():
     scene = _scene(25.0, pops, disk_deg=0.53, optics=optics)
     n_values = [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm]
     q = TableQuality("test", RANDOM_TABLE_DEG, 1 << 15)
-    proj = EquirectProjection(*COARSE)
+    if view == "equirect":
+        proj = EquirectProjection(*COARSE)
+    else:
+        proj = PinholeProjection(_sun(scene), np.array([0.0, 0.0, 1.0]), math.radians(120.0), 320, 180)
     w = spectral_rgb_weights(np.array(optics.wavelengths_nm))
     per = render_table.render_table(scene, proj, n_values, quality=q)
     mixed = render_table.render_table(scene, proj, n_values, quality=q, mix=w)
