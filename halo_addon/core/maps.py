@@ -267,8 +267,8 @@ def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_I
     # two unit pixels, Δ ↦ ∫∫ 1[|u − v − Δ| < h] du dv = T(Δ + h) − T(Δ − h), T the CDF of the
     # triangle u − v; zero for |Δ| ≥ h + 1. Summed per row pair on its row of W columns
     # (wrapped: the DFT at ω = 2πm/W is then the DTFT of the unwrapped profile), the real FFT
-    # gives the pair's spectrum (real: the profile is even). 2026-12-22: 0.4 s instead of
-    # 2.8 s for the DTFT in closed form per entry on the 3× grid, the same kernel to 1e-15.
+    # gives the pair's spectrum (real: the profile is even). 2026-12-22: 0.7 s instead of
+    # 2.5 s for the DTFT in closed form per entry on the 3× grid, the same kernel to 1e-15.
     spectra = np.zeros((stored * n_off, M))
     reach = np.ceil(h_all).astype(np.int64) + 1
     bounds = np.searchsorted(flat, np.arange(0, stored * n_off + KERNEL_BUILD_PAIRS, KERNEL_BUILD_PAIRS))
@@ -291,7 +291,7 @@ def _disk_spectra(H, W, radius_rad, nodes_out=DISK_OUTPUT_NODES, nodes_in=DISK_I
     return _finalise(spectra, offsets, omega_row), offsets, omega_row
 
 
-@lru_cache(maxsize=1)  # ~190 MB at 1440x720 for σ = 0.5°
+@lru_cache(maxsize=1)  # 46 MB at 1440x720 for σ = 0.5° (the northern rows, as the disk's)
 def _gauss_spectra(H, W, sigma_rad):
     """Row-pair kernel spectra of a spherical Gaussian, point-sampled at pixel centres."""
     edges, mu_edges, omega_row = _row_geometry(H, W)

@@ -70,11 +70,11 @@ ORIENTATION_CHUNK = 1 << 15
 #: (σ, sun) = (0.5°, 10°) / (1°, 20°) / (2°, 30°): 6.60 / 1.91 / 0.82 % at 2×, 3.14 / 0.94 / 0.52 %
 #: at 3×, 1.85 / 0.58 / 0.41 % at 4× — the same for the lattice at 0.5° and 1° tables and 2^19 or
 #: 2^21 orientations, so the benchmark's references, sharing the grid, could not see it. 3×
-#: cost S2 (0.5°, 2^19) 13 % more CPU and 279 → 513 MiB peak (S3's cone 0–12 %, 532 → 585);
-#: 4× (REFERENCE_SUPERSAMPLE) costs more memory again. Pixel-mean maps from the random
+#: cost S2 (0.5°, 2^19) 13 % more CPU and 279 → 519 MiB peak with the disk kernel counted
+#: (2026-12-22); 4× (REFERENCE_SUPERSAMPLE) +14 % CPU again and 942 MiB. Pixel-mean maps from the random
 #: profile (:func:`profile_to_projection`) are exact and take no fine grid.
 DEFAULT_SUPERSAMPLE = 3
-#: The fine grid of the reference preset and of the benchmark's references (2.8 GB peak for S2
+#: The fine grid of the reference preset and of the benchmark's references (942 MiB peak for S2
 #: at 1440 × 720): the benchmarked points, on DEFAULT_SUPERSAMPLE, carry their grid's error.
 REFERENCE_SUPERSAMPLE = 4
 
@@ -462,7 +462,9 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 into = None
                 if mix is not None:
                     mirrored = _population_mirror_columns(pop, fine, s_world) is not None
-                    into = lattice_buffers.get(mirrored) or lattice_buffers.setdefault(mirrored, _SplatBuffer(fine))
+                    into = lattice_buffers.get(mirrored)
+                    if into is None:
+                        into = lattice_buffers[mirrored] = _SplatBuffer(fine)
                 m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter,
                                           per_index * n_values.size, disk_in_samples=not is_equirect,
                                           lattice_segment=q.lattice_offset, beam_tiers=q.tiers,
