@@ -671,6 +671,48 @@ def test_cone_wavelength_weights_are_linear_interpolation_in_the_refractive_inde
         TableQuality("test", 2.0, 1 << 12, "cone", cone_wavelengths=1)
 
 
+def _node_cost(n, imp, nodes):
+    """The interpolation error cone_wavelength_weights minimises, summed directly per wavelength."""
+    total = 0.0
+    for l in range(n.size):
+        if l < nodes[0] or l > nodes[-1]:
+            end = nodes[0] if l < nodes[0] else nodes[-1]
+            total += imp[l] * abs(n[l] - n[end]) * render_table.CONE_HOLD_DN
+            continue
+        a = max(g for g in nodes if g <= l)
+        b = min(g for g in nodes if g >= l)
+        total += imp[l] * abs(n[l] - n[a]) * abs(n[b] - n[l])
+    return total
+
+
+def test_cone_nodes_by_importance_minimise_the_weighted_interpolation_error():
+    """With colour weights the nodes are the best of every choice of ``count`` (checked by brute
+    force on random weights), avoid wavelengths that carry no weight, and the rows stay a partition of unity
+    that reproduces f(n) = n between the end nodes (beyond them a wavelength takes the nearest)."""
+    import itertools
+
+    rng = np.random.default_rng(5)
+    n = np.sort(rng.uniform(1.306, 1.319, 9))[::-1]
+    for trial in range(4):
+        imp = rng.uniform(0.0, 1.0, n.size) ** 3
+        for count in (2, 3, 4):
+            h = render_table.cone_wavelength_weights(n, count, importance=imp)
+            nodes = np.flatnonzero(h.any(axis=0))
+            assert nodes.size == count
+            best = min(_node_cost(n, imp, list(c)) for c in itertools.combinations(range(n.size), count))
+            assert _node_cost(n, imp, list(nodes)) <= best * (1.0 + 1e-12)
+            np.testing.assert_allclose(h.sum(axis=1), 1.0, rtol=0, atol=1e-15)
+            inside = slice(nodes[0], nodes[-1] + 1)
+            np.testing.assert_allclose((h @ n)[inside], n[inside], rtol=0, atol=1e-15)
+            assert np.all(h[:nodes[0], nodes[0]] == 1.0) and np.all(h[nodes[-1] + 1:, nodes[-1]] == 1.0)
+    # no weight beyond index 4: no node there; the weighted end is bracketed
+    imp = np.array([0.2, 1.0, 1.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    nodes = np.flatnonzero(render_table.cone_wavelength_weights(n, 3, importance=imp).any(axis=0))
+    assert nodes[-1] <= 4 and nodes[0] <= 1
+    with pytest.raises(ValueError, match="importance"):
+        render_table.cone_wavelength_weights(n, 3, importance=np.ones(4))
+
+
 def test_cone_wavelengths_fold_the_interpolation_into_the_mix():
     """With ``cone_wavelengths`` the cone runs at the nodes only: the mixed maps equal the mix of
     the unmixed render's node maps, each wavelength taking its interpolation weights (and the
@@ -689,7 +731,7 @@ def test_cone_wavelengths_fold_the_interpolation_into_the_mix():
     full = TableQuality("test", 2.0, 1 << 12, "cone")
     rnd = render_table.render_table(_scene(20.0, [pops[0]]), proj, n_values, quality=full)
     col = render_table.render_table(_scene(20.0, [pops[1]]), proj, n_values, quality=full)
-    h = render_table.cone_wavelength_weights(n_values, 3)
+    h = render_table.cone_wavelength_weights(n_values, 3, importance=np.abs(mix).sum(axis=1))
     col_interp = np.einsum("lg,ghw->lhw", h, col.maps.astype(float))
     expect = np.einsum("lc,lhw->chw", mix, w[0] * rnd.maps.astype(float) + w[1] * col_interp)
     assert np.max(np.abs(mixed.maps - expect)) <= 1e-5 * float(np.max(np.abs(expect)))

@@ -297,3 +297,65 @@ def test_cache_removes_tables_of_other_formats_before_it_saves(table, tmp_path, 
     names = sorted(p.name for p in tmp_path.iterdir())
     assert current.name not in names and old.name not in names
     assert {"table_notatable.exr", "table_broken.exr", "notes.txt"} <= set(names) and len(names) == 4
+
+
+def test_random_profile_is_cached_on_disk_and_needs_no_table_once_there(table, tmp_path, monkeypatch):
+    """A random population takes only its table's radial profile: through the cache's derived
+    layer it equals the profile of the table itself (bit for bit), a second cache on the same
+    folder reads it back with no table loaded or baked, and the table is not kept or saved."""
+    cache = TableCache(str(tmp_path), workers=1)
+    save_table(cache.path_for(table.spec), table)
+    (edges, mass, fwd), hit = render_table.random_profile_cached(cache, table.spec)
+    assert not hit and not cache._memory  # computed from the file, which was not kept
+    e0, m0, f0 = render_table.random_profile(load_table(cache.path_for(table.spec)))
+    np.testing.assert_array_equal(edges, e0)
+    np.testing.assert_array_equal(mass, m0)
+    assert fwd == f0
+    os.remove(cache.path_for(table.spec))
+
+    def no_table(*args, **kwargs):
+        raise AssertionError("the cached profile needs no table")
+
+    monkeypatch.setattr(table3d, "load_table", no_table)
+    monkeypatch.setattr(table3d, "bake_table", no_table)
+    (edges2, mass2, fwd2), hit2 = render_table.random_profile_cached(TableCache(str(tmp_path)), table.spec)
+    assert hit2
+    np.testing.assert_array_equal(mass2, mass)
+    assert fwd2 == fwd
+    # another path filter is another profile: computed, so it needs the table
+    with pytest.raises(AssertionError, match="needs no table"):
+        render_table.random_profile_cached(TableCache(str(tmp_path)), table.spec, path_filter=("60",))
+
+
+def test_broken_derived_file_is_recomputed(table, tmp_path):
+    cache = TableCache(str(tmp_path), workers=1)
+    save_table(cache.path_for(table.spec), table)
+    (_, mass, _), _ = render_table.random_profile_cached(cache, table.spec)
+    (path,) = [os.path.join(str(tmp_path), f) for f in os.listdir(str(tmp_path)) if f.startswith("derived_")]
+    with open(path, "wb") as f:
+        f.write(b"not a zip file")
+    (_, again, _), hit = render_table.random_profile_cached(TableCache(str(tmp_path), workers=1), table.spec)
+    assert not hit
+    np.testing.assert_array_equal(again, mass)
+    with np.load(path, allow_pickle=False) as f:  # rewritten whole
+        np.testing.assert_array_equal(f["a1"], mass)
+
+
+def test_random_populations_take_their_own_table_cell(tmp_path):
+    """``random_table_resolution_deg``: a random population's map at (2°, random 4°) is the map
+    at 4°, an oriented one's is the map at 2°; the final preset's random cell is 0.5°."""
+    sun = Sun(math.radians(20.0), math.radians(90.0), math.radians(0.53))
+    proj = EquirectProjection(90, 45)
+    cache = TableCache(str(tmp_path), workers=1)
+    random_pop = Population(1.0, Orientation("random"))
+    plate = Population(0.2, Orientation("plate", math.radians(3.0)))
+    split = TableQuality("test", 2.0, 1 << 12, random_table_resolution_deg=4.0)
+    for pop, same in ((random_pop, TableQuality("test", 4.0, 1 << 12)), (plate, TableQuality("test", 2.0, 1 << 12))):
+        scene = Scene(sun, (pop,), Optics(N_ICE))
+        got = render_table.render_table(scene, proj, [N_ICE], quality=split, cache=cache)
+        want = render_table.render_table(scene, proj, [N_ICE], quality=same, cache=cache)
+        np.testing.assert_array_equal(got.maps, want.maps)
+    assert render_table.QUALITY_PRESETS["final"].random_resolution_deg() == 0.5
+    assert render_table.QUALITY_PRESETS["final"].table_resolution_deg == 1.0
+    with pytest.raises(ValueError, match="random_table_resolution_deg"):
+        TableQuality("test", 2.0, 1 << 12, random_table_resolution_deg=float("nan"))

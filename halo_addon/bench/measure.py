@@ -17,7 +17,7 @@ from ..core.conventions import sun_direction
 from ..core.metrics import relative_l1
 from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices, render_scene
-from ..core.render_table import EXACT_TIERS, TableQuality, render_table
+from ..core.render_table import EXACT_TIERS, TableQuality, random_profile_cached, render_table
 from ..core.table3d import TableCache, TableSpec
 
 #: Runs per point (DESIGN §4: time is the median of ≥ 3).
@@ -53,9 +53,12 @@ class Setting:
     cone_settings: tuple = ()  # table cone: TableQuality.cone_settings, (ConeSettings field, value) pairs
     cone_wavelengths: int | None = None  # table cone: TableQuality.cone_wavelengths (every wavelength when None)
     supersample: int | None = None  # table: TableQuality.supersample (render_table.DEFAULT_SUPERSAMPLE when None)
+    random_table_resolution_deg: float | None = None  # table: TableQuality.random_table_resolution_deg
 
     def label(self, random_only=False):
         base = self._label(random_only)
+        if self.random_table_resolution_deg is not None and not random_only:
+            base = f"{base}, random {self.random_table_resolution_deg:g}°"
         return base if self.supersample is None else f"{base} {self.supersample}× grid"
 
     def _label(self, random_only):
@@ -97,12 +100,16 @@ class Setting:
             d["cone_wavelengths"] = int(self.cone_wavelengths)
         if self.supersample is not None:
             d["supersample"] = int(self.supersample)
+        if self.random_table_resolution_deg is not None:
+            d["random_table_resolution_deg"] = float(self.random_table_resolution_deg)
         return d
 
     def quality(self):
         extra = {} if self.exit_model is None else {"exit_model": self.exit_model}
         if self.supersample is not None:
             extra["supersample"] = int(self.supersample)
+        if self.random_table_resolution_deg is not None:
+            extra["random_table_resolution_deg"] = float(self.random_table_resolution_deg)
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
                             cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings),
@@ -169,7 +176,13 @@ def preload_tables(scene, setting, cache):
     """Load (or bake) every table a ``table`` setting needs; seconds taken."""
     t0 = time.perf_counter()
     n_values, _ = refractive_indices(scene.optics)
+    quality = setting.quality()
     for n in n_values:
         for pop in scene.populations:
-            cache.get(TableSpec(pop.aspect, float(n), setting.table_resolution_deg, scene.max_internal))
+            if pop.orientation.kind == "random":
+                # what render_table takes of a random population's table: its cached profile
+                spec = TableSpec(pop.aspect, float(n), quality.random_resolution_deg(), scene.max_internal)
+                random_profile_cached(cache, spec, scene.path_filter)
+            else:
+                cache.get(TableSpec(pop.aspect, float(n), setting.table_resolution_deg, scene.max_internal))
     return time.perf_counter() - t0

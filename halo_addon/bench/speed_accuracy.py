@@ -54,18 +54,22 @@ def full_plan(name, scene):
         table = [Setting("table", r, 1) for r in (4.0, 2.0, 1.0, 0.75, 0.65, 0.5)]
     elif scene.optics.spectral:
         # Orientations are split over the 16 wavelengths, at least 2^15 each (render_table).
-        table = [Setting("table", 4.0, 1 << 19), Setting("table", 2.0, 1 << 19), Setting("table", 2.0, 1 << 20),
-                 Setting("table", 2.0, 1 << 21), Setting("table", 1.0, 1 << 19),  # Final
-                 Setting("table", 1.0, 1 << 20), Setting("table", 1.0, 1 << 21),
-                 # the first-order exit directions of sessions before the exact ones
-                 Setting("table", 2.0, 1 << 21, exit_model="linear"),
+        # The random columns' table cell ``random_table_resolution_deg`` costs nothing at render
+        # time (their radial profile, cached): 0.5° as in the Final preset from 2026-12-22.
+        r = dict(random_table_resolution_deg=0.5)
+        cone = dict(integrator="cone", cone_kinds=("column",), **r)
+        table = [Setting("table", 4.0, 1 << 19), Setting("table", 2.0, 1 << 19), Setting("table", 2.0, 1 << 21),
+                 Setting("table", 1.0, 1 << 19, **r),  # Final
+                 Setting("table", 1.0, 1 << 20, **r), Setting("table", 1.0, 1 << 21, **r),
                  # the cone for the columns (their lattice noise falls slowest), the lattice for the plates
-                 Setting("table", 2.0, 1 << 20, integrator="cone", cone_kinds=("column",)),
-                 Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",)),
-                 # … at 8 and 5 of the 16 wavelengths, the others interpolated in n
+                 Setting("table", 1.0, 1 << 20, **cone),
+                 # … at 8, 5 and 3 of the 16 wavelengths, the others interpolated in n
                  # (TableQuality.cone_wavelengths: the cone's cost is per wavelength)
-                 Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",), cone_wavelengths=8),
-                 Setting("table", 1.0, 1 << 20, integrator="cone", cone_kinds=("column",), cone_wavelengths=5)]
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=8, **cone),
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=5, **cone),
+                 Setting("table", 1.0, 1 << 19, cone_wavelengths=3, **cone),
+                 Setting("table", 1.0, 1 << 21, cone_wavelengths=5, **cone),
+                 Setting("table", 0.7, 1 << 20, cone_wavelengths=5, **cone)]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:

@@ -982,14 +982,22 @@ def polar_to_projection(p, s_world, projection, settings=None):
     float32 as on the lattice path (rounding ~1e-7 rad, far below a pixel); the points go in
     tile order (:func:`_tiled_nonzero`).
     """
+    return polar_to_buffers(np.asarray(p)[None], s_world, projection, settings)[0].density()
+
+
+def polar_to_buffers(p, s_world, projection, settings=None):
+    """:func:`polar_to_projection` of C polar maps ``p`` (C, nD, nα) at once, as C splat buffers
+    (``render_table._SplatBuffer``; ``.density()`` gives each map): the points and their pixels
+    are computed once for all (a colour render's three channels: 1.9 → ~1 CPU s on S6)."""
     from .render_table import _SplatBuffer
 
-    n_d, n_alpha = p.shape
+    p = np.asarray(p)
+    n_c, n_d, n_alpha = p.shape
     d_step = math.pi / n_d
     a_step = 2.0 * math.pi / n_alpha
     s, e1, e2 = sun_frame(s_world)
     omega = _polar_bin_solid_angles(n_d, n_alpha)
-    mass = p * omega
+    mass = p * omega[None]
     q = settings or DEFAULT_SETTINGS
     pixel = math.sqrt(float(np.median(projection.solid_angles()))) * q.splat_spacing_px
     d_centre = (np.arange(n_d) + 0.5) * d_step
@@ -999,21 +1007,22 @@ def polar_to_projection(p, s_world, projection, settings=None):
     dd = (np.arange(n_d)[:, None] + ((np.arange(k_d) + 0.5) / k_d)[None, :]) * d_step
     cos_d, sin_d = np.cos(dd).astype(np.float32), np.sin(dd).astype(np.float32)
     s32 = s.astype(np.float32)
-    buffer = _SplatBuffer(projection)
+    buffers = [_SplatBuffer(projection) for _ in range(n_c)]
+    any_mass = mass[0] if n_c == 1 else np.any(mass != 0.0, axis=0)
     for k in np.unique(k_a):
         rows = np.nonzero(k_a == k)[0]
-        i, a = _tiled_nonzero(mass[rows])
+        i, a = _tiled_nonzero(any_mass[rows])
         if i.size == 0:
             continue
-        w = mass[rows[i], a] / (k * k_d)
         # the unit vector ⊥ s at every column's k points: (nα, k, 3)
         aa = (np.arange(n_alpha)[:, None] + ((np.arange(k) + 0.5) / k)[None, :]) * a_step
         u = (np.cos(aa)[..., None] * e1 + np.sin(aa)[..., None] * e2).astype(np.float32)
         r = rows[i]
         c, sd, ua = cos_d[r][:, :, None], sin_d[r][:, :, None], u[a][:, None, :, :]
         comps = [(c * s32[j] + sd * ua[..., j]).ravel() for j in range(3)]
-        buffer.add_components(*comps, np.repeat(w, k * k_d))
-    return buffer.density()
+        ws = [np.repeat(mass[ch, r, a] / (k * k_d), k * k_d) for ch in range(n_c)]
+        buffers[0].add_components(*comps, ws[0], more=tuple(zip(buffers[1:], ws[1:])))
+    return buffers
 
 
 def polar_lookup(p, s_world, d):

@@ -143,15 +143,23 @@ class TableQuality:
         refine the cone's polar grid this way).
     cone_wavelengths : int or None
         With ``integrator="cone"`` and a render that mixes its wavelengths (``mix``): the cone
-        computes its polar maps at this many of the render's wavelengths (evenly spread, the
-        ends included) and takes the others by linear interpolation in the refractive index,
-        folded into the mixing weights (:func:`cone_wavelength_weights`). None (default):
+        computes its polar maps at this many of the render's wavelengths (where the mixing
+        weights make interpolation error cost most) and takes the others by linear
+        interpolation in the refractive index, folded into the mixing weights
+        (:func:`cone_wavelength_weights`; S6 at 5 of 16: 0.868 → 0.672 % against evenly spread
+        nodes, standard metric, 1° tables, lattice 2^20 for the plates). None (default):
         every wavelength. The cone's cost is per wavelength and its result noise-free, so it
         is where dropping wavelengths pays; the lattice already shares one budget among them.
     supersample : int
         Oriented maps are splatted on a grid this many times finer each way, convolved with the
         solar disk there and binned (:data:`DEFAULT_SUPERSAMPLE`; the reference preset
         :data:`REFERENCE_SUPERSAMPLE`).
+    random_table_resolution_deg : float or None
+        Cell of the tables of randomly oriented populations (None: ``table_resolution_deg``).
+        Their render takes the table's radial profile only, whose cost does not depend on the
+        cell, so a finer cell costs its bake once (then the profile is cached on disk, the
+        table not kept: :func:`random_profile_cached`). The ``final`` preset's 0.5° against its
+        1° cell: S1 (random columns) 0.373 → 0.112 % at the standard metric, render time the same.
     """
 
     name: str = "final"
@@ -165,8 +173,17 @@ class TableQuality:
     cone_settings: tuple = ()
     cone_wavelengths: int | None = None
     supersample: int = DEFAULT_SUPERSAMPLE
+    random_table_resolution_deg: float | None = None
+
+    def random_resolution_deg(self):
+        """The table cell of randomly oriented populations, degrees."""
+        r = self.random_table_resolution_deg
+        return float(self.table_resolution_deg if r is None else r)
 
     def __post_init__(self):
+        r = self.random_table_resolution_deg
+        if r is not None and not (isinstance(r, (int, float, np.integer, np.floating)) and math.isfinite(r) and r > 0.0):
+            raise ValueError(f"random_table_resolution_deg must be None or a positive number, got {r!r}")
         if not (isinstance(self.supersample, (int, np.integer)) and 1 <= self.supersample <= 8):
             raise ValueError(f"supersample must be an integer in 1…8, got {self.supersample!r}")
         if self.cone_wavelengths is not None and not (isinstance(self.cone_wavelengths, (int, np.integer))
@@ -208,27 +225,77 @@ class TableQuality:
         return BEAM_TIERS if self.beam_tiers is None else self.beam_tiers
 
 
-def cone_wavelength_weights(n_values, count):
+#: Refractive-index change that moves the 22° halo's inner edge by one solar-disk diameter
+#: (dD_min/dn = 1/√(1 − n²/4) = 1.33 rad at n = 1.31: 0.53° ↔ 0.0070): the scale at which
+#: holding a map at a neighbour's index costs as much as interpolating across an interval
+#: (:func:`cone_wavelength_weights`).
+CONE_HOLD_DN = 0.0070
+
+
+def cone_wavelength_weights(n_values, count, importance=None):
     """Linear interpolation in the refractive index from ``count`` of ``n_values``: (L, L) ``h``.
 
     Row l holds the weights of map l on the node wavelengths (columns of the others are 0):
-    ``map_l ≈ Σ_g h[l, g] map_g``. Nodes are ``count`` indices spread evenly over 0 … L − 1,
-    the ends included; between two nodes a wavelength's weights are its fraction of their
-    refractive-index interval. The identity when ``count`` is None or ≥ L, or when the
-    indices are not monotonic (then no interval is defined).
+    ``map_l ≈ Σ_g h[l, g] map_g``; between two nodes a wavelength's weights are its fraction of
+    their refractive-index interval, beyond the end nodes it takes the nearest. The identity
+    when ``count`` is None or ≥ L, or when the indices are not monotonic (then no interval is
+    defined).
+
+    Nodes: without ``importance``, ``count`` indices spread evenly over 0 … L − 1, the ends
+    included. With ``importance`` (L,), e.g. ``Σ_c |mix[l, c]|``, the nodes minimise the
+    importance-weighted interpolation error over every choice (dynamic programming):
+    ``(n_l − n_a)(n_b − n_l)`` inside an interval (second order: two shifted images of a
+    feature blend into one) and ``|n_l − n_node| · CONE_HOLD_DN`` beyond the end nodes (first
+    order). Colour weights put them where the eye's weights are — S6's 16 wavelengths over
+    390–780 nm carry 1 % of their summed |weight| beyond 680 nm, where evenly spread nodes
+    spent a quarter of their count.
     """
     n = np.asarray(n_values, dtype=float)
     size = n.size
     d = np.diff(n)
     if count is None or count >= size or not (np.all(d > 0) or np.all(d < 0)):
         return np.eye(size)
-    nodes = np.unique(np.round(np.linspace(0, size - 1, int(count))).astype(int))
+    if importance is None:
+        nodes = np.unique(np.round(np.linspace(0, size - 1, int(count))).astype(int))
+    else:
+        nodes = _cone_nodes(n, int(count), np.abs(np.asarray(importance, dtype=float)))
     h = np.zeros((size, size))
-    for a, b in zip(nodes[:-1], nodes[1:]):  # per node interval (count − 1 of them)
+    h[:nodes[0] + 1, nodes[0]] = 1.0
+    h[nodes[-1]:, nodes[-1]] = 1.0
+    for a, b in zip(nodes[:-1], nodes[1:]):  # per node interval
         t = (n[a:b + 1] - n[a]) / (n[b] - n[a])
         h[a:b + 1, a] = 1.0 - t
         h[a:b + 1, b] = t
     return h
+
+
+def _cone_nodes(n, count, imp):
+    """The ``count`` node indices of least weighted interpolation error (cone_wavelength_weights)."""
+    size = n.size
+    if imp.shape != (size,) or not np.all(np.isfinite(imp)):
+        raise ValueError(f"importance must be {size} finite weights, got shape {imp.shape}")
+    count = max(1, count)
+    dn = np.abs(n[:, None] - n[None, :])  # |n_i − n_j|
+    # inner[a, b]: Σ_{a<l<b} imp_l |n_l − n_a| |n_b − n_l|
+    inner = np.zeros((size, size))
+    for a in range(size):
+        for b in range(a + 2, size):
+            ls = np.arange(a + 1, b)
+            inner[a, b] = float(np.sum(imp[ls] * dn[ls, a] * dn[b, ls]))
+    head = np.array([float(np.sum(imp[:a] * dn[:a, a])) for a in range(size)]) * CONE_HOLD_DN
+    tail = np.array([float(np.sum(imp[b + 1:] * dn[b + 1:, b])) for b in range(size)]) * CONE_HOLD_DN
+    best = head.copy()  # one node, the last at b
+    back = []
+    for _ in range(count - 1):
+        total = best[:, None] + np.where(np.triu(np.ones((size, size), dtype=bool), 1), inner, np.inf)
+        arg = np.argmin(total, axis=0)
+        back.append(arg)
+        best = total[arg, np.arange(size)]
+    last = int(np.argmin(best + tail))
+    nodes = [last]
+    for arg in reversed(back):
+        nodes.append(int(arg[nodes[-1]]))
+    return np.array(nodes[::-1], dtype=int)
 
 
 def check_beam_tiers(tiers):
@@ -246,9 +313,13 @@ def check_beam_tiers(tiers):
     return out
 
 
+#: The ``final`` preset's table cell for randomly oriented populations (its oriented ones: 1°):
+#: costs nothing at render time (TableQuality.random_table_resolution_deg).
+RANDOM_FINAL_TABLE_DEG = 0.5
+
 QUALITY_PRESETS = {
     "preview": TableQuality("preview", 2.0, 1 << 16),
-    "final": TableQuality("final", 1.0, 1 << 19),
+    "final": TableQuality("final", 1.0, 1 << 19, random_table_resolution_deg=RANDOM_FINAL_TABLE_DEG),
     "reference": TableQuality("reference", 0.5, 1 << 22, beam_tiers=EXACT_TIERS, supersample=REFERENCE_SUPERSAMPLE),
 }
 
@@ -396,6 +467,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     fine = _finer_projection(projection, q.supersample) or projection
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
+    mixed_profile = None  # mixed: (deviation edges, (C, K) Σ_l mix[l, c] · w · random profile mass)
     if mix is not None:
         mix = np.asarray(mix, dtype=float)
         if mix.ndim != 2 or mix.shape[0] != n_values.size or not np.all(np.isfinite(mix)):
@@ -412,11 +484,12 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
     if mix is not None:
         # The cone's wavelengths: cone_mix[g] mixes node g's polar map (zero rows: not a node).
-        cone_h = cone_wavelength_weights(n_values, q.cone_wavelengths)
+        cone_h = cone_wavelength_weights(n_values, q.cone_wavelengths, importance=np.abs(mix).sum(axis=1))
         cone_mix = cone_h.T @ mix
         cone_forward = np.zeros((len(scene.populations), n_values.size))  # per population and node
     for li, n in enumerate(n_values):
-        acc = np.zeros((projection.height, projection.width))
+        # This index's random populations (mixed renders mix their profiles instead).
+        acc = np.zeros((projection.height, projection.width)) if mix is None else None
         # The fine-grid map of this index's lattice (and unmixed cone) populations, allocated by
         # the first one: a spectral render whose oriented laws all go through the cone's mixed
         # polar maps has none to mix.
@@ -428,6 +501,29 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                     info.setdefault("integrators", []).append("cone (interpolated)")
                 continue  # this wavelength's cone map comes from its neighbouring nodes
             t0 = time.perf_counter()
+            if pop.orientation.kind == "random":
+                # Only the table's radial profile is needed: cached apart, the table not kept.
+                spec = TableSpec(pop.aspect, float(n), q.random_resolution_deg(), scene.max_internal)
+                profile, hit = random_profile_cached(cache, spec, scene.path_filter)
+                t1 = time.perf_counter()
+                t_tables += t1 - t0
+                info["tables"].append({"key": spec.key(), "cached": bool(hit), "derived": "random_profile"})
+                edges, mass, fwd = profile
+                if mix is not None:
+                    # The pixel means are linear in the profile: mix the wavelengths' profiles and
+                    # project C of them at the end, not L (S6, 16 λ: 0.9 → 0.2 CPU s).
+                    if mixed_profile is None:
+                        mixed_profile = (edges, np.zeros((mix.shape[1], mass.size)))
+                    elif not np.array_equal(edges, mixed_profile[0]):
+                        raise AssertionError("random profiles of one render share their deviation bins")
+                    mixed_profile[1][:] += (w * mix[li])[:, None] * mass[None, :]
+                else:
+                    if rings is None:
+                        rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
+                    acc += w * profile_to_projection(edges, mass, s_world, sun.disk_diameter_rad, projection, rings)
+                forward[li] += w * fwd
+                t_render += time.perf_counter() - t1
+                continue
             spec = TableSpec(pop.aspect, float(n), q.table_resolution_deg, scene.max_internal)
             table, hit = cache.get(spec)
             t1 = time.perf_counter()
@@ -452,11 +548,6 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
 
                 m, fwd = render_cone(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter, q.cone())
                 oriented = w * m if oriented is None else np.add(oriented, w * m, out=oriented)
-            elif pop.orientation.kind == "random":
-                if rings is None:
-                    rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
-                m, fwd = _render_random(table, s_world, sun.disk_diameter_rad, projection, scene.path_filter, rings)
-                acc += w * m
             else:
                 joint = (li, n_values.size) if n_values.size > 1 else None
                 into = None
@@ -478,8 +569,6 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             # Everything after the splat is linear: mix first, convolve and bin C maps at the end.
             # (Mixed, every oriented law went into a lattice buffer or a mixed polar map.)
             assert oriented is None
-            for c in range(mix.shape[1]):
-                maps[c] += mix[li, c] * acc
             t1 = time.perf_counter()
             for mirrored, buf in lattice_buffers.items():
                 lo, hi = buf.lo, buf.hi
@@ -498,11 +587,27 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         t_render += time.perf_counter() - t1
     if mix is not None:
         forward += (weights[:, None] * (cone_forward @ cone_h.T)).sum(axis=0)
+    if mixed_profile is not None:
+        t1 = time.perf_counter()
+        rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
+        edges, masses = mixed_profile
+        for c in range(mix.shape[1]):
+            # unclipped: colour weights can make a channel's mix negative
+            maps[c] += profile_to_projection(edges, masses[c], s_world, sun.disk_diameter_rad, projection, rings,
+                                             clip=False)
+        t_render += time.perf_counter() - t1
     if mix is not None and any_oriented:
         # Channel by channel, each accumulator dropped once read: one fine map at a time.
         t1 = time.perf_counter()
         template = next(iter(lattice_buffers.values()), None)
         columns = _equirect_mirror_columns(fine, s_world)
+        cone_buffers = []  # per polar grid: the C channels' splat buffers, splatted together
+        if mixed_polar:
+            from .render_cone import polar_to_buffers
+
+            for (_, q_splat), polar in mixed_polar.items():
+                cone_buffers.append(polar_to_buffers(polar, s_world, fine, q_splat))
+            mixed_polar.clear()
         for c in range(mix.shape[1]):
             oriented = None
             for mirrored, total in mixed_acc.items():
@@ -511,12 +616,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 if mirrored:
                     density = _mirror_mean(density, columns)
                 oriented = density if oriented is None else np.add(oriented, density, out=oriented)
-            if mixed_polar:
-                from .render_cone import polar_to_projection
-
-                for (_, q_splat), polar in mixed_polar.items():
-                    m = polar_to_projection(polar[c], s_world, fine, q_splat)
-                    oriented = m if oriented is None else np.add(oriented, m, out=oriented)
+            for buffers in cone_buffers:
+                m = buffers[c].density()
+                buffers[c] = None
+                oriented = m if oriented is None else np.add(oriented, m, out=oriented)
             maps[c] += _finish_oriented(oriented, sun, is_equirect, fine, projection)
             del oriented
         t_render += time.perf_counter() - t1
@@ -608,6 +711,23 @@ def random_profile(table, path_filter=None, step_rad=PROFILE_STEP_RAD):
     """
     key = ("random_profile", None if path_filter is None else tuple(path_filter), float(step_rad))
     return table.cached(key, lambda: _random_profile(table, path_filter, step_rad))
+
+
+#: Version of :func:`_random_profile`'s result, part of its on-disk cache key: bump it when a
+#: change moves the profile a table gives.
+RANDOM_PROFILE_VERSION = 1
+
+
+def random_profile_cached(cache, spec, path_filter=None, step_rad=PROFILE_STEP_RAD):
+    """:func:`random_profile` of the table of ``spec`` through ``cache``'s derived-data layer
+    (:meth:`table3d.TableCache.derived`): ``((edges, mass, forward), hit)``. A render of randomly
+    oriented crystals needs nothing else of their table, so the table is neither loaded nor
+    kept once its profile is on disk (a few kB against 12 MB for a 1° table, 46 MB at 0.5°)."""
+    params = {"path_filter": None if path_filter is None else list(path_filter), "step_rad": float(step_rad),
+              "version": RANDOM_PROFILE_VERSION}
+    (edges, mass, forward), hit = cache.derived(spec, "random_profile", params,
+                                                lambda table: random_profile(table, path_filter, step_rad))
+    return (edges, mass, float(forward)), hit
 
 
 def _random_profile(table, path_filter, step_rad):
@@ -770,7 +890,7 @@ def _second_sin(x):
     return (x_c - np.sin(x_c)) + (x - x_c) * (1.0 - np.cos(x_c))
 
 
-def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, rings=None):
+def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, rings=None, clip=True):
     """Pixel means of a radial phase-function profile around the sun.
 
     The profile (1/sr) is convolved with the solar disk across the radial direction (accurate
@@ -778,6 +898,9 @@ def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, r
     over the deviations it spans (:func:`_pixel_deviation_steps`): T[p sin D] / T[sin D] over
     the pixel's trapezoid of deviations, each taken exactly from second antiderivatives
     (second differences at the trapezoid's four corners, :class:`_PixelRings`).
+
+    Linear in ``mass``; ``clip`` sets the rounding's negative values of a (non-negative)
+    profile to 0 — off for a colour mix of profiles, whose channels may be negative.
     """
     band = 2.0 * math.pi * (np.cos(edges[:-1]) - np.cos(edges[1:]))
     p = mass / band
@@ -807,7 +930,7 @@ def profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, r
 
     with np.errstate(invalid="ignore", divide="ignore"):
         val = np.where(rings.weight > 0.0, rings.trapezoid(second) / rings.weight, 0.0)
-    val = np.where(rings.visible, np.maximum(val, 0.0), 0.0)
+    val = np.where(rings.visible, np.maximum(val, 0.0) if clip else val, 0.0)
     return rings.expand(val)
 
 
@@ -862,11 +985,6 @@ def _equirect_deviation_steps(projection, s_world, columns, omega):
     if columns is not None:
         omega = omega[:, columns]
     return centre, across_cols, across_rows, omega
-
-
-def _render_random(table, s_world, disk_diameter_rad, projection, path_filter, rings=None):
-    edges, mass, forward = random_profile(table, path_filter)
-    return profile_to_projection(edges, mass, s_world, disk_diameter_rad, projection, rings), forward
 
 
 #: Beam samples (orientation, beam) per gather-and-splat batch: bounds the temporaries (about
@@ -1262,18 +1380,22 @@ class _SplatBuffer:
         d = np.asarray(d)
         self.add_components(d[:, 0], d[:, 1], d[:, 2], np.asarray(w))
 
-    def add_components(self, dx, dy, dz, w):
+    def add_components(self, dx, dy, dz, w, more=()):
         """Splat weights ``w`` (N,) at directions given by components (N,) each, in their dtype.
 
         Pixel coordinates and tent fractions are computed in the components' dtype (float32 on
-        the lattice path); the four weights are accumulated in float64.
+        the lattice path); the four weights are accumulated in float64. ``more``: pairs
+        (buffer, weights (N,)) of other buffers on the same projection to splat at the same
+        points — the pixel coordinates and tents are computed once for all.
         """
         if not self.fast:
             self.add(np.stack([dx, dy, dz], axis=-1), w)
+            for buf, w_b in more:
+                buf.add(np.stack([dx, dy, dz], axis=-1), w_b)
             return
         x, y, valid = self.projection.component_pixels(dx, dy, dz)
         if valid is not None:
-            x, y, w = x[valid], y[valid], w[valid]
+            x, y = x[valid], y[valid]
         # Pixel centres sit at half-integers: the dual cell's corner is floor(x − ½), which is
         # ≥ −1 and ≤ W − 1 (rows: H − 1) for coordinates in [0, W) × [0, H].
         x -= 0.5
@@ -1289,19 +1411,24 @@ class _SplatBuffer:
         base += 1
         # Corner by corner (four long rows, not N rows of four): numpy's broadcasting and
         # ufunc.at run fastest on long contiguous inner loops.
-        index = base[None, :] + self.offsets[:, None]
-        if base.size:
-            self.lo = min(self.lo, int(base.min()))
-            self.hi = max(self.hi, int(base.max()) + int(self.offsets[-1]) + 1)
-        wy1 = w * y
-        wy0 = w - wy1
+        index = (base[None, :] + self.offsets[:, None]).ravel()
+        span = (int(base.min()), int(base.max()) + int(self.offsets[-1]) + 1) if base.size else None
         wx0 = 1.0 - x
         weights = np.empty((4, x.size))
-        np.multiply(wy0, wx0, out=weights[0])
-        np.multiply(wy0, x, out=weights[1])
-        np.multiply(wy1, wx0, out=weights[2])
-        np.multiply(wy1, x, out=weights[3])
-        scatter_add(self.acc, index.ravel(), weights.ravel())
+        for buf, w_b in ((self, w),) + tuple(more):
+            if buf.acc.shape != self.acc.shape:
+                raise ValueError("buffers splatted together must share their projection's layout")
+            if valid is not None:
+                w_b = w_b[valid]
+            if span is not None:
+                buf.lo, buf.hi = min(buf.lo, span[0]), max(buf.hi, span[1])
+            wy1 = w_b * y
+            wy0 = w_b - wy1
+            np.multiply(wy0, wx0, out=weights[0])
+            np.multiply(wy0, x, out=weights[1])
+            np.multiply(wy1, wx0, out=weights[2])
+            np.multiply(wy1, x, out=weights[3])
+            scatter_add(buf.acc, index, weights.ravel())
 
     def clear(self):
         """Zero what was splatted (its span only), for the next map."""

@@ -991,6 +991,7 @@ class TableCache:
         self.workers = workers
         self.compression = compression or TABLE_COMPRESSION  # "zip": 2.4x smaller, 2.8x slower to reload
         self._memory = {}
+        self._derived = {}
 
     def path_for(self, spec):
         return os.path.join(self.root, f"table_{spec.key()}.exr")
@@ -1022,6 +1023,64 @@ class TableCache:
                 except OSError:
                     pass
         return removed
+
+    def derived_path(self, spec, name, params):
+        """File of :meth:`derived` data: ``derived_<digest>.npz`` beside the tables."""
+        payload = json.dumps({"table": spec.key(), "name": str(name), "params": params}, sort_keys=True)
+        return os.path.join(self.root, f"derived_{hashlib.sha256(payload.encode()).hexdigest()[:24]}.npz")
+
+    def derived(self, spec, name, params, compute):
+        """Return ``(arrays, hit)``: ``compute(table)`` — a tuple of arrays — for the table of
+        ``spec``, kept in memory and on disk by the table's key, ``name`` and ``params`` (a
+        JSON-able dict that must name everything else the result depends on, a version of the
+        computation included).
+
+        A render that needs no more of a table than this (the radial profile of randomly
+        oriented crystals: a few kB) then neither loads nor keeps the table: on a miss the
+        table comes from memory or disk, else is baked, and is not saved or kept unless it was
+        already (so a finer table for such a population costs its bake once, not its disk and
+        memory). A broken or foreign file is recomputed.
+        """
+        key = (spec.key(), str(name), json.dumps(params, sort_keys=True))
+        if key in self._derived:
+            return self._derived[key], True
+        path = self.derived_path(spec, name, params)
+        arrays = None
+        if os.path.exists(path):
+            try:
+                with np.load(path, allow_pickle=False) as f:
+                    if str(f["_key"]) == "|".join(key):
+                        arrays = tuple(f[f"a{i}"] for i in range(int(f["_count"])))
+            except (OSError, ValueError, KeyError, TypeError, EOFError):
+                arrays = None
+        hit = arrays is not None
+        if arrays is None:
+            table = self._memory.get(spec.key())
+            if table is None and os.path.exists(self.path_for(spec)):
+                try:
+                    table = load_table(self.path_for(spec))
+                except (OSError, ValueError, KeyError, TypeError):
+                    table = None
+                if table is not None and table.spec != spec:
+                    table = None
+            if table is None:
+                table = as_stored(bake_table(spec, workers=self.workers))
+            arrays = tuple(np.asarray(a) for a in compute(table))
+            try:
+                os.makedirs(self.root, exist_ok=True)
+                fd, tmp = tempfile.mkstemp(prefix=".derived-", suffix=".npz", dir=self.root)
+                try:
+                    with os.fdopen(fd, "wb") as f:
+                        np.savez(f, _key=np.array("|".join(key)), _count=np.array(len(arrays)),
+                                 **{f"a{i}": a for i, a in enumerate(arrays)})
+                    os.replace(tmp, path)
+                finally:
+                    if os.path.exists(tmp):
+                        os.remove(tmp)
+            except OSError:
+                pass  # a read-only cache still renders
+        self._derived[key] = arrays
+        return arrays, hit
 
     def get(self, spec):
         """Return ``(table, hit)``: loaded from memory or disk, else baked and saved."""
