@@ -207,6 +207,17 @@ def test_cone_wavelengths_reach_the_quality_label_and_json():
     assert Setting("table", 0.5, 1, integrator="cone").label() == "table cone 0.5°"
 
 
+def test_random_table_cell_reaches_the_quality_label_and_json():
+    from halo_addon.bench.measure import Setting
+
+    s = Setting("table", 1.0, 1 << 19, random_table_resolution_deg=0.5)
+    assert s.quality().random_resolution_deg() == 0.5 and s.quality().table_resolution_deg == 1.0
+    assert s.label() == "table 1° 2^19, random 0.5°"
+    assert s.as_dict()["random_table_resolution_deg"] == 0.5
+    plain = Setting("table", 1.0, 1 << 19)
+    assert plain.quality().random_resolution_deg() == 1.0 and "random_table_resolution_deg" not in plain.as_dict()
+
+
 def test_supersample_reaches_the_quality_label_and_json():
     from halo_addon.bench.measure import Setting
     from halo_addon.bench.reference import full_reference_specs

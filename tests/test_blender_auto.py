@@ -15,6 +15,7 @@ from test_blender_addon import _draw, _file_state, _StubLayout
 
 from halo_addon.blender import gather, nodes, ops, panels
 from halo_addon.blender.sun import find_sun
+from halo_addon.core import render_table
 from halo_addon.core.auto import plan
 
 #: The camera's FOV is a float32 RNA property: agreement with the set angle to this, radians.
@@ -200,6 +201,7 @@ def test_cone_for_columns_integrates_columns_by_the_cone_and_plates_by_the_latti
     columns = Population(2.0, Orientation("column", math.radians(1.0)))
     preview = gather.quality_settings("PREVIEW", integrator="CONE_COLUMNS")["table_quality"]
     assert (preview.integrator, preview.cone_kinds) == ("cone", ("column",))
+    assert preview.cone_wavelengths == render_table.CONE_WAVELENGTH_NODES  # a spectral bake's cone nodes
     auto = AutoPlan(180, 90, 2.0, 2.0, 1 << 16, 1, 0.05, 0.02, 0.0, trial_orientations=1 << 14, lattice_budget=1.0)
     quality = gather.quality_settings("AUTO", auto, None, "CONE_COLUMNS")
     assert quality["table_quality"].cone_kinds == ("column",)

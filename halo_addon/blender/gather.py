@@ -202,10 +202,10 @@ def quality_settings(quality, auto=None, camera=None, integrator="LATTICE"):
         q = QUALITY_SETTINGS[quality]
         if integrator == "LATTICE":
             return q
-        from ..core.render_table import QUALITY_PRESETS
+        from ..core.render_table import CONE_WAVELENGTH_NODES, QUALITY_PRESETS
 
         return dict(q, table_quality=dataclasses.replace(QUALITY_PRESETS[q["table_quality"]], integrator=core_integrator,
-                                                         cone_kinds=cone_kinds))
+                                                         cone_kinds=cone_kinds, cone_wavelengths=CONE_WAVELENGTH_NODES))
     if auto is None:
         raise ValueError("the AUTO quality needs its plan")
     return {

@@ -232,6 +232,12 @@ class TableQuality:
 CONE_HOLD_DN = 0.0070
 
 
+#: The cone's wavelength nodes in the add-on's fixed-quality spectral bakes (Preview, Final with
+#: a cone integrator; TableQuality.cone_wavelengths). S6 (16 wavelengths, 1° tables, the plates'
+#: lattice at 2^20, standard metric): 0.672 % at 5 nodes in 15.7 CPU-s, 0.624 % at all 16 in 35 s.
+CONE_WAVELENGTH_NODES = 5
+
+
 def cone_wavelength_weights(n_values, count, importance=None):
     """Linear interpolation in the refractive index from ``count`` of ``n_values``: (L, L) ``h``.
 
@@ -479,6 +485,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     # population and wavelength (S6, 16 λ: 32 full-map passes of each on the 3× grid).
     lattice_buffers = {}  # mirrored at the end? -> this wavelength's _SplatBuffer
     mixed_acc = {}  # mirrored? -> C arrays of the buffer's size: Σ_l mix[l, c] · buffer_l
+    mix_scratch = None
     maps = np.zeros((n_values.size if mix is None else mix.shape[1], projection.height, projection.width))
     bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
     mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
@@ -574,9 +581,13 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 lo, hi = buf.lo, buf.hi
                 if hi <= lo:
                     continue
-                total = mixed_acc.setdefault(mirrored, [np.zeros(buf.acc.size) for _ in range(mix.shape[1])])
+                total = mixed_acc.get(mirrored)
+                if total is None:  # (not setdefault: its default would be allocated every wavelength)
+                    total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
                 part = buf.acc[lo:hi]
-                scratch = np.empty_like(part)
+                if mix_scratch is None or mix_scratch.size < part.size:
+                    mix_scratch = np.empty(buf.acc.size)  # one for every wavelength and buffer
+                scratch = mix_scratch[:part.size]
                 for c in range(mix.shape[1]):
                     total[c][lo:hi] += np.multiply(part, mix[li, c], out=scratch)
                 buf.clear()  # the next wavelength's
