@@ -359,3 +359,22 @@ def test_random_populations_take_their_own_table_cell(tmp_path):
     assert render_table.QUALITY_PRESETS["final"].table_resolution_deg == 1.0
     with pytest.raises(ValueError, match="random_table_resolution_deg"):
         TableQuality("test", 2.0, 1 << 12, random_table_resolution_deg=float("nan"))
+
+
+def test_a_table_shared_by_random_and_oriented_populations_is_baked_once(tmp_path, monkeypatch):
+    """A random and an oriented population on the same table (same aspect and cell): one bake,
+    saved for the oriented one, and the random profile taken from it."""
+    bakes = []
+    real_bake = table3d.bake_table
+
+    def counting_bake(spec, **kwargs):
+        bakes.append(spec.key())
+        return real_bake(spec, **kwargs)
+
+    monkeypatch.setattr(table3d, "bake_table", counting_bake)
+    sun = Sun(math.radians(20.0), math.radians(90.0), math.radians(0.53))
+    pops = (Population(1.0, Orientation("random")), Population(1.0, Orientation("parry", math.radians(1.0))))
+    cache = TableCache(str(tmp_path), workers=1)
+    render_table.render_table(Scene(sun, pops, Optics(N_ICE)), EquirectProjection(90, 45), [N_ICE],
+                              quality=TableQuality("test", 4.0, 1 << 12), cache=cache)
+    assert len(bakes) == 1 and os.path.exists(cache.path_for(TableSpec(1.0, N_ICE, 4.0, None)))

@@ -179,15 +179,19 @@ def converged_bake(scene, cache, root=None):
     quality = QUALITY_PRESETS[FULL_PRESET]
     if is_random_only(scene):
         return render_map(scene, *FULL_SIZE, quality, cache)
-    key = hashlib.sha256(json.dumps({"scene": repr(scene), "size": FULL_SIZE, "table": quality.table_resolution_deg,
-                                     "orientations": CONVERGED_ORIENTATIONS, "version": CONVERGED_VERSION},
-                                    sort_keys=True).encode()).hexdigest()[:16]
+    payload = {"scene": repr(scene), "size": FULL_SIZE, "table": quality.table_resolution_deg,
+               "orientations": CONVERGED_ORIENTATIONS, "version": CONVERGED_VERSION}
+    if any(p.orientation.kind == "random" for p in scene.populations):
+        # the full bake's random crystals take their own table cell (0.5° in Final since 2026-12-22)
+        payload["random_table"] = quality.random_resolution_deg()
+    key = hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
     folder = root or os.path.join(bench_dir(), "auto")
     path = os.path.join(folder, f"converged_{key}.npy")
     if os.path.exists(path):
         return np.load(path)
     converged = TableQuality("converged", quality.table_resolution_deg, CONVERGED_ORIENTATIONS, beam_tiers=EXACT_TIERS,
-                             lattice_offset=CONVERGED_LATTICE_OFFSET)
+                             lattice_offset=CONVERGED_LATTICE_OFFSET,
+                             random_table_resolution_deg=quality.random_table_resolution_deg)
     rgb = render_map(scene, *FULL_SIZE, converged, cache)
     os.makedirs(folder, exist_ok=True)
     np.save(path + ".tmp.npy", rgb)

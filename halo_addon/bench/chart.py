@@ -18,6 +18,19 @@ _TABLE_SERIES = (
 )
 
 
+#: Label abbreviations on the chart (the JSON and markdown keep the full labels).
+_SHORT = (("table ", ""), (" linear exits", " lin."), (" (column)", ""), (" + lattice ", "+"), (", random ", " r"),
+          (" λ", "λ"))
+
+
+def short_label(label):
+    """A point's label as annotated on the chart: ``cone 5λ 1°+2^21 r0.5°`` for ``table cone 5 λ
+    (column) 1° + lattice 2^21, random 0.5°``."""
+    for a, b in _SHORT:
+        label = label.replace(a, b)
+    return label
+
+
 def write_chart(doc, path, time_key="time_s"):
     """Draw ``doc`` (the speed–accuracy JSON document) into a PNG at ``path``.
 
@@ -50,8 +63,7 @@ def write_chart(doc, path, time_key="time_s"):
                         label=label, lw=1.2 if line else 0.0, ls="-" if line else "none",
                         mfc="none" if not line else c)
                 for p in sel:
-                    ax.annotate(p["label"].replace("table ", "").replace(" linear exits", " lin."),
-                                (p[time_key], 100 * p["error"]), fontsize=6,
+                    ax.annotate(short_label(p["label"]), (p[time_key], 100 * p["error"]), fontsize=6,
                                 xytext=(3, 3), textcoords="offset points", color=c)
         mc = sorted((p for p in pts if p["method"] == "montecarlo"), key=lambda p: p["setting"]["rays"])
         c, mk = STYLE["montecarlo"]

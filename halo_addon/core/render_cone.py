@@ -988,7 +988,8 @@ def polar_to_projection(p, s_world, projection, settings=None):
 def polar_to_buffers(p, s_world, projection, settings=None):
     """:func:`polar_to_projection` of C polar maps ``p`` (C, nD, nα) at once, as C splat buffers
     (``render_table._SplatBuffer``; ``.density()`` gives each map): the points and their pixels
-    are computed once for all (a colour render's three channels: 1.9 → ~1 CPU s on S6)."""
+    are computed once for all (the three colour channels of S6's columns on the 3× grid, densities
+    included: 2.35 → 1.35–1.44 CPU-s, the same maps)."""
     from .render_table import _SplatBuffer
 
     p = np.asarray(p)

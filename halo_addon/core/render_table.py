@@ -234,7 +234,8 @@ CONE_HOLD_DN = 0.0070
 
 #: The cone's wavelength nodes in the add-on's fixed-quality spectral bakes (Preview, Final with
 #: a cone integrator; TableQuality.cone_wavelengths). S6 (16 wavelengths, 1° tables, the plates'
-#: lattice at 2^20, standard metric): 0.672 % at 5 nodes in 15.7 CPU-s, 0.624 % at all 16 in 35 s.
+#: lattice at 2^20, standard metric): 0.672 % at 5 nodes in 15.7 CPU-s, 0.624 % at all 16 in 35 s
+#: (random crystals on 1° tables; on 0.5°, the Final preset's: 0.565 % in 15.9 s, 0.515 % in 32.8 s).
 CONE_WAVELENGTH_NODES = 5
 
 
@@ -253,8 +254,8 @@ def cone_wavelength_weights(n_values, count, importance=None):
     ``(n_l − n_a)(n_b − n_l)`` inside an interval (second order: two shifted images of a
     feature blend into one) and ``|n_l − n_node| · CONE_HOLD_DN`` beyond the end nodes (first
     order). Colour weights put them where the eye's weights are — S6's 16 wavelengths over
-    390–780 nm carry 1 % of their summed |weight| beyond 680 nm, where evenly spread nodes
-    spent a quarter of their count.
+    390–780 nm carry 0.3 % of their summed |weight| beyond 680 nm (4 of them), where evenly
+    spread nodes spent a fifth to a quarter of their count.
     """
     n = np.asarray(n_values, dtype=float)
     size = n.size
@@ -474,6 +475,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
     mixed_profile = None  # mixed: (deviation edges, (C, K) Σ_l mix[l, c] · w · random profile mass)
+    oriented_tables = {(float(p.aspect), float(q.table_resolution_deg)) for p in scene.populations
+                       if p.orientation.kind != "random"}
     if mix is not None:
         mix = np.asarray(mix, dtype=float)
         if mix.ndim != 2 or mix.shape[0] != n_values.size or not np.all(np.isfinite(mix)):
@@ -509,8 +512,12 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 continue  # this wavelength's cone map comes from its neighbouring nodes
             t0 = time.perf_counter()
             if pop.orientation.kind == "random":
-                # Only the table's radial profile is needed: cached apart, the table not kept.
+                # Only the table's radial profile is needed: cached apart, the table not kept —
+                # unless an oriented population of this render takes the same table (then it is
+                # loaded, or baked and saved, once, and the profile comes from it).
                 spec = TableSpec(pop.aspect, float(n), q.random_resolution_deg(), scene.max_internal)
+                if (float(pop.aspect), q.random_resolution_deg()) in oriented_tables:
+                    cache.get(spec)
                 profile, hit = random_profile_cached(cache, spec, scene.path_filter)
                 t1 = time.perf_counter()
                 t_tables += t1 - t0
