@@ -93,7 +93,7 @@ def build_scene(bpy):
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
     # A Blender user folder of its own (git-ignored): keeps the user's Blender untouched and the
-    # halo tables cached between runs (the first run bakes them: ~40 s on two cores).
+    # halo tables cached between runs (the first run bakes them: 29 s on two cores, 2026-12-22).
     os.environ.setdefault("BLENDER_USER_RESOURCES", os.path.join(ROOT, ".cache", "blender_user"))
     sys.path.insert(0, ROOT)
     import bpy
