@@ -18,7 +18,7 @@ from ..core.metrics import relative_l1
 from ..core.projection import EquirectProjection
 from ..core.render import refractive_indices, render_scene
 from ..core.render_table import EXACT_TIERS, TableQuality, random_profile_cached, render_table
-from ..core.table3d import TableCache, TableSpec
+from ..core.table3d import TableCache
 
 #: Runs per point (DESIGN §4: time is the median of ≥ 3).
 DEFAULT_REPEATS = 3
@@ -179,10 +179,10 @@ def preload_tables(scene, setting, cache):
     quality = setting.quality()
     for n in n_values:
         for pop in scene.populations:
+            spec = quality.table_spec(pop, n, scene.max_internal)
             if pop.orientation.kind == "random":
                 # what render_table takes of a random population's table: its cached profile
-                spec = TableSpec(pop.aspect, float(n), quality.random_resolution_deg(), scene.max_internal)
                 random_profile_cached(cache, spec, scene.path_filter)
             else:
-                cache.get(TableSpec(pop.aspect, float(n), setting.table_resolution_deg, scene.max_internal))
+                cache.get(spec)
     return time.perf_counter() - t0

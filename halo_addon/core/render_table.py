@@ -180,6 +180,11 @@ class TableQuality:
         r = self.random_table_resolution_deg
         return float(self.table_resolution_deg if r is None else r)
 
+    def table_spec(self, population, refractive_index, max_internal):
+        """The table a population renders from at this quality (random laws on their own cell)."""
+        cell = self.random_resolution_deg() if population.orientation.kind == "random" else self.table_resolution_deg
+        return TableSpec(population.aspect, float(refractive_index), cell, max_internal)
+
     def __post_init__(self):
         r = self.random_table_resolution_deg
         if r is not None and not (isinstance(r, (int, float, np.integer, np.floating)) and math.isfinite(r) and r > 0.0):
@@ -291,10 +296,11 @@ def _cone_nodes(n, count, imp):
             inner[a, b] = float(np.sum(imp[ls] * dn[ls, a] * dn[b, ls]))
     head = np.array([float(np.sum(imp[:a] * dn[:a, a])) for a in range(size)]) * CONE_HOLD_DN
     tail = np.array([float(np.sum(imp[b + 1:] * dn[b + 1:, b])) for b in range(size)]) * CONE_HOLD_DN
+    step = np.where(np.triu(np.ones((size, size), dtype=bool), 1), inner, np.inf)  # node a, then b > a
     best = head.copy()  # one node, the last at b
     back = []
     for _ in range(count - 1):
-        total = best[:, None] + np.where(np.triu(np.ones((size, size), dtype=bool), 1), inner, np.inf)
+        total = best[:, None] + step
         arg = np.argmin(total, axis=0)
         back.append(arg)
         best = total[arg, np.arange(size)]
@@ -475,8 +481,9 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
     mixed_profile = None  # mixed: (deviation edges, (C, K) Σ_l mix[l, c] · w · random profile mass)
-    oriented_tables = {(float(p.aspect), float(q.table_resolution_deg)) for p in scene.populations
-                       if p.orientation.kind != "random"}
+    # keys of the tables the oriented populations take (a random one on the same table loads it)
+    oriented_tables = {q.table_spec(p, n, scene.max_internal).key() for p in scene.populations
+                       if p.orientation.kind != "random" for n in n_values}
     if mix is not None:
         mix = np.asarray(mix, dtype=float)
         if mix.ndim != 2 or mix.shape[0] != n_values.size or not np.all(np.isfinite(mix)):
@@ -515,8 +522,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 # Only the table's radial profile is needed: cached apart, the table not kept —
                 # unless an oriented population of this render takes the same table (then it is
                 # loaded, or baked and saved, once, and the profile comes from it).
-                spec = TableSpec(pop.aspect, float(n), q.random_resolution_deg(), scene.max_internal)
-                if (float(pop.aspect), q.random_resolution_deg()) in oriented_tables:
+                spec = q.table_spec(pop, n, scene.max_internal)
+                if spec.key() in oriented_tables:
                     cache.get(spec)
                 profile, hit = random_profile_cached(cache, spec, scene.path_filter)
                 t1 = time.perf_counter()
@@ -538,7 +545,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 forward[li] += w * fwd
                 t_render += time.perf_counter() - t1
                 continue
-            spec = TableSpec(pop.aspect, float(n), q.table_resolution_deg, scene.max_internal)
+            spec = q.table_spec(pop, n, scene.max_internal)
             table, hit = cache.get(spec)
             t1 = time.perf_counter()
             t_tables += t1 - t0
@@ -1407,9 +1414,9 @@ class _SplatBuffer:
         points — the pixel coordinates and tents are computed once for all.
         """
         if not self.fast:
-            self.add(np.stack([dx, dy, dz], axis=-1), w)
-            for buf, w_b in more:
-                buf.add(np.stack([dx, dy, dz], axis=-1), w_b)
+            d = np.stack([dx, dy, dz], axis=-1)
+            for buf, w_b in ((self, w),) + tuple(more):
+                buf.add(d, w_b)
             return
         x, y, valid = self.projection.component_pixels(dx, dy, dz)
         if valid is not None:

@@ -1056,13 +1056,8 @@ class TableCache:
         hit = arrays is not None
         if arrays is None:
             table = self._memory.get(spec.key())
-            if table is None and os.path.exists(self.path_for(spec)):
-                try:
-                    table = load_table(self.path_for(spec))
-                except (OSError, ValueError, KeyError, TypeError):
-                    table = None
-                if table is not None and table.spec != spec:
-                    table = None
+            if table is None:
+                table = self._stored(spec)
             if table is None:
                 table = as_stored(bake_table(spec, workers=self.workers))
             arrays = tuple(np.asarray(a) for a in compute(table))
@@ -1082,20 +1077,26 @@ class TableCache:
         self._derived[key] = arrays
         return arrays, hit
 
+    def _stored(self, spec):
+        """The table of ``spec`` from its file, or None: none there, or one that is stale or
+        broken (rebuilt by the caller), or another table under this name (a key collision or a
+        copied file)."""
+        path = self.path_for(spec)
+        if not os.path.exists(path):
+            return None
+        try:
+            table = load_table(path)
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        return table if table.spec == spec else None
+
     def get(self, spec):
         """Return ``(table, hit)``: loaded from memory or disk, else baked and saved."""
         key = spec.key()
         if key in self._memory:
             return self._memory[key], True
         path = self.path_for(spec)
-        table = None
-        if os.path.exists(path):
-            try:
-                table = load_table(path)
-            except (OSError, ValueError, KeyError, TypeError):
-                table = None  # a stale or broken file is rebuilt below
-            if table is not None and table.spec != spec:
-                table = None  # another table under this name (a key collision or a copied file)
+        table = self._stored(spec)
         hit = table is not None
         if table is None:
             table = bake_table(spec, workers=self.workers)
