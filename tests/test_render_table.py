@@ -740,3 +740,75 @@ def test_cone_wavelengths_fold_the_interpolation_into_the_mix():
     every = render_table.render_table(scene, proj, n_values, quality=replace(q, cone_wavelengths=5), mix=mix)
     none = render_table.render_table(scene, proj, n_values, quality=full, mix=mix)
     np.testing.assert_array_equal(every.maps, none.maps)
+
+
+@pytest.mark.parametrize("mixed", [False, True])
+def test_maps_are_the_same_to_the_bit_for_any_thread_count(mixed):
+    """Work runs on worker threads but every accumulation happens on the caller's thread in
+    the serial order (runtime.OrderedTasks): 1 and 3 threads give identical maps and forward
+    fractions, for lattice, cone and random populations, several wavelengths, mixed or not."""
+    from halo_addon.core.spectrum import spectral_rgb_weights
+
+    pops = [POPULATIONS["random"], POPULATIONS["plate"], POPULATIONS["column"]]
+    optics = Optics(None, (420.0, 500.0, 580.0, 660.0))
+    scene = _scene(25.0, pops, disk_deg=0.53, optics=optics)
+    n_values = [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm]
+    q = TableQuality("test", 2.0, 1 << 13, "cone", cone_kinds=("column",), cone_wavelengths=3 if mixed else None)
+    mix = spectral_rgb_weights(np.array(optics.wavelengths_nm)) if mixed else None
+    proj = EquirectProjection(*COARSE)
+    one = render_table.render_table(scene, proj, n_values, quality=q, mix=mix, threads=1)
+    three = render_table.render_table(scene, proj, n_values, quality=q, mix=mix, threads=3)
+    np.testing.assert_array_equal(one.maps, three.maps)
+    np.testing.assert_array_equal(one.forward_fraction, three.forward_fraction)
+    assert one.maps.any()
+
+
+def test_ordered_tasks_consume_in_submission_order_per_stream_and_raise_errors():
+    """Results are consumed in submission order within a stream whatever the finishing order,
+    at most threads + 1 pending per stream; a failing piece of work raises on the caller."""
+    import threading
+    import time
+
+    from halo_addon.core.runtime import OrderedTasks
+
+    seen = {"a": [], "b": []}
+    release = threading.Event()
+
+    def slow(i):
+        release.wait(5.0)
+        return i
+
+    with OrderedTasks(2) as tasks:
+        tasks.submit(lambda: slow(0), seen["a"].append, stream="a")  # finishes last
+        for i in range(1, 3):
+            tasks.submit(lambda i=i: i, seen["a"].append, stream="a")
+        for i in range(5):
+            tasks.submit(lambda i=i: i, seen["b"].append, stream="b")
+        time.sleep(0.05)
+        release.set()
+    assert seen == {"a": [0, 1, 2], "b": [0, 1, 2, 3, 4]}
+
+    def fail():
+        raise RuntimeError("worker failed")
+
+    with pytest.raises(RuntimeError, match="worker failed"):
+        with OrderedTasks(2) as tasks:
+            tasks.submit(fail, lambda r: None)
+    with OrderedTasks(1) as tasks:  # one thread: at once, on the caller
+        got = []
+        tasks.submit(threading.get_ident, got.append)
+        assert got == [threading.get_ident()]
+
+
+def test_thread_count_comes_from_the_environment_or_the_cpu_affinity(monkeypatch):
+    from halo_addon.core import runtime
+
+    monkeypatch.setenv(runtime.THREADS_ENV, "3")
+    assert runtime.default_threads() == 3
+    monkeypatch.setenv(runtime.THREADS_ENV, "0")
+    assert runtime.default_threads() == 1
+    monkeypatch.setenv(runtime.THREADS_ENV, "many")
+    with pytest.raises(ValueError, match=runtime.THREADS_ENV):
+        runtime.default_threads()
+    monkeypatch.delenv(runtime.THREADS_ENV)
+    assert runtime.default_threads() >= 1

@@ -110,3 +110,22 @@ def test_points_at_scattered_indices_and_single_coordinates_are_the_runs():
     full = scrambled_sobol(0, 5000, 5, seeds)
     np.testing.assert_array_equal(scrambled_sobol(0, 0, 5, seeds, axes=[0, 2], index=idx), full[idx][:, [0, 2]])
     np.testing.assert_array_equal(scrambled_sobol(0, 5000, 5, seeds, axes=[4])[:, 0], full[:, 4])
+
+
+def test_a_wavelength_bins_points_from_the_runs_digits_are_its_scattered_points():
+    """The lattice's wavelength bins take their points from the run's digits (one accumulated
+    XOR per coordinate) instead of point by point: the same points to the bit."""
+    from halo_addon.core.lattice import scramble_digits
+    from halo_addon.core.render_table import _wavelength_bins
+
+    seeds = [5, 6, 7, 8]
+    start, m, n_bins = 4096, 3000, 6
+    cache = {}
+    bins, digits = _wavelength_bins(cache, start, m, 4, seeds, n_bins)
+    lam = scrambled_sobol(start, m, 4, seeds)[:, 3]
+    np.testing.assert_array_equal(bins, np.minimum(np.floor(lam * n_bins), n_bins - 1))
+    for b in range(n_bins):
+        pick = np.flatnonzero(bins == b)
+        np.testing.assert_array_equal(scramble_digits(digits[pick], seeds, range(3)),
+                                      scrambled_sobol(0, 0, 4, seeds, axes=range(3), index=start + pick))
+    assert _wavelength_bins(cache, start, m, 4, seeds, n_bins)[1] is digits  # kept for the other bins

@@ -378,3 +378,31 @@ def test_a_table_shared_by_random_and_oriented_populations_is_baked_once(tmp_pat
     render_table.render_table(Scene(sun, pops, Optics(N_ICE)), EquirectProjection(90, 45), [N_ICE],
                               quality=TableQuality("test", 4.0, 1 << 12), cache=cache)
     assert len(bakes) == 1 and os.path.exists(cache.path_for(TableSpec(1.0, N_ICE, 4.0, None)))
+
+
+def test_lattice_populations_take_their_own_table_cell_and_the_cone_keeps_its_own(tmp_path):
+    """``lattice_table_resolution_deg``: a population on the lattice renders from that cell, one
+    on the cone from ``table_resolution_deg``; a mixture splits accordingly (its map = the sum
+    of its populations' maps, each at its own cell); NaN is rejected."""
+    sun = Sun(math.radians(25.0), math.radians(90.0), math.radians(0.53))
+    proj = EquirectProjection(90, 45)
+    cache = TableCache(str(tmp_path), workers=1)
+    plate = Population(0.2, Orientation("plate", math.radians(3.0)))
+    column = Population(2.0, Orientation("column", math.radians(3.0)))
+    split = TableQuality("test", 4.0, 1 << 12, integrator="cone", cone_kinds=("column",),
+                         lattice_table_resolution_deg=2.0)
+    assert split.table_spec(plate, N_ICE, None).resolution_deg == 2.0
+    assert split.table_spec(column, N_ICE, None).resolution_deg == 4.0
+    # off the equirect map the cone does not run: the columns go to the lattice's cell
+    assert split.table_spec(column, N_ICE, None, is_equirect=False).resolution_deg == 2.0
+    lattice_at_2 = TableQuality("test", 2.0, 1 << 12)
+    cone_at_4 = TableQuality("test", 4.0, 1 << 12, integrator="cone", cone_kinds=("column",))
+    for pop, same in ((plate, lattice_at_2), (column, cone_at_4)):
+        scene = Scene(sun, (pop,), Optics(N_ICE))
+        got = render_table.render_table(scene, proj, [N_ICE], quality=split, cache=cache)
+        want = render_table.render_table(scene, proj, [N_ICE], quality=same, cache=cache)
+        np.testing.assert_array_equal(got.maps, want.maps)
+        assert {t["key"] for t in got.info["tables"]} == {t["key"] for t in want.info["tables"]}
+    assert TableQuality("test", 1.0, 1 << 12).lattice_resolution_deg() == 1.0
+    with pytest.raises(ValueError, match="lattice_table_resolution_deg"):
+        TableQuality("test", 2.0, 1 << 12, lattice_table_resolution_deg=float("nan"))

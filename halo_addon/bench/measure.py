@@ -54,9 +54,12 @@ class Setting:
     cone_wavelengths: int | None = None  # table cone: TableQuality.cone_wavelengths (every wavelength when None)
     supersample: int | None = None  # table: TableQuality.supersample (render_table.DEFAULT_SUPERSAMPLE when None)
     random_table_resolution_deg: float | None = None  # table: TableQuality.random_table_resolution_deg
+    lattice_table_resolution_deg: float | None = None  # table: TableQuality.lattice_table_resolution_deg
 
     def label(self, random_only=False):
         base = self._label(random_only)
+        if self.lattice_table_resolution_deg is not None and not random_only:
+            base = f"{base} on {self.lattice_table_resolution_deg:g}°"
         if self.random_table_resolution_deg is not None and not random_only:
             base = f"{base}, random {self.random_table_resolution_deg:g}°"
         return base if self.supersample is None else f"{base} {self.supersample}× grid"
@@ -102,6 +105,8 @@ class Setting:
             d["supersample"] = int(self.supersample)
         if self.random_table_resolution_deg is not None:
             d["random_table_resolution_deg"] = float(self.random_table_resolution_deg)
+        if self.lattice_table_resolution_deg is not None:
+            d["lattice_table_resolution_deg"] = float(self.lattice_table_resolution_deg)
         return d
 
     def quality(self):
@@ -110,6 +115,8 @@ class Setting:
             extra["supersample"] = int(self.supersample)
         if self.random_table_resolution_deg is not None:
             extra["random_table_resolution_deg"] = float(self.random_table_resolution_deg)
+        if self.lattice_table_resolution_deg is not None:
+            extra["lattice_table_resolution_deg"] = float(self.lattice_table_resolution_deg)
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
                             cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings),

@@ -62,14 +62,20 @@ def full_plan(name, scene):
                  Setting("table", 1.0, 1 << 19, **r),  # Final
                  Setting("table", 1.0, 1 << 20, **r), Setting("table", 1.0, 1 << 21, **r),
                  # the cone for the columns (their lattice noise falls slowest), the lattice for the plates
-                 Setting("table", 1.0, 1 << 20, **cone),
                  # … at 8, 5 and 3 of the 16 wavelengths, the others interpolated in n
-                 # (TableQuality.cone_wavelengths: the cone's cost is per wavelength)
+                 # (TableQuality.cone_wavelengths: the cone's cost is per wavelength; all 16 at
+                 # 2^20 measured 0.515 % in 32.8 s on 2026-12-22, single-threaded)
                  Setting("table", 1.0, 1 << 20, cone_wavelengths=8, **cone),
                  Setting("table", 1.0, 1 << 20, cone_wavelengths=5, **cone),
                  Setting("table", 1.0, 1 << 19, cone_wavelengths=3, **cone),
                  Setting("table", 1.0, 1 << 21, cone_wavelengths=5, **cone),
-                 Setting("table", 0.7, 1 << 20, cone_wavelengths=5, **cone)]
+                 # the plates' lattice on a finer table (TableQuality.lattice_table_resolution_deg:
+                 # the lattice's cost is per orientation, not per cell), the columns' cone on 1°
+                 # or 0.7° (its cost grows with the cells)
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone),
+                 Setting("table", 1.0, 1 << 21, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone),
+                 Setting("table", 0.7, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone),
+                 Setting("table", 0.7, 1 << 21, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone)]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:

@@ -138,6 +138,14 @@ def scrambled_sobol(start, n, dims, seeds, axes=None, index=None):
         digits = sobol_digits(start, n, dims)[:, axes]
     else:
         digits = sobol_digits_at(index, dims, axes)
+    return scramble_digits(digits, seeds, axes)
+
+
+def scramble_digits(digits, seeds, axes):
+    """Points in [0, 1) from unscrambled digits (n, len(axes)) uint32 of coordinates ``axes``,
+    each scrambled with its seed (``seeds``: one per coordinate of the sequence), float64."""
+    seeds = np.asarray(seeds, dtype=np.uint64).reshape(-1)
+    axes = list(axes)
     out = np.empty(digits.shape, dtype=np.float64)
     for c, d in enumerate(axes):
         out[:, c] = owen_scramble(digits[:, c], int(seeds[d]) & 0xFFFFFFFF)

@@ -63,6 +63,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 import math
+import threading
 
 import numpy as np
 
@@ -326,6 +327,7 @@ def c_axes_from_unit_square(orientation, u):
 #: Kernels of the last few (law, sun, bands, α step, samples): a spectral render asks for the same
 #: ones once per wavelength (S6's columns: 0.2 CPU-s each time).
 _KERNEL_CACHE = {}
+_KERNEL_LOCK = threading.Lock()
 KERNEL_CACHE_SIZE = 8
 
 
@@ -334,13 +336,14 @@ def _cached_law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples
     s = np.asarray(s_world, dtype=float)
     e = np.asarray(edges_rad, dtype=float)
     key = (orientation, s.tobytes(), e.tobytes(), float(alpha_step_rad), int(samples))
-    hit = _KERNEL_CACHE.get(key)
-    if hit is None:
-        hit = law_kernels(orientation, s, e, alpha_step_rad, samples)
-        hit.setflags(write=False)
-        while len(_KERNEL_CACHE) >= KERNEL_CACHE_SIZE:
-            _KERNEL_CACHE.pop(next(iter(_KERNEL_CACHE)))
-        _KERNEL_CACHE[key] = hit
+    with _KERNEL_LOCK:  # a spectral render's wavelengths run on worker threads
+        hit = _KERNEL_CACHE.get(key)
+        if hit is None:
+            hit = law_kernels(orientation, s, e, alpha_step_rad, samples)
+            hit.setflags(write=False)
+            while len(_KERNEL_CACHE) >= KERNEL_CACHE_SIZE:
+                _KERNEL_CACHE.pop(next(iter(_KERNEL_CACHE)))
+            _KERNEL_CACHE[key] = hit
     return hit
 
 

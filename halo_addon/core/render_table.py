@@ -45,8 +45,8 @@ import numpy as np
 from .beams import direction_from_angles
 from .conventions import N_FACES, sun_direction
 from .crystal import HexPrism
-from .lattice import scrambled_sobol
-from .runtime import computes
+from .lattice import scramble_digits, scrambled_sobol, sobol_digits
+from .runtime import OrderedTasks, computes
 from .scene import PATH_CLASSES
 from .table3d import TableCache, TableSpec, forward_from_dots, reduce_to_domain
 
@@ -160,6 +160,13 @@ class TableQuality:
         cell, so a finer cell costs its bake once (then the profile is cached on disk, the
         table not kept: :func:`random_profile_cached`). The ``final`` preset's 0.5° against its
         1° cell: S1 (random columns) 0.373 → 0.112 % at the standard metric, render time the same.
+    lattice_table_resolution_deg : float or None
+        Cell of the tables of oriented populations the lattice integrates (None:
+        ``table_resolution_deg``, which the cone's populations keep). The lattice's cost is per
+        orientation and beam, not per table cell, so a finer cell costs its bake and memory
+        (a 0.5° table holds about 4× a 1° one) but not render time; the cone's cost grows with
+        the cell count. S6 (plates on the lattice at 2^21, columns on the cone at 1°, 5 nodes):
+        plates 1° → 0.5°: 0.485 → 0.428 %, the same CPU time (2026-12-22).
     """
 
     name: str = "final"
@@ -174,21 +181,36 @@ class TableQuality:
     cone_wavelengths: int | None = None
     supersample: int = DEFAULT_SUPERSAMPLE
     random_table_resolution_deg: float | None = None
+    lattice_table_resolution_deg: float | None = None
 
     def random_resolution_deg(self):
         """The table cell of randomly oriented populations, degrees."""
         r = self.random_table_resolution_deg
         return float(self.table_resolution_deg if r is None else r)
 
-    def table_spec(self, population, refractive_index, max_internal):
-        """The table a population renders from at this quality (random laws on their own cell)."""
-        cell = self.random_resolution_deg() if population.orientation.kind == "random" else self.table_resolution_deg
+    def lattice_resolution_deg(self):
+        """The table cell of oriented populations on the lattice, degrees."""
+        r = self.lattice_table_resolution_deg
+        return float(self.table_resolution_deg if r is None else r)
+
+    def table_spec(self, population, refractive_index, max_internal, is_equirect=True):
+        """The table a population renders from at this quality: random laws on their cell, the
+        lattice's laws on theirs, the cone's on ``table_resolution_deg`` (:func:`uses_cone`, which
+        depends on the projection)."""
+        if population.orientation.kind == "random":
+            cell = self.random_resolution_deg()
+        elif uses_cone(population, self, is_equirect):
+            cell = float(self.table_resolution_deg)
+        else:
+            cell = self.lattice_resolution_deg()
         return TableSpec(population.aspect, float(refractive_index), cell, max_internal)
 
     def __post_init__(self):
-        r = self.random_table_resolution_deg
-        if r is not None and not (isinstance(r, (int, float, np.integer, np.floating)) and math.isfinite(r) and r > 0.0):
-            raise ValueError(f"random_table_resolution_deg must be None or a positive number, got {r!r}")
+        for field in ("random_table_resolution_deg", "lattice_table_resolution_deg"):
+            r = getattr(self, field)
+            if r is not None and not (isinstance(r, (int, float, np.integer, np.floating)) and math.isfinite(r)
+                                      and r > 0.0):
+                raise ValueError(f"{field} must be None or a positive number, got {r!r}")
         if not (isinstance(self.supersample, (int, np.integer)) and 1 <= self.supersample <= 8):
             raise ValueError(f"supersample must be an integer in 1…8, got {self.supersample!r}")
         if self.cone_wavelengths is not None and not (isinstance(self.cone_wavelengths, (int, np.integer))
@@ -430,7 +452,7 @@ def _default_cache():
 
 
 @computes
-def render_table(scene, projection, n_values, quality=None, cache=None, mix=None):
+def render_table(scene, projection, n_values, quality=None, cache=None, mix=None, threads=None):
     """Render every population of ``scene`` for each refractive index with the tables.
 
     Parameters
@@ -447,6 +469,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         Return the C maps ``Σ_l mix[l, c] · map_l`` instead of the L maps (e.g. the RGB weights
         of :func:`spectrum.spectral_rgb_weights`): the solar disk is then convolved C times
         instead of L (16 wavelengths: 3.3 of S6's 14 CPU s at (2°, 2^19) went to convolutions).
+    threads : int, optional
+        Worker threads (default :func:`runtime.default_threads`): a population's lattice or cone
+        map at one wavelength, and a mixed render's colour channels, are computed in parallel.
+        The maps are the same to the last bit for any count.
 
     Returns
     -------
@@ -482,20 +508,19 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
     mixed_profile = None  # mixed: (deviation edges, (C, K) Σ_l mix[l, c] · w · random profile mass)
     # keys of the tables the oriented populations take (a random one on the same table loads it)
-    oriented_tables = {q.table_spec(p, n, scene.max_internal).key() for p in scene.populations
+    oriented_tables = {q.table_spec(p, n, scene.max_internal, is_equirect).key() for p in scene.populations
                        if p.orientation.kind != "random" for n in n_values}
     if mix is not None:
         mix = np.asarray(mix, dtype=float)
         if mix.ndim != 2 or mix.shape[0] != n_values.size or not np.all(np.isfinite(mix)):
             raise ValueError(f"mix must be a finite (L, C) array with L = {n_values.size} refractive indices, "
                              f"got shape {mix.shape}")
-    # Spectral lattice populations splat into one buffer per wavelength (two when some laws are
-    # mirrored at the end and some not), mixed into C accumulators in the buffers' own layout:
-    # mass, density and mirror image are taken once per channel at the end instead of once per
-    # population and wavelength (S6, 16 λ: 32 full-map passes of each on the 3× grid).
-    lattice_buffers = {}  # mirrored at the end? -> this wavelength's _SplatBuffer
     mixed_acc = {}  # mirrored? -> C arrays of the buffer's size: Σ_l mix[l, c] · buffer_l
-    mix_scratch = None
+    layout = [None]  # a lattice buffer: the layout of mixed_acc's arrays
+    # Lattice buffers mixed and cleared, for the next wavelength's task (a fresh 75 MB buffer of
+    # S6's 3× grid per task is faulted in anew: 16 × 18 000 pages).
+    spare_buffers = []
+    mix_scratch = [None]  # one for every wavelength and buffer (the consumers run on this thread)
     maps = np.zeros((n_values.size if mix is None else mix.shape[1], projection.height, projection.width))
     bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
     mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
@@ -504,166 +529,215 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         cone_h = cone_wavelength_weights(n_values, q.cone_wavelengths, importance=np.abs(mix).sum(axis=1))
         cone_mix = cone_h.T @ mix
         cone_forward = np.zeros((len(scene.populations), n_values.size))  # per population and node
-    for li, n in enumerate(n_values):
-        # This index's random populations (mixed renders mix their profiles instead).
-        acc = np.zeros((projection.height, projection.width)) if mix is None else None
-        # The fine-grid map of this index's lattice (and unmixed cone) populations, allocated by
-        # the first one: a spectral render whose oriented laws all go through the cone's mixed
-        # polar maps has none to mix.
-        oriented = None
-        for pi, (pop, w) in enumerate(zip(scene.populations, weights)):
-            cone = pop.orientation.kind != "random" and uses_cone(pop, q, is_equirect)
-            if cone and mix is not None and not cone_h[:, li].any():
-                if q.integrator == "cone":
-                    info.setdefault("integrators", []).append("cone (interpolated)")
-                continue  # this wavelength's cone map comes from its neighbouring nodes
-            t0 = time.perf_counter()
-            if pop.orientation.kind == "random":
-                # Only the table's radial profile is needed: cached apart, the table not kept —
-                # unless an oriented population of this render takes the same table (then it is
-                # loaded, or baked and saved, once, and the profile comes from it).
-                spec = q.table_spec(pop, n, scene.max_internal)
-                if spec.key() in oriented_tables:
-                    cache.get(spec)
-                profile, hit = random_profile_cached(cache, spec, scene.path_filter)
-                t1 = time.perf_counter()
-                t_tables += t1 - t0
-                info["tables"].append({"key": spec.key(), "cached": bool(hit), "derived": "random_profile"})
-                edges, mass, fwd = profile
-                if mix is not None:
-                    # The pixel means are linear in the profile: mix the wavelengths' profiles and
-                    # project C of them at the end, not L (S6, 16 λ: 0.9 → 0.2 CPU s).
-                    if mixed_profile is None:
-                        mixed_profile = (edges, np.zeros((mix.shape[1], mass.size)))
-                    elif not np.array_equal(edges, mixed_profile[0]):
-                        raise AssertionError("random profiles of one render share their deviation bins")
-                    mixed_profile[1][:] += (w * mix[li])[:, None] * mass[None, :]
-                else:
-                    if rings is None:
-                        rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
-                    acc += w * profile_to_projection(edges, mass, s_world, sun.disk_diameter_rad, projection, rings)
-                forward[li] += w * fwd
-                t_render += time.perf_counter() - t1
-                continue
-            spec = q.table_spec(pop, n, scene.max_internal)
-            table, hit = cache.get(spec)
-            t1 = time.perf_counter()
-            t_tables += t1 - t0
-            info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
-            _warn_narrow_tilt(pop, q, info)
-            if q.integrator == "cone" and pop.orientation.kind != "random":
-                info.setdefault("integrators", []).append("cone" if cone else "lattice")
-            if cone and mix is not None:
-                from .render_cone import cone_polar
-
-                # Mixed on the polar grid, splatted once per channel and grid at the end.
-                polar, fwd, q_splat = cone_polar(table, pop, s_world, sun.disk_diameter_rad, scene.path_filter, q.cone())
-                slot = mixed_polar.setdefault((polar.shape, q_splat), np.zeros((mix.shape[1],) + polar.shape))
-                for c in range(mix.shape[1]):
-                    slot[c] += (w * cone_mix[li, c]) * polar
-                cone_forward[pi, li] = fwd
-                t_render += time.perf_counter() - t1
-                continue  # its forward fraction is interpolated like its map, after the loop
-            elif cone:
-                from .render_cone import render_cone
-
-                m, fwd = render_cone(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter, q.cone())
-                oriented = w * m if oriented is None else np.add(oriented, w * m, out=oriented)
-            else:
-                joint = (li, n_values.size) if n_values.size > 1 else None
-                into = None
-                if mix is not None:
-                    mirrored = _population_mirror_columns(pop, fine, s_world) is not None
-                    into = lattice_buffers.get(mirrored)
-                    if into is None:
-                        into = lattice_buffers[mirrored] = _SplatBuffer(fine)
-                m, fwd = _render_oriented(table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter,
-                                          per_index * n_values.size, disk_in_samples=not is_equirect,
-                                          lattice_segment=q.lattice_offset, beam_tiers=q.tiers,
-                                          wavelength_bin=joint, exit_model=q.exit_model, bin_cache=bin_cache,
-                                          into=into, scale=w)
-                if into is None:
-                    oriented = w * m if oriented is None else np.add(oriented, w * m, out=oriented)
-            forward[li] += w * fwd
-            t_render += time.perf_counter() - t1
-        if mix is not None:
-            # Everything after the splat is linear: mix first, convolve and bin C maps at the end.
-            # (Mixed, every oriented law went into a lattice buffer or a mixed polar map.)
-            assert oriented is None
-            t1 = time.perf_counter()
-            for mirrored, buf in lattice_buffers.items():
-                lo, hi = buf.lo, buf.hi
-                if hi <= lo:
+    t_start = time.perf_counter()
+    # The heavy pieces (a wavelength's lattice or cone map of a population) run on worker
+    # threads; everything they add into is added on this thread, in the order of the serial
+    # loop, so the maps do not depend on the thread count (OrderedTasks). A render with one
+    # such piece (a monochrome map of one oriented law) runs it here: a worker's malloc arena
+    # would fault its full-grid maps in anew (75 MB each on the 3× grid).
+    pieces = sum(1 for li in range(n_values.size) for p in scene.populations if p.orientation.kind != "random"
+                 and not (mix is not None and uses_cone(p, q, is_equirect) and not cone_h[:, li].any()))
+    with OrderedTasks(1 if pieces < 2 else threads) as tasks:
+        for li, n in enumerate(n_values):
+            # This index's random populations (mixed renders mix their profiles instead).
+            acc = np.zeros((projection.height, projection.width)) if mix is None else None
+            # The fine-grid map of this index's lattice (and unmixed cone) populations, allocated
+            # by the first one: a spectral render whose oriented laws all go through the cone's
+            # mixed polar maps or the lattice's mixed buffers has none.
+            oriented = [None]
+            for pi, (pop, w) in enumerate(zip(scene.populations, weights)):
+                cone = pop.orientation.kind != "random" and uses_cone(pop, q, is_equirect)
+                if cone and mix is not None and not cone_h[:, li].any():
+                    if q.integrator == "cone":
+                        info.setdefault("integrators", []).append("cone (interpolated)")
+                    continue  # this wavelength's cone map comes from its neighbouring nodes
+                t0 = time.perf_counter()
+                if pop.orientation.kind == "random":
+                    # Only the table's radial profile is needed: cached apart, the table not kept —
+                    # unless an oriented population of this render takes the same table (then it
+                    # is loaded, or baked and saved, once, and the profile comes from it).
+                    spec = q.table_spec(pop, n, scene.max_internal)
+                    if spec.key() in oriented_tables:
+                        cache.get(spec)
+                    profile, hit = random_profile_cached(cache, spec, scene.path_filter)
+                    t_tables += time.perf_counter() - t0
+                    info["tables"].append({"key": spec.key(), "cached": bool(hit), "derived": "random_profile"})
+                    edges, mass, fwd = profile
+                    if mix is not None:
+                        # The pixel means are linear in the profile: mix the wavelengths' profiles
+                        # and project C of them at the end, not L (S6, 16 λ: 0.9 → 0.2 CPU s).
+                        if mixed_profile is None:
+                            mixed_profile = (edges, np.zeros((mix.shape[1], mass.size)))
+                        elif not np.array_equal(edges, mixed_profile[0]):
+                            raise AssertionError("random profiles of one render share their deviation bins")
+                        mixed_profile[1][:] += (w * mix[li])[:, None] * mass[None, :]
+                    else:
+                        if rings is None:
+                            rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
+                        acc += w * profile_to_projection(edges, mass, s_world, sun.disk_diameter_rad, projection,
+                                                         rings)
+                    tasks.submit(_nothing, functools.partial(_add_known, forward, li, w * fwd))
                     continue
-                total = mixed_acc.get(mirrored)
-                if total is None:  # (not setdefault: its default would be allocated every wavelength)
-                    total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
-                part = buf.acc[lo:hi]
-                if mix_scratch is None or mix_scratch.size < part.size:
-                    mix_scratch = np.empty(buf.acc.size)  # one for every wavelength and buffer
-                scratch = mix_scratch[:part.size]
-                for c in range(mix.shape[1]):
-                    total[c][lo:hi] += np.multiply(part, mix[li, c], out=scratch)
-                buf.clear()  # the next wavelength's
-            t_render += time.perf_counter() - t1
-            continue
-        t1 = time.perf_counter()
-        maps[li] = acc + _finish_oriented(oriented, sun, is_equirect, fine, projection)
-        t_render += time.perf_counter() - t1
-    if mix is not None:
-        forward += (weights[:, None] * (cone_forward @ cone_h.T)).sum(axis=0)
-    if mixed_profile is not None:
-        t1 = time.perf_counter()
-        rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
-        edges, masses = mixed_profile
-        for c in range(mix.shape[1]):
-            # unclipped: colour weights can make a channel's mix negative
-            maps[c] += profile_to_projection(edges, masses[c], s_world, sun.disk_diameter_rad, projection, rings,
-                                             clip=False)
-        t_render += time.perf_counter() - t1
-    if mix is not None and any_oriented:
-        # Channel by channel, each accumulator dropped once read: one fine map at a time.
-        t1 = time.perf_counter()
-        template = next(iter(lattice_buffers.values()), None)
-        columns = _equirect_mirror_columns(fine, s_world)
-        cone_buffers = []  # per polar grid: the C channels' splat buffers, splatted together
-        if mixed_polar:
-            from .render_cone import polar_to_buffers
+                spec = q.table_spec(pop, n, scene.max_internal, is_equirect)
+                table, hit = cache.get(spec)
+                t_tables += time.perf_counter() - t0
+                info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
+                _warn_narrow_tilt(pop, spec.resolution_deg, info)
+                if q.integrator == "cone" and pop.orientation.kind != "random":
+                    info.setdefault("integrators", []).append("cone" if cone else "lattice")
+                if cone and mix is not None:
+                    from .render_cone import cone_polar
 
-            for (_, q_splat), polar in mixed_polar.items():
-                cone_buffers.append(polar_to_buffers(polar, s_world, fine, q_splat))
-            mixed_polar.clear()
-        for c in range(mix.shape[1]):
-            oriented = None
-            for mirrored, total in mixed_acc.items():
-                density = template.density(total[c])
-                total[c] = None
-                if mirrored:
-                    density = _mirror_mean(density, columns)
-                oriented = density if oriented is None else np.add(oriented, density, out=oriented)
-            for buffers in cone_buffers:
-                m = buffers[c].density()
-                buffers[c] = None
-                oriented = m if oriented is None else np.add(oriented, m, out=oriented)
-            maps[c] += _finish_oriented(oriented, sun, is_equirect, fine, projection)
-            del oriented
-        t_render += time.perf_counter() - t1
+                    # Mixed on the polar grid, splatted once per channel and grid at the end.
+                    def mix_polar(result, li=li, pi=pi, w=w):
+                        polar, fwd, q_splat = result
+                        slot = mixed_polar.get((polar.shape, q_splat))
+                        if slot is None:
+                            slot = mixed_polar[polar.shape, q_splat] = np.zeros((mix.shape[1],) + polar.shape)
+                        for c in range(mix.shape[1]):
+                            slot[c] += (w * cone_mix[li, c]) * polar
+                        cone_forward[pi, li] = fwd  # interpolated like its map, after the loop
+
+                    tasks.submit(functools.partial(cone_polar, table, pop, s_world, sun.disk_diameter_rad,
+                                                   scene.path_filter, q.cone()), mix_polar, stream="cone")
+                    continue
+                if cone:
+                    from .render_cone import render_cone
+
+                    work = functools.partial(render_cone, table, pop, s_world, sun.disk_diameter_rad, fine,
+                                             scene.path_filter, q.cone())
+                    tasks.submit(work, functools.partial(_add_oriented, oriented, forward, li, w))
+                    continue
+                joint = (li, n_values.size) if n_values.size > 1 else None
+                lattice = functools.partial(
+                    _render_oriented, table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter,
+                    per_index * n_values.size, disk_in_samples=not is_equirect, lattice_segment=q.lattice_offset,
+                    beam_tiers=q.tiers, wavelength_bin=joint, exit_model=q.exit_model, bin_cache=bin_cache)
+                if mix is None:
+                    tasks.submit(lattice, functools.partial(_add_oriented, oriented, forward, li, w))
+                    continue
+                # Mixed: the population splats into a buffer of its own (times w, normalised),
+                # mixed into C accumulators in the buffer's own layout: mass, density and mirror
+                # image are taken once per channel at the end instead of once per population and
+                # wavelength (S6, 16 λ: 32 full-map passes of each on the 3× grid).
+                mirrored = _population_mirror_columns(pop, fine, s_world) is not None
+
+                # Its buffer is taken here: a new one allocated on this thread (a worker's malloc
+                # arena would map the 75 MB of S6's 3× grid afresh and fault it in every time).
+                into = spare_buffers.pop() if spare_buffers else _SplatBuffer(fine)
+
+                def splat(lattice=lattice, w=w, into=into):
+                    return into, lattice(into=into, scale=w)[1]
+
+                def mix_buffer(result, li=li, w=w, mirrored=mirrored):
+                    buf, fwd = result
+                    lo, hi = buf.lo, buf.hi
+                    if hi > lo:
+                        total = mixed_acc.get(mirrored)
+                        if total is None:
+                            total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
+                            layout[0] = buf
+                        part = buf.acc[lo:hi]
+                        if mix_scratch[0] is None or mix_scratch[0].size < part.size:
+                            mix_scratch[0] = np.empty(buf.acc.size)
+                        scratch = mix_scratch[0][:part.size]
+                        for c in range(mix.shape[1]):
+                            total[c][lo:hi] += np.multiply(part, mix[li, c], out=scratch)
+                    forward[li] += w * fwd
+                    buf.clear()  # (layout[0] keeps only its layout in use)
+                    spare_buffers.append(buf)
+
+                tasks.submit(splat, mix_buffer)
+            if mix is None:
+                def finish(_, li=li, acc=acc, oriented=oriented):
+                    maps[li] = acc + _finish_oriented(oriented[0], sun, is_equirect, fine, projection)
+
+                tasks.submit(_nothing, finish)
+        tasks.drain()
+        if mix is not None:
+            forward += (weights[:, None] * (cone_forward @ cone_h.T)).sum(axis=0)
+        if mixed_profile is not None:
+            rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
+            edges, masses = mixed_profile
+            for c in range(mix.shape[1]):
+                # unclipped: colour weights can make a channel's mix negative
+                maps[c] += profile_to_projection(edges, masses[c], s_world, sun.disk_diameter_rad, projection, rings,
+                                                 clip=False)
+        if mix is not None and any_oriented:
+            # Channel by channel, each accumulator dropped once read.
+            columns = _equirect_mirror_columns(fine, s_world)
+            cone_buffers = []  # per polar grid: the C channels' splat buffers, splatted together
+            if mixed_polar:
+                from .render_cone import polar_to_buffers
+
+                for (_, q_splat), polar in mixed_polar.items():
+                    cone_buffers.append(polar_to_buffers(polar, s_world, fine, q_splat))
+                mixed_polar.clear()
+
+            def channel(c):
+                oriented = None
+                for mirrored, total in mixed_acc.items():
+                    density = layout[0].density(total[c])
+                    total[c] = None
+                    if mirrored:
+                        density = _mirror_mean(density, columns)
+                    oriented = density if oriented is None else np.add(oriented, density, out=oriented)
+                for buffers in cone_buffers:
+                    m = buffers[c].density()
+                    buffers[c] = None
+                    oriented = m if oriented is None else np.add(oriented, m, out=oriented)
+                return _finish_oriented(oriented, sun, is_equirect, fine, projection)
+
+            # On this thread: a channel's full-grid temporaries (75 MB each on S6's 3× grid) are
+            # above what a worker thread's malloc arena can hold (64 MB heaps), so a worker maps
+            # and faults them in anew every time (S6, 2 threads: 330 000 page faults, 1.2 s).
+            for c in range(mix.shape[1]):
+                maps[c] += channel(c)
+    t_render = time.perf_counter() - t_start - t_tables
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info, mixed=mix is not None)
 
 
+def _nothing():
+    """Work of a task that only orders its consumer (:class:`runtime.OrderedTasks`)."""
+    return None
+
+
+def _add_at(target, index, value):
+    """``target[index] += value``: the consumer of a task whose result is ``value``."""
+    target[index] += value
+
+
+def _add_known(target, index, value, _result):
+    """``target[index] += value``, known before the task (ordered by a :func:`_nothing` task)."""
+    target[index] += value
+
+
+def _add_oriented(oriented, forward, li, w, result):
+    """Consume an oriented map ``(m, fwd)``: ``oriented[0] += w·m`` (allocated by the first), the
+    forward fraction into ``forward[li]``."""
+    m, fwd = result
+    oriented[0] = w * m if oriented[0] is None else np.add(oriented[0], w * m, out=oriented[0])
+    forward[li] += w * fwd
+
+
 def _wavelength_bins(cache, start, m, dims, seeds, n_bins):
-    """Wavelength bin (int16) of lattice points start … start + m − 1, kept in ``cache`` (a dict
-    or None) for the other wavelengths of the render: each would otherwise draw the whole
-    run's wavelength coordinate again (S6 at 2^21: 16 × 2^21 coordinates, ~1 CPU s)."""
+    """``(bins, digits)`` of lattice points start … start + m − 1: each point's wavelength bin
+    (int16) and its other coordinates' unscrambled digits ((m, dims − 1) uint32), kept in
+    ``cache`` (a dict or None) for the other wavelengths of the render. Each would otherwise
+    draw the whole run's wavelength coordinate again (S6 at 2^21: 16 × 2^21 coordinates, ~1 CPU
+    s), and its own points' digits one bit plane at a time (0.9 CPU s at 2^21) where the run's
+    come from one accumulated XOR per coordinate."""
     key = (start, m, dims, tuple(seeds), n_bins)
     if cache is not None and key in cache:
         return cache[key]
-    lam = scrambled_sobol(start, m, dims, seeds, axes=[dims - 1])[:, 0]
+    digits = sobol_digits(start, m, dims)
+    lam = scramble_digits(digits[:, dims - 1:], seeds, [dims - 1])[:, 0]
     bins = np.minimum(np.floor(lam * n_bins), n_bins - 1).astype(np.int16)
+    out = (bins, np.ascontiguousarray(digits[:, :dims - 1]))
     if cache is not None:
-        cache[key] = bins
-    return bins
+        cache[key] = out
+    return out
 
 
 def _finish_oriented(oriented, sun, is_equirect, fine, projection):
@@ -698,11 +772,10 @@ def uses_cone(population, quality, is_equirect=True):
 NARROW_TILT_ERROR_PER_DEG = 0.025
 
 
-def _warn_narrow_tilt(population, quality, info):
-    """Warn when a tilt σ is far below the table cell (the cell model is first order across it)."""
+def _warn_narrow_tilt(population, cell, info):
+    """Warn when a tilt σ is far below the table cell (degrees; the cell model is first order across it)."""
     o = population.orientation
     sigma_deg = math.degrees(o.tilt_sigma_rad)
-    cell = quality.table_resolution_deg
     if o.kind in ("plate", "column", "parry", "lowitz") and 0.0 < sigma_deg < 0.5 * cell:
         message = (f"tilt sigma {sigma_deg:.3g} deg is below half the table cell ({cell:g} deg): "
                    f"resolution too coarse for this sigma; the map can be off by up to about "
@@ -1263,11 +1336,13 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
             u = scrambled_sobol(start, m, dims, seeds)
         else:
             # The wavelength coordinate of the run, then the others only at this bin's points.
-            index = start + np.flatnonzero(_wavelength_bins(bin_cache, start, m, dims, seeds, n_bins) == bin_index)
+            bins, digits = _wavelength_bins(bin_cache, start, m, dims, seeds, n_bins)
+            pick = np.flatnonzero(bins == bin_index)
+            index = start + pick
             m = index.size
             if m == 0:
                 continue
-            u = scrambled_sobol(0, 0, dims, seeds, axes=range(dims - 1), index=index)
+            u = scramble_digits(digits[pick], seeds, range(dims - 1))
         rot = rotations_from_unit_cube(population.orientation, u[:, :3])
         if jitter:
             s = _jitter_sun(s_world, disk_diameter_rad, u[:, 3], u[:, 4])

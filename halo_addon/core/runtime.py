@@ -118,6 +118,13 @@ _SECTION_TRIM_THRESHOLD = (1 << 31) - 1
 #: rises to DEFAULT_MMAP_THRESHOLD_MAX = 32 MB on 64-bit, the trim threshold to twice that).
 _HOST_MMAP_THRESHOLD = 32 << 20
 _HOST_TRIM_THRESHOLD = 64 << 20
+#: A worker thread's malloc arena grows in heaps of at most 64 MB and unmaps a heap as soon as
+#: it is free unless the top pad (glibc default 128 KiB) is at least about a heap: then freed
+#: heaps stay mapped for the next batch (measured: a thread allocating 52 + 25 + 16 MB and
+#: freeing them 20 times, 21 000 page faults per run with the default, 1 with 64 MB).
+_M_TOP_PAD = -2
+_SECTION_TOP_PAD = 64 << 20
+_HOST_TOP_PAD = 128 << 10
 _section_depth = 0
 
 
@@ -151,6 +158,7 @@ def retained_heap():
         if not mallopt(_M_MMAP_THRESHOLD, _SECTION_MMAP_THRESHOLD):
             mallopt(_M_MMAP_THRESHOLD, _HOST_MMAP_THRESHOLD)
         mallopt(_M_TRIM_THRESHOLD, _SECTION_TRIM_THRESHOLD)
+        mallopt(_M_TOP_PAD, _SECTION_TOP_PAD)
     _section_depth += 1
     try:
         yield
@@ -159,6 +167,7 @@ def retained_heap():
         if _section_depth == 0:
             mallopt(_M_MMAP_THRESHOLD, _HOST_MMAP_THRESHOLD)
             mallopt(_M_TRIM_THRESHOLD, _HOST_TRIM_THRESHOLD)
+            mallopt(_M_TOP_PAD, _HOST_TOP_PAD)
             trim(0)
 
 
@@ -199,3 +208,91 @@ def computes(fn):
             return fn(*args, **kwargs)
 
     return wrapper
+
+
+# --- worker threads ------------------------------------------------------------------------------
+
+#: Environment variable that caps the render's worker threads (a farm node shared by jobs).
+THREADS_ENV = "HALO_ADDON_THREADS"
+
+
+def default_threads():
+    """Worker threads for a render: ``$HALO_ADDON_THREADS`` if set (≥ 1), else the cores this
+    process may run on (its CPU affinity, which a farm's ``taskset`` or cgroup narrows)."""
+    raw = os.environ.get(THREADS_ENV, "").strip()
+    if raw:
+        try:
+            return max(1, int(raw))
+        except ValueError:
+            raise ValueError(f"{THREADS_ENV} must be a positive integer, got {raw!r}") from None
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+class OrderedTasks:
+    """Run pieces of work on worker threads and consume their results in submission order on
+    the calling thread, per stream.
+
+    ``submit(work, consume, stream)`` calls ``consume(work())``: with one thread at once, else
+    ``work`` goes to the pool and ``consume`` runs once every earlier result of the same stream
+    has been consumed (at most ``threads + 1`` results pending per stream, which bounds their
+    memory). Streams are for consumers that touch disjoint accumulators: a long task of one
+    (a cone node, ~1.6 s) does not hold back the short ones of another (a wavelength's lattice,
+    ~0.15 s). Each accumulation so happens in one fixed order and a render is the same to the
+    last bit whatever the thread count. numpy releases the GIL in its loops, takes and FFTs
+    (measured on this machine, 2 cores idle, batches of 2^16: 1.7–1.9× with two threads) but
+    not in ``ufunc.at`` (1.0×). Use as a context manager: leaving drains every stream (or, on
+    an error, cancels what has not started and waits for what has).
+    """
+
+    def __init__(self, threads=None):
+        self.threads = default_threads() if threads is None else max(1, int(threads))
+        self._pool = None
+        self._pending = {}  # stream -> [(future, consume), ...] in submission order
+
+    def __enter__(self):
+        if self.threads > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="halo")
+        return self
+
+    def submit(self, work, consume=None, stream=None):
+        if self._pool is None:
+            result = work()
+            if consume is not None:
+                consume(result)
+            return
+        queue = self._pending.setdefault(stream, [])
+        queue.append((self._pool.submit(work), consume))
+        while len(queue) > self.threads + 1:
+            self._consume_one(queue)
+
+    @staticmethod
+    def _consume_one(queue):
+        future, consume = queue.pop(0)
+        result = future.result()
+        if consume is not None:
+            consume(result)
+
+    def drain(self):
+        """Consume every pending result (in order, stream by stream)."""
+        for queue in self._pending.values():
+            while queue:
+                self._consume_one(queue)
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if exc_type is None:
+                self.drain()
+        finally:
+            if self._pool is not None:
+                for queue in self._pending.values():
+                    for future, _ in queue:
+                        future.cancel()
+                self._pending.clear()
+                self._pool.shutdown(wait=True)
+                self._pool = None
+        return False
