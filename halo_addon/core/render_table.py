@@ -535,8 +535,13 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     # loop, so the maps do not depend on the thread count (OrderedTasks). A render with one
     # such piece (a monochrome map of one oriented law) runs it here: a worker's malloc arena
     # would fault its full-grid maps in anew (75 MB each on the 3× grid).
-    pieces = sum(1 for li in range(n_values.size) for p in scene.populations if p.orientation.kind != "random"
-                 and not (mix is not None and uses_cone(p, q, is_equirect) and not cone_h[:, li].any()))
+    cone_pops = [p.orientation.kind != "random" and uses_cone(p, q, is_equirect) for p in scene.populations]
+    lattice_pops = sum(p.orientation.kind != "random" and not c for p, c in zip(scene.populations, cone_pops))
+    n_cone = sum(cone_pops)
+    if mix is None:
+        pieces = n_values.size * (lattice_pops + n_cone)
+    else:  # a wavelength's lattice laws are one piece; the cone runs at its nodes
+        pieces = n_values.size * min(lattice_pops, 1) + n_cone * int(np.count_nonzero(cone_h.any(axis=0)))
     with OrderedTasks(1 if pieces < 2 else threads) as tasks:
         for li, n in enumerate(n_values):
             # This index's random populations (mixed renders mix their profiles instead).
@@ -545,6 +550,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             # by the first one: a spectral render whose oriented laws all go through the cone's
             # mixed polar maps or the lattice's mixed buffers has none.
             oriented = [None]
+            lattice_jobs = []  # mixed: this wavelength's lattice populations, splatted in one task
             for pi, (pop, w) in enumerate(zip(scene.populations, weights)):
                 cone = pop.orientation.kind != "random" and uses_cone(pop, q, is_equirect)
                 if cone and mix is not None and not cone_h[:, li].any():
@@ -616,38 +622,43 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 if mix is None:
                     tasks.submit(lattice, functools.partial(_add_oriented, oriented, forward, li, w))
                     continue
-                # Mixed: the population splats into a buffer of its own (times w, normalised),
-                # mixed into C accumulators in the buffer's own layout: mass, density and mirror
-                # image are taken once per channel at the end instead of once per population and
-                # wavelength (S6, 16 λ: 32 full-map passes of each on the 3× grid).
-                mirrored = _population_mirror_columns(pop, fine, s_world) is not None
+                # Mixed: the wavelength's lattice populations splat into one buffer (two when
+                # some laws are mirrored at the end and some not; times w, normalised) in one
+                # task, mixed into C accumulators in the buffer's own layout: mass, density and
+                # mirror image are taken once per channel at the end instead of once per
+                # population and wavelength (S6, 16 λ: 32 full-map passes of each on the 3× grid).
+                lattice_jobs.append((lattice, w, _population_mirror_columns(pop, fine, s_world) is not None))
+            if lattice_jobs:
+                # The buffers are taken here: new ones allocated on this thread (a worker's
+                # malloc arena would map the 75 MB of S6's 3× grid afresh, fault it in every time).
+                buffers = {}
+                for _, _, mirrored in lattice_jobs:
+                    if mirrored not in buffers:
+                        buffers[mirrored] = spare_buffers.pop() if spare_buffers else _SplatBuffer(fine)
 
-                # Its buffer is taken here: a new one allocated on this thread (a worker's malloc
-                # arena would map the 75 MB of S6's 3× grid afresh and fault it in every time).
-                into = spare_buffers.pop() if spare_buffers else _SplatBuffer(fine)
+                def splat(jobs=tuple(lattice_jobs), buffers=buffers):
+                    return [w * lattice(into=buffers[mirrored], scale=w)[1] for lattice, w, mirrored in jobs]
 
-                def splat(lattice=lattice, w=w, into=into):
-                    return into, lattice(into=into, scale=w)[1]
+                def mix_buffers(fwds, li=li, buffers=buffers):
+                    for mirrored, buf in buffers.items():
+                        lo, hi = buf.lo, buf.hi
+                        if hi > lo:
+                            total = mixed_acc.get(mirrored)
+                            if total is None:
+                                total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
+                                layout[0] = buf
+                            part = buf.acc[lo:hi]
+                            if mix_scratch[0] is None or mix_scratch[0].size < part.size:
+                                mix_scratch[0] = np.empty(buf.acc.size)
+                            scratch = mix_scratch[0][:part.size]
+                            for c in range(mix.shape[1]):
+                                total[c][lo:hi] += np.multiply(part, mix[li, c], out=scratch)
+                        buf.clear()  # (layout[0] keeps only its layout in use)
+                        spare_buffers.append(buf)
+                    for f in fwds:
+                        forward[li] += f
 
-                def mix_buffer(result, li=li, w=w, mirrored=mirrored):
-                    buf, fwd = result
-                    lo, hi = buf.lo, buf.hi
-                    if hi > lo:
-                        total = mixed_acc.get(mirrored)
-                        if total is None:
-                            total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
-                            layout[0] = buf
-                        part = buf.acc[lo:hi]
-                        if mix_scratch[0] is None or mix_scratch[0].size < part.size:
-                            mix_scratch[0] = np.empty(buf.acc.size)
-                        scratch = mix_scratch[0][:part.size]
-                        for c in range(mix.shape[1]):
-                            total[c][lo:hi] += np.multiply(part, mix[li, c], out=scratch)
-                    forward[li] += w * fwd
-                    buf.clear()  # (layout[0] keeps only its layout in use)
-                    spare_buffers.append(buf)
-
-                tasks.submit(splat, mix_buffer)
+                tasks.submit(splat, mix_buffers)
             if mix is None:
                 def finish(_, li=li, acc=acc, oriented=oriented):
                     maps[li] = acc + _finish_oriented(oriented[0], sun, is_equirect, fine, projection)
