@@ -552,7 +552,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             oriented = [None]
             lattice_jobs = []  # mixed: this wavelength's lattice populations, splatted in one task
             for pi, (pop, w) in enumerate(zip(scene.populations, weights)):
-                cone = pop.orientation.kind != "random" and uses_cone(pop, q, is_equirect)
+                cone = cone_pops[pi]
                 if cone and mix is not None and not cone_h[:, li].any():
                     if q.integrator == "cone":
                         info.setdefault("integrators", []).append("cone (interpolated)")
@@ -712,11 +712,6 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
 def _nothing():
     """Work of a task that only orders its consumer (:class:`runtime.OrderedTasks`)."""
     return None
-
-
-def _add_at(target, index, value):
-    """``target[index] += value``: the consumer of a task whose result is ``value``."""
-    target[index] += value
 
 
 def _add_known(target, index, value, _result):
