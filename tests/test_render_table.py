@@ -784,6 +784,8 @@ def test_ordered_tasks_consume_in_submission_order_per_stream_and_raise_errors()
             tasks.submit(lambda i=i: i, seen["a"].append, stream="a")
         for i in range(5):
             tasks.submit(lambda i=i: i, seen["b"].append, stream="b")
+            assert len(tasks._pending["b"]) <= tasks.threads + 1
+        assert seen["a"] == []  # stream a waits on its slow first piece; b went on
         time.sleep(0.05)
         release.set()
     assert seen == {"a": [0, 1, 2], "b": [0, 1, 2, 3, 4]}
