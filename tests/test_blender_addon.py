@@ -373,3 +373,31 @@ def test_the_cone_integrator_bakes_plates_like_the_lattice_and_says_so_in_the_in
     err = relative_l1(maps["CONE"], maps["LATTICE"], sun_direction(math.radians(20.0), 0.0), metric="coarse")
     print(f"cone vs lattice, Preview plates: coarse L1 {err:.4f}")
     assert err <= CONE_LATTICE_PREVIEW_TOL
+
+
+def test_the_bake_takes_blenders_render_threads_unless_the_environment_caps_them(monkeypatch):
+    """Render ▸ Performance ▸ Threads (or ``blender -t N``) sizes the bake's worker threads;
+    ``HALO_ADDON_THREADS`` overrides it (the core reads it). The count reaches render_scene."""
+    from halo_addon.core import render as core_render
+    from halo_addon.core.runtime import THREADS_ENV
+
+    scene = bh.fresh_file()
+    bh.add_sun_lamp(scene, 25.0)
+    scene.render.threads_mode = "FIXED"
+    scene.render.threads = 3
+    monkeypatch.delenv(THREADS_ENV, raising=False)
+    assert ops.bake_threads(scene) == 3
+    *_, quality, _ = ops.prepare_bake(scene)
+    assert quality["threads"] == 3
+    seen = []
+    real = core_render.render_scene
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("threads"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(core_render, "render_scene", spy)
+    assert bpy.ops.halo.bake() == {"FINISHED"}
+    assert seen and set(seen) == {3}
+    monkeypatch.setenv(THREADS_ENV, "1")
+    assert ops.bake_threads(scene) is None

@@ -88,7 +88,8 @@ def compute_halo(core_scene, quality):
     q = quality if isinstance(quality, dict) else quality_settings(quality)
     try:
         def render(table_quality):
-            return render_scene(core_scene, method="table", width=q["width"], height=q["height"], quality=table_quality)
+            return render_scene(core_scene, method="table", width=q["width"], height=q["height"], quality=table_quality,
+                                threads=q.get("threads"))
 
         tq = q["table_quality"]
         if q.get("auto") is not None and _lattice_runs(core_scene, tq):
@@ -188,7 +189,21 @@ def prepare_bake(scene):
             quality = quality_settings(settings.quality, auto, integrator=settings.integrator)
     except (SunError, GatherError) as exc:
         raise BakeError(str(exc)) from None
+    quality = dict(quality, threads=bake_threads(scene))
     return world, sun, [dataclasses.replace(core_scene, sun=dataclasses.replace(core_scene.sun, elevation_rad=h)) for h in elevations], quality, auto
+
+
+def bake_threads(scene):
+    """Worker threads for a bake: Blender's render threads (Render ▸ Performance ▸ Threads, or
+    ``blender -t N``), unless ``HALO_ADDON_THREADS`` is set (then None: the core reads it)."""
+    import os
+
+    from ..core.runtime import THREADS_ENV
+
+    if os.environ.get(THREADS_ENV, "").strip():
+        return None
+    threads = int(getattr(scene.render, "threads", 0) or 0)
+    return threads if threads >= 1 else None
 
 
 def compute_halos(core_scenes, quality):

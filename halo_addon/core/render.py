@@ -141,7 +141,8 @@ def _finite(array, what, warnings):
 
 
 @computes
-def render_scene(scene, method="table", width=1440, height=720, projection=None, rays=None, seed=0, quality=None):
+def render_scene(scene, method="table", width=1440, height=720, projection=None, rays=None, seed=0, quality=None,
+                 threads=None):
     """Render a scene's halo phase function as an RGB map.
 
     Parameters
@@ -158,6 +159,9 @@ def render_scene(scene, method="table", width=1440, height=720, projection=None,
         Monte Carlo seed.
     quality : optional
         Table quality setting (``table`` only).
+    threads : int, optional
+        Worker threads (``table`` only; default :func:`runtime.default_threads`); the maps do not
+        depend on it.
 
     Returns
     -------
@@ -176,6 +180,8 @@ def render_scene(scene, method="table", width=1440, height=720, projection=None,
     w = None if wavelengths is None else _rgb_weights(wavelengths)
     # ``table`` mixes the wavelengths itself (its solar disk is then convolved 3 times, not L).
     options = {"mix": w} if method == "table" and w is not None else {}
+    if method == "table" and threads is not None:
+        options["threads"] = int(threads)
     if method == "montecarlo":
         result = fn(scene, projection, n_values, n_rays=rays, seed=seed)
     elif method == "table" and quality is not None:
