@@ -376,7 +376,7 @@ def test_the_cone_integrator_bakes_plates_like_the_lattice_and_says_so_in_the_in
 
 
 def test_the_bake_takes_blenders_render_threads_unless_the_environment_caps_them(monkeypatch):
-    """Render ▸ Performance ▸ Threads (or ``blender -t N``) sizes the bake's worker threads;
+    """Render ▸ Performance ▸ Threads (``scene.render.threads``) sizes the bake's worker threads;
     ``HALO_ADDON_THREADS`` overrides it (the core reads it). The count reaches render_scene."""
     from halo_addon.core import render as core_render
     from halo_addon.core.runtime import THREADS_ENV

@@ -194,8 +194,8 @@ def prepare_bake(scene):
 
 
 def bake_threads(scene):
-    """Worker threads for a bake: Blender's render threads (Render ▸ Performance ▸ Threads, or
-    ``blender -t N``), unless ``HALO_ADDON_THREADS`` is set (then None: the core reads it)."""
+    """Worker threads for a bake: Blender's render threads (Render ▸ Performance ▸ Threads,
+    ``scene.render.threads``), unless ``HALO_ADDON_THREADS`` is set (then None: the core reads it)."""
     import os
 
     from ..core.runtime import THREADS_ENV
