@@ -470,9 +470,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         of :func:`spectrum.spectral_rgb_weights`): the solar disk is then convolved C times
         instead of L (16 wavelengths: 3.3 of S6's 14 CPU s at (2°, 2^19) went to convolutions).
     threads : int, optional
-        Worker threads (default :func:`runtime.default_threads`): a population's lattice or cone
-        map at one wavelength, and a mixed render's colour channels, are computed in parallel.
-        The maps are the same to the last bit for any count.
+        Worker threads (default :func:`runtime.default_threads`): each wavelength's lattice
+        populations and each cone map (a wavelength's, or a node's when mixed) are computed in
+        parallel; a render with one such piece runs on the calling thread. The maps are the same
+        to the last bit for any count.
 
     Returns
     -------
@@ -492,7 +493,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     forward = np.zeros(n_values.size)
     info = {"quality": q.name, "table_resolution_deg": q.table_resolution_deg, "orientations": q.orientations,
             "tables": [], "timings": {}}
-    t_tables = t_render = 0.0
+    t_tables = 0.0
     is_equirect = type(projection).__name__ == "EquirectProjection"
     # Spectral scenes share one lattice budget: the lattice gets a wavelength coordinate and
     # wavelength l takes its points in bin l of L (about N / L, at least
@@ -685,7 +686,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                     cone_buffers.append(polar_to_buffers(polar, s_world, fine, q_splat))
                 mixed_polar.clear()
 
-            def channel(c):
+            # On this thread: a channel's full-grid temporaries (75 MB each on S6's 3× grid) are
+            # above what a worker thread's malloc arena can hold (64 MB heaps), so a worker maps
+            # and faults them in anew every time (S6, 2 threads: 330 000 page faults, 1.2 s).
+            for c in range(mix.shape[1]):
                 oriented = None
                 for mirrored, total in mixed_acc.items():
                     density = layout[0].density(total[c])
@@ -697,13 +701,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                     m = buffers[c].density()
                     buffers[c] = None
                     oriented = m if oriented is None else np.add(oriented, m, out=oriented)
-                return _finish_oriented(oriented, sun, is_equirect, fine, projection)
-
-            # On this thread: a channel's full-grid temporaries (75 MB each on S6's 3× grid) are
-            # above what a worker thread's malloc arena can hold (64 MB heaps), so a worker maps
-            # and faults them in anew every time (S6, 2 threads: 330 000 page faults, 1.2 s).
-            for c in range(mix.shape[1]):
-                maps[c] += channel(c)
+                maps[c] += _finish_oriented(oriented, sun, is_equirect, fine, projection)
+                del oriented
     t_render = time.perf_counter() - t_start - t_tables
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info, mixed=mix is not None)
