@@ -234,3 +234,17 @@ def test_supersample_reaches_the_quality_label_and_json():
     for bad in (0, 9, 2.5):
         with pytest.raises(ValueError, match="supersample"):
             TableQuality("t", 1.0, 1 << 12, supersample=bad)
+
+
+def test_wavelength_share_floor_reaches_the_quality_label_and_json():
+    from halo_addon.bench.measure import Setting
+    from halo_addon.core.render_table import WAVELENGTH_SHARE_FLOOR
+
+    s = Setting("table", 1.0, 1 << 20, wavelength_share_floor=1.0)
+    assert s.quality().wavelength_share_floor == 1.0
+    assert s.label() == "table 1° 2^20, equal λ shares"
+    assert s.as_dict()["wavelength_share_floor"] == 1.0
+    assert Setting("table", 1.0, 1 << 20, wavelength_share_floor=0.5).label() == "table 1° 2^20, λ share floor 0.5"
+    plain = Setting("table", 1.0, 1 << 20)
+    assert plain.quality().wavelength_share_floor == WAVELENGTH_SHARE_FLOOR
+    assert "wavelength_share_floor" not in plain.as_dict()

@@ -138,3 +138,83 @@ def test_a_spectral_pinhole_render_still_samples_the_solar_disk(shared_table_cac
     assert len(seen) == 2  # one chunk per wavelength, each jittered
     for u1, u2 in seen:  # the disk coordinates are uniform, not the wavelength's bin
         assert u1.min() < 0.05 and u1.max() > 0.95 and u2.min() < 0.05 and u2.max() > 0.95
+
+
+def test_wavelength_edges_give_shares_by_weight_with_a_floor():
+    """Neyman allocation: wavelength l's share ∝ ‖mix[l]‖₂, each at least the floor's fraction of
+    an equal share, on dyadic edges (each bin a union of elementary intervals)."""
+    from halo_addon.core.render_table import WAVELENGTH_EDGE_BITS, lattice_wavelength_edges
+
+    mix = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 10.0]])  # norms 5, 0, 1, 10
+    floor = 0.25
+    edges = np.array(lattice_wavelength_edges(mix, floor))
+    units = 1 << WAVELENGTH_EDGE_BITS
+    assert edges[0] == 0.0 and edges[-1] == 1.0 and np.all(np.diff(edges) > 0.0)
+    np.testing.assert_array_equal(edges * units, np.rint(edges * units))  # dyadic
+    want = floor / 4 + (1.0 - floor) * np.array([5.0, 0.0, 1.0, 10.0]) / 16.0
+    np.testing.assert_allclose(np.diff(edges), want, atol=1.0 / units)  # rounding to the edge grid
+    assert np.diff(edges)[1] >= floor / 4 - 1.0 / units  # a weightless wavelength keeps its floor
+    np.testing.assert_allclose(np.diff(lattice_wavelength_edges(np.zeros((4, 3)))), 0.25)  # no weights: equal
+    for bad in (dict(mix=np.full((2, 3), np.nan)), dict(mix=np.ones(3)), dict(mix=mix, floor=0.0)):
+        with pytest.raises(ValueError):
+            lattice_wavelength_edges(**bad)
+
+
+def test_mixed_wavelengths_take_the_lattice_points_of_their_shares(monkeypatch):
+    """With ``mix`` each wavelength takes the points of its bin between the edges: exactly its
+    share of a run whose length is a multiple of the edge grid (every elementary interval of
+    one Sobol' coordinate holds its exact share), all of them together the whole lattice."""
+    from halo_addon.core import orientation
+    from halo_addon.core import render_table as rt
+
+    taken = []
+    real = orientation.rotations_from_unit_cube
+
+    def spy(law, u):
+        taken.append(u.shape[0])
+        return real(law, u)
+
+    monkeypatch.setattr(orientation, "rotations_from_unit_cube", spy)
+    mix = np.array([[1.0, 0.0, 0.0], [0.0, 3.0, 0.0], [0.0, 0.0, 0.2]])
+    n_values = [1.31, 1.312, 1.314]
+    q = TableQuality("t", TABLE_DEG, 3 * PER_INDEX)
+    result = render_table(COLUMNS, EquirectProjection(*SIZE), n_values, quality=q, mix=mix, threads=1)  # in order
+    shares = np.diff(rt.lattice_wavelength_edges(mix))
+    assert result.info["lattice_wavelength_shares"] == pytest.approx(list(shares))
+    np.testing.assert_array_equal(taken, np.rint(shares * 3 * PER_INDEX).astype(int))  # one chunk each
+
+
+def test_weighted_shares_lower_the_mixed_noise_without_bias():
+    """Spectral columns mixed to sRGB: two independent replicates differ less with the weighted
+    shares than with equal ones — the channels' variance ratio Σ_l a² / n_l predicted from the
+    weights — and the weighted render stays within replicate noise of a 4× larger equal-share
+    lattice (no bias from the unequal bins)."""
+    from halo_addon.core.render_table import lattice_wavelength_edges
+    from halo_addon.core.spectrum import spectral_rgb_weights
+
+    wavelengths = np.linspace(400.0, 700.0, 8)
+    mix = np.asarray(spectral_rgb_weights(wavelengths), dtype=float)
+    n_values = refractive_index_Warren2008(wavelengths)
+    sphere = EquirectProjection(*SIZE)
+    scene = Scene(COLUMNS.sun, COLUMNS.populations, Optics(None, tuple(wavelengths)))
+    L = n_values.size
+
+    def render(offset, floor, scale=1):
+        q = TableQuality("t", TABLE_DEG, scale * L * PER_INDEX, lattice_offset=offset, wavelength_share_floor=floor)
+        return render_table(scene, sphere, n_values, quality=q, mix=mix).maps
+
+    equal = _l1(render(0, 1.0), render(1, 1.0))
+    weighted_a = render(0, 0.25)
+    weighted = _l1(weighted_a, render(1, 0.25))
+    share = np.diff(lattice_wavelength_edges(mix, 0.25))
+    predicted = math.sqrt(np.mean([(mix[:, c] ** 2 / (share * L)).sum() / (mix[:, c] ** 2).sum() for c in range(3)]))
+    print(f"replicate L1: equal shares {equal:.4f}, weighted {weighted:.4f} (ratio {weighted / equal:.3f}, "
+          f"predicted noise ratio {predicted:.3f})")
+    assert weighted / equal < 0.5 * (1.0 + predicted)  # at least half the predicted gain
+    truth = render(100, 1.0, scale=4)
+    assert _l1(weighted_a, truth) <= BIAS_RATIO_MAX * weighted
+
+
+#: A weighted render's distance to a 4×-larger equal-share lattice, in units of the replicate
+#: difference: ~1/√2 for unbiased Gaussian noise (plus the larger lattice's own half); 1 allows it.
+BIAS_RATIO_MAX = 1.0

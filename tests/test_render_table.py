@@ -216,7 +216,9 @@ def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps(vie
     optics = Optics(None, (400.0, 550.0, 700.0))
     scene = _scene(25.0, pops, disk_deg=0.53, optics=optics)
     n_values = [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm]
-    q = TableQuality("test", RANDOM_TABLE_DEG, 1 << 15)
+    # equal wavelength shares, as the unmixed render's (mixed, the lattice shares its points by
+    # the weights: tests/test_lattice.py)
+    q = TableQuality("test", RANDOM_TABLE_DEG, 1 << 15, wavelength_share_floor=1.0)
     if view == "equirect":
         proj = EquirectProjection(*COARSE)
     else:

@@ -55,6 +55,7 @@ class Setting:
     supersample: int | None = None  # table: TableQuality.supersample (render_table.DEFAULT_SUPERSAMPLE when None)
     random_table_resolution_deg: float | None = None  # table: TableQuality.random_table_resolution_deg
     lattice_table_resolution_deg: float | None = None  # table: TableQuality.lattice_table_resolution_deg
+    wavelength_share_floor: float | None = None  # table: TableQuality.wavelength_share_floor (1: equal shares)
 
     def label(self, random_only=False):
         base = self._label(random_only)
@@ -62,6 +63,9 @@ class Setting:
             base = f"{base} on {self.lattice_table_resolution_deg:g}°"
         if self.random_table_resolution_deg is not None and not random_only:
             base = f"{base}, random {self.random_table_resolution_deg:g}°"
+        if self.wavelength_share_floor is not None:
+            floor = self.wavelength_share_floor
+            base = f"{base}, {'equal λ shares' if floor >= 1.0 else f'λ share floor {floor:g}'}"
         return base if self.supersample is None else f"{base} {self.supersample}× grid"
 
     def _label(self, random_only):
@@ -107,6 +111,8 @@ class Setting:
             d["random_table_resolution_deg"] = float(self.random_table_resolution_deg)
         if self.lattice_table_resolution_deg is not None:
             d["lattice_table_resolution_deg"] = float(self.lattice_table_resolution_deg)
+        if self.wavelength_share_floor is not None:
+            d["wavelength_share_floor"] = float(self.wavelength_share_floor)
         return d
 
     def quality(self):
@@ -117,6 +123,8 @@ class Setting:
             extra["random_table_resolution_deg"] = float(self.random_table_resolution_deg)
         if self.lattice_table_resolution_deg is not None:
             extra["lattice_table_resolution_deg"] = float(self.lattice_table_resolution_deg)
+        if self.wavelength_share_floor is not None:
+            extra["wavelength_share_floor"] = float(self.wavelength_share_floor)
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
                             cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings),

@@ -49,7 +49,12 @@ INDEPENDENT_DIR = os.environ.get(
 #: 7: oriented maps on a 3× fine grid by default (render_table.DEFAULT_SUPERSAMPLE), the
 #: references on 4× (REFERENCE_SUPERSAMPLE): the 2× grid of version 6 blurred narrow features
 #: (a σ 1° subsun by 1.9 % against its closed form), unseen by references sharing that grid.
-REFERENCE_MAP_VERSION = 7
+#: 8: a mixed spectral render's lattice shares its points among the wavelengths by their weight
+#: in the channels (render_table.WAVELENGTH_SHARE_FLOOR): S6's map, the only mixed one; the
+#: monochrome references keep version 7 (:data:`MONOCHROME_MAP_VERSION`).
+REFERENCE_MAP_VERSION = 8
+#: The version the monochrome references (S1–S5) were built at: nothing since moved them.
+MONOCHROME_MAP_VERSION = 7
 #: Lattice offset of the references built on the scrambled lattice (S3, S6); their check is offset + 1.
 REFERENCE_LATTICE_OFFSET = 1000
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
@@ -117,7 +122,8 @@ def full_reference_specs():
     ref_offset, check_offset = REFERENCE_LATTICE_OFFSET, REFERENCE_LATTICE_OFFSET + 1
     for name, (scene, _) in build_scenes().items():
         if is_random_only(scene):
-            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS,
+                                        map_version=MONOCHROME_MAP_VERSION)
         elif scene.optics.spectral:
             # 0.25° tables; the lattice for the plates (2^21 orientations per wavelength, unsplit
             # noise), the cone on a refined polar grid for the columns, the random profile exact.
@@ -133,19 +139,22 @@ def full_reference_specs():
                                                       supersample=ss),
                                         Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=check_offset,
                                                 supersample=ss),
-                                        CROSSCHECK_RAYS)
+                                        CROSSCHECK_RAYS, map_version=MONOCHROME_MAP_VERSION)
         elif name in PAPER_SCENES:
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x, supersample=ss),
-                                        Setting("table", 0.25, 1 << 20, beam_tiers=x, supersample=ss), CROSSCHECK_RAYS)
+                                        Setting("table", 0.25, 1 << 20, beam_tiers=x, supersample=ss), CROSSCHECK_RAYS,
+                                        map_version=MONOCHROME_MAP_VERSION)
         else:
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 22, beam_tiers=x, supersample=ss),
-                                        Setting("table", 0.25, 1 << 21, beam_tiers=x, supersample=ss), CROSSCHECK_RAYS)
+                                        Setting("table", 0.25, 1 << 21, beam_tiers=x, supersample=ss), CROSSCHECK_RAYS,
+                                        map_version=MONOCHROME_MAP_VERSION)
     return specs
 
 
 def quick_reference_spec(name="S2"):
     """The CI reference: 720×360, (2°, 2^15), checked against (2°, 2^14), 2^16 MC rays."""
-    return ReferenceSpec(name, Setting("table", 2.0, 1 << 15), Setting("table", 2.0, 1 << 14), 1 << 16, 720, 360)
+    return ReferenceSpec(name, Setting("table", 2.0, 1 << 15), Setting("table", 2.0, 1 << 14), 1 << 16, 720, 360,
+                         map_version=MONOCHROME_MAP_VERSION)
 
 
 def _paths(spec, scene, root):

@@ -75,7 +75,14 @@ def full_plan(name, scene):
                  Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone),
                  Setting("table", 1.0, 1 << 21, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone),
                  Setting("table", 0.7, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone),
-                 Setting("table", 0.7, 1 << 21, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone)]
+                 Setting("table", 0.7, 1 << 21, cone_wavelengths=5, lattice_table_resolution_deg=0.5, **cone),
+                 # the lattice's wavelengths split its points equally (before 2026-12-24; now by
+                 # their weight in the colour channels, TableQuality.wavelength_share_floor)
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                         wavelength_share_floor=1.0, **cone),
+                 # the random columns on 0.3° tables (their profile's cost does not depend on the cell)
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                         integrator="cone", cone_kinds=("column",), random_table_resolution_deg=0.3)]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:

@@ -58,6 +58,18 @@ MAX_CELL_SPREAD_RAD = math.radians(20.0)
 LATTICE_SEED = 20261214
 #: Fewest lattice orientations one refractive index of a spectral scene gets.
 MIN_ORIENTATIONS_PER_INDEX = 1 << 15
+#: A mixed spectral render's joint lattice gives wavelength l the share
+#: ``floor / L + (1 − floor) · ‖mix[l]‖₂ / Σ_k ‖mix[k]‖₂`` of its points
+#: (:func:`lattice_wavelength_edges`), this being the floor. The channels' variance is
+#: Σ_l mix[l, c]² σ_l² / n_l: for equal σ_l, ``n_l ∝ ‖mix[l]‖₂`` minimises its sum over the
+#: channels (Neyman allocation), and the floor keeps every wavelength's map, and its forward
+#: fraction, estimated. S6's 16 sRGB weights (390–780 nm): each channel's variance 0.65–0.70
+#: of the equal split's (0.60–0.64 with no floor).
+WAVELENGTH_SHARE_FLOOR = 0.25
+#: The shares' bin edges are multiples of 2^-bits (at least 16 units per wavelength): each bin
+#: is a union of elementary intervals of the wavelength coordinate, so its points keep the net's
+#: stratification in the other coordinates.
+WAVELENGTH_EDGE_BITS = 10
 #: Orientations per chunk when splatting (bounds memory: about 100 beams each).
 ORIENTATION_CHUNK = 1 << 15
 
@@ -167,6 +179,10 @@ class TableQuality:
         (a 0.5° table holds about 4× a 1° one) but not render time; the cone's cost grows with
         the cell count. S6 (plates on the lattice at 2^21, columns on the cone at 1°, 5 nodes):
         plates 1° → 0.5°: 0.485 → 0.428 %, the same CPU time (2026-12-22).
+    wavelength_share_floor : float
+        With ``mix``: the joint lattice's wavelengths take shares of its points by their weight
+        in the channels, each at least this fraction of an equal share
+        (:data:`WAVELENGTH_SHARE_FLOOR`, the default; 1 splits the points equally).
     """
 
     name: str = "final"
@@ -182,6 +198,7 @@ class TableQuality:
     supersample: int = DEFAULT_SUPERSAMPLE
     random_table_resolution_deg: float | None = None
     lattice_table_resolution_deg: float | None = None
+    wavelength_share_floor: float = WAVELENGTH_SHARE_FLOOR
 
     def random_resolution_deg(self):
         """The table cell of randomly oriented populations, degrees."""
@@ -211,6 +228,9 @@ class TableQuality:
             if r is not None and not (isinstance(r, (int, float, np.integer, np.floating)) and math.isfinite(r)
                                       and r > 0.0):
                 raise ValueError(f"{field} must be None or a positive number, got {r!r}")
+        f = self.wavelength_share_floor
+        if not (isinstance(f, (int, float, np.integer, np.floating)) and 0.0 < f <= 1.0):
+            raise ValueError(f"wavelength_share_floor must be in (0, 1], got {f!r}")
         if not (isinstance(self.supersample, (int, np.integer)) and 1 <= self.supersample <= 8):
             raise ValueError(f"supersample must be an integer in 1…8, got {self.supersample!r}")
         if self.cone_wavelengths is not None and not (isinstance(self.cone_wavelengths, (int, np.integer))
@@ -501,7 +521,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     # wavelength stays an unbiased quadrature, and the wavelengths' points interleave. Measured
     # on S6 (2° tables, replicate differences, standard metric, scrambled Sobol'): 2.33% at
     # 2^20 where 16 separately scrambled lattices of 2^16 gave 2.43%; one wavelength alone at
-    # 2^20: 0.72% — the colour weights' lobes leave each bin's own noise in the RGB map.
+    # 2^20: 0.72% — the colour weights' lobes leave each bin's own noise in the RGB map. Mixed,
+    # the bins' widths follow the wavelengths' weight in the channels (lattice_wavelength_edges):
+    # S6 (cone 5 λ on 1°, plates' lattice on 0.5°) 0.513 → 0.479 % at 2^20, 0.428 → 0.410 % at
+    # 2^21, against the equal-share reference of 2026-12-24 (standard metric).
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, q.supersample) or projection
@@ -516,6 +539,12 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         if mix.ndim != 2 or mix.shape[0] != n_values.size or not np.all(np.isfinite(mix)):
             raise ValueError(f"mix must be a finite (L, C) array with L = {n_values.size} refractive indices, "
                              f"got shape {mix.shape}")
+    # Mixed: the joint lattice's wavelengths take shares by their weight in the channels (else equal).
+    lattice_edges = None
+    if mix is not None and n_values.size > 1 and q.wavelength_share_floor < 1.0:  # (1: the equal bins)
+        lattice_edges = lattice_wavelength_edges(mix, q.wavelength_share_floor)
+    if lattice_edges is not None:
+        info["lattice_wavelength_shares"] = [float(b - a) for a, b in zip(lattice_edges[:-1], lattice_edges[1:])]
     mixed_acc = {}  # mirrored? -> C arrays of the buffer's size: Σ_l mix[l, c] · buffer_l
     layout = [None]  # a lattice buffer: the layout of mixed_acc's arrays
     # Lattice buffers mixed and cleared, for the next wavelength's task (a fresh 75 MB buffer of
@@ -619,7 +648,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 lattice = functools.partial(
                     _render_oriented, table, pop, s_world, sun.disk_diameter_rad, fine, scene.path_filter,
                     per_index * n_values.size, disk_in_samples=not is_equirect, lattice_segment=q.lattice_offset,
-                    beam_tiers=q.tiers, wavelength_bin=joint, exit_model=q.exit_model, bin_cache=bin_cache)
+                    beam_tiers=q.tiers, wavelength_bin=joint, exit_model=q.exit_model, bin_cache=bin_cache,
+                    wavelength_edges=lattice_edges)
                 if mix is None:
                     tasks.submit(lattice, functools.partial(_add_oriented, oriented, forward, li, w))
                     continue
@@ -726,19 +756,47 @@ def _add_oriented(oriented, forward, li, w, result):
     forward[li] += w * fwd
 
 
-def _wavelength_bins(cache, start, m, dims, seeds, n_bins):
+def lattice_wavelength_edges(mix, floor=WAVELENGTH_SHARE_FLOOR):
+    """Edges (L + 1,) in [0, 1] of a mixed spectral render's wavelength bins on its joint
+    lattice: bin l's width is the share of :data:`WAVELENGTH_SHARE_FLOOR`'s rule, rounded to
+    dyadic edges. ``mix`` (L, C): the render's channel weights (all zero: equal bins)."""
+    mix = np.asarray(mix, dtype=float)
+    if mix.ndim != 2 or mix.shape[0] < 1 or not np.all(np.isfinite(mix)):
+        raise ValueError(f"mix must be a finite (L, C) array, got shape {mix.shape}")
+    if not 0.0 < floor <= 1.0:
+        raise ValueError(f"floor must be in (0, 1], got {floor!r}")
+    n_bins = mix.shape[0]
+    norm = np.sqrt(np.sum(mix * mix, axis=1))
+    total = float(norm.sum())
+    share = np.full(n_bins, 1.0 / n_bins) if not total > 0.0 else floor / n_bins + (1.0 - floor) * norm / total
+    units = 1 << max(WAVELENGTH_EDGE_BITS, int(math.ceil(math.log2(n_bins))) + 4)
+    cum = np.rint(np.cumsum(share) * units).astype(np.int64)
+    cum[-1] = units
+    edges = np.concatenate([[0], cum])
+    if np.any(np.diff(edges) < 1):  # not with the floor's ≥ 4 units per bin; kept as a guard
+        edges = np.rint(np.arange(n_bins + 1) * (units / n_bins)).astype(np.int64)
+    return tuple(float(e) / units for e in edges)
+
+
+def _wavelength_bins(cache, start, m, dims, seeds, n_bins, edges=None):
     """``(bins, digits)`` of lattice points start … start + m − 1: each point's wavelength bin
-    (int16) and its other coordinates' unscrambled digits ((m, dims − 1) uint32), kept in
+    (int16; of ``n_bins`` equal ones, or between ``edges``, :func:`lattice_wavelength_edges`)
+    and its other coordinates' unscrambled digits ((m, dims − 1) uint32), kept in
     ``cache`` (a dict or None) for the other wavelengths of the render. Each would otherwise
     draw the whole run's wavelength coordinate again (S6 at 2^21: 16 × 2^21 coordinates, ~1 CPU
     s), and its own points' digits one bit plane at a time (0.9 CPU s at 2^21) where the run's
     come from one accumulated XOR per coordinate."""
-    key = (start, m, dims, tuple(seeds), n_bins)
+    key = (start, m, dims, tuple(seeds), n_bins, edges)
     if cache is not None and key in cache:
         return cache[key]
     digits = sobol_digits(start, m, dims)
     lam = scramble_digits(digits[:, dims - 1:], seeds, [dims - 1])[:, 0]
-    bins = np.minimum(np.floor(lam * n_bins), n_bins - 1).astype(np.int16)
+    if edges is None:
+        bins = np.minimum(np.floor(lam * n_bins), n_bins - 1).astype(np.int16)
+    else:
+        if len(edges) != n_bins + 1:
+            raise ValueError(f"{n_bins} wavelength bins need {n_bins + 1} edges, got {len(edges)}")
+        bins = np.searchsorted(np.asarray(edges[1:-1]), lam, side="right").astype(np.int16)
     out = (bins, np.ascontiguousarray(digits[:, :dims - 1]))
     if cache is not None:
         cache[key] = out
@@ -1286,12 +1344,14 @@ def _tier_samples(tiers, k, index, n_total):
 
 def _render_oriented(table, population, s_world, disk_diameter_rad, projection, path_filter,
                      n_orientations, disk_in_samples, lattice_segment=0, beam_tiers=BEAM_TIERS,
-                     wavelength_bin=None, exit_model="exact", bin_cache=None, into=None, scale=1.0):
+                     wavelength_bin=None, exit_model="exact", bin_cache=None, into=None, scale=1.0,
+                     wavelength_edges=None):
     """One oriented population's map on ``projection``: the lattice quadrature.
 
     ``n_orientations`` points of the scrambled lattice; with ``wavelength_bin = (l, L)`` the
     lattice has one more dimension, the wavelength's, and only its points in bin l of L are
-    used (about n / L): the L wavelengths of a spectral render share one joint lattice (and,
+    used (about n / L; with ``wavelength_edges``, :func:`lattice_wavelength_edges`, those between
+    edges l and l + 1): the L wavelengths of a spectral render share one joint lattice (and,
     through ``bin_cache``, a dict kept by the caller, one computation of its bins).
 
     With ``into`` (a :class:`_SplatBuffer` on ``projection``, or None) the population's power,
@@ -1341,7 +1401,7 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
             u = scrambled_sobol(start, m, dims, seeds)
         else:
             # The wavelength coordinate of the run, then the others only at this bin's points.
-            bins, digits = _wavelength_bins(bin_cache, start, m, dims, seeds, n_bins)
+            bins, digits = _wavelength_bins(bin_cache, start, m, dims, seeds, n_bins, wavelength_edges)
             pick = np.flatnonzero(bins == bin_index)
             index = start + pick
             m = index.size
