@@ -449,14 +449,20 @@ def spectral_noise_factor(count):
     differences, 2026-12-15) 2.33% at 2^20 where separate lattices per wavelength gave 2.43%.
     With the probe's N^−½ this predicts S6 at 2^20 as ≈ 2.8% (measured 2.35%); the spectral
     noise falls slowly (3.49% at 2^18: as N^−0.29, faint light in sparse pixels), so near the
-    2^22 cap the prediction may read about 10% low.
+    2^22 cap the prediction may read about 10% low. Since 2026-12-24 wavelength l takes the share
+    s_l of the lattice by its colour weight (``render_table.lattice_wavelength_edges``), so
+    channel k's noise is ``sqrt(Σ_i w_ik² / (count · s_i))`` times one map's at N / count each
+    (16 wavelengths: 0.51 where the equal split gave 0.63; a replicate test measured 0.867× the
+    equal split's noise where this rule predicts 0.857×).
     """
     if count <= 1:
         return 1.0
+    from .render_table import lattice_wavelength_edges
     from .spectrum import spectral_rgb_weights, spread_wavelengths_nm
 
     w = np.asarray(spectral_rgb_weights(spread_wavelengths_nm(count)), dtype=float)
-    return float(np.sqrt((w * w).sum(axis=0)).mean())
+    share = np.diff(lattice_wavelength_edges(w))
+    return float(np.sqrt((w * w / (count * share[:, None])).sum(axis=0)).mean())
 
 
 def _per_index(n, count):

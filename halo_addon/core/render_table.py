@@ -523,8 +523,9 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     # 2^20 where 16 separately scrambled lattices of 2^16 gave 2.43%; one wavelength alone at
     # 2^20: 0.72% — the colour weights' lobes leave each bin's own noise in the RGB map. Mixed,
     # the bins' widths follow the wavelengths' weight in the channels (lattice_wavelength_edges):
-    # S6 (cone 5 λ on 1°, plates' lattice on 0.5°) 0.513 → 0.479 % at 2^20, 0.428 → 0.410 % at
-    # 2^21, against the equal-share reference of 2026-12-24 (standard metric).
+    # S6 (cone 5 λ on 1°, plates' lattice on 0.5°; standard metric, 2026-12-24): 0.513 → 0.478 %
+    # at 2^20 against the reference rebuilt with the shares (0.513 → 0.479 % against the
+    # equal-split one), 0.428 → 0.410 % at 2^21 against the equal-split one.
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, q.supersample) or projection
