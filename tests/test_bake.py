@@ -223,6 +223,26 @@ def test_small_pages_restores_numpys_huge_page_advice():
         setter(original)
 
 
+def test_compute_sections_run_without_huge_page_advice_and_restore_it():
+    """Renders and bakes (compute sections) turn numpy's huge-page advice off — their fresh
+    temporaries stalled in the kernel's compaction (runtime.small_pages) — and give the host its
+    own setting back, nested sections included."""
+    setter = getattr(np.core.multiarray, "_set_madvise_hugepage", None)
+    if setter is None:
+        pytest.skip("numpy without the huge-page switch")
+    getter = np.core.multiarray._get_madvise_hugepage
+    original = setter(True)
+    try:
+        with runtime.compute_section():
+            assert getter() is False
+            with runtime.compute_section():
+                assert getter() is False
+            assert getter() is False
+        assert getter() is True
+    finally:
+        setter(original)
+
+
 def test_workers_block_files_round_trip_and_are_removed(monkeypatch, tmp_path):
     """A worker's block arrays reach the bake through files (table3d._spill): every dtype and
     shape reads back exactly, and the bake leaves no file behind."""

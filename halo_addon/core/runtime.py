@@ -8,6 +8,10 @@ for 3.3 s wall with two BLAS threads and 3.3 CPU-s for the same wall time with o
 workers with two threads each ran four threads on two cores (+1.4 s wall, +2.3 CPU-s of a
 16 s bake).
 
+**Pages.** numpy asks for transparent huge pages on every large array; on a kernel that
+compacts memory on such faults, a render's fresh temporaries stall there, so compute sections
+turn the advice off (:func:`small_pages`).
+
 **The heap.** glibc's malloc serves blocks above its mmap threshold (at most 32 MB) with fresh
 mappings and returns them on free, so every large numpy temporary of a render (beam batches
 of 25–100 MB) is faulted in page by page again: 0.4 million page faults and 1.5–2 s of system
@@ -173,8 +177,9 @@ def retained_heap():
 
 @contextmanager
 def compute_section():
-    """One BLAS thread and a retained heap for the block (module docstring)."""
-    with one_blas_thread(), retained_heap():
+    """One BLAS thread, a retained heap and numpy's huge-page advice off for the block (module
+    docstring, :func:`small_pages`)."""
+    with one_blas_thread(), retained_heap(), small_pages():
         yield
 
 
@@ -186,7 +191,11 @@ def small_pages():
     memory on such faults (``defrag = madvise``, this machine's setting) a process that starts
     while memory is fragmented stalls in compaction: a fresh process reading the 0.25°
     aspect-3 table right after its bake took 1.0–1.4 s with the advice and 0.36 s without (and
-    0.28 s with it once memory is unfragmented). The table reload takes the predictable one.
+    0.28 s with it once memory is unfragmented). The table reload takes the predictable one, and
+    so does every compute section: S6's render makes hundreds of fresh large arrays, and with the
+    advice the cone's fine-grid splat of its three channels took 1.41–1.57 s instead of
+    0.62–0.99 s, the render 6.7–7.3 s wall instead of 6.2–6.7 (2026-12-24, alternating
+    processes, 2 threads); S2 (0.5°, 2^19) and S3 (cone 0.5°) the same either way within noise.
     """
     setter = getattr(getattr(np.core, "multiarray", None), "_set_madvise_hugepage", None)
     if setter is None:
