@@ -82,7 +82,7 @@ def full_plan(name, scene):
                          wavelength_share_floor=1.0, **cone),
                  # the random columns on 0.3° tables (their profile's cost does not depend on the cell)
                  Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
-                         integrator="cone", cone_kinds=("column",), random_table_resolution_deg=0.3)]
+                         **dict(cone, random_table_resolution_deg=0.3))]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:

@@ -544,7 +544,6 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     lattice_edges = None
     if mix is not None and n_values.size > 1 and q.wavelength_share_floor < 1.0:  # (1: the equal bins)
         lattice_edges = lattice_wavelength_edges(mix, q.wavelength_share_floor)
-    if lattice_edges is not None:
         info["lattice_wavelength_shares"] = [float(b - a) for a, b in zip(lattice_edges[:-1], lattice_edges[1:])]
     mixed_acc = {}  # mirrored? -> C arrays of the buffer's size: Σ_l mix[l, c] · buffer_l
     layout = [None]  # a lattice buffer: the layout of mixed_acc's arrays

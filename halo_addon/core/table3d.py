@@ -499,13 +499,13 @@ def bake_table(spec, workers=None):
     t0 = time.perf_counter()
     workers = default_workers() if workers is None else max(1, int(workers))
     with ExitStack() as stack:
-        # Without numpy's huge-page advice (the workers inherit it): where the kernel compacts
-        # memory to find huge pages (this machine: defrag = madvise, memory shared with other
-        # jobs) first touches of the bake's arrays stalled in the kernel. Measured on 0.25°
-        # aspect-3 bakes of this code (2 workers, load 3.6-4, 3 interleaved pairs): workers'
-        # system time 0.56-1.05 -> 0.46-0.48 s, the parent's 0.22-1.10 -> 0.31-0.33 s, total
-        # CPU 21.6-23.6 -> 22.1-22.6 s (user time the same within this machine's noise).
-        stack.enter_context(small_pages())
+        # Without numpy's huge-page advice (its compute section, @computes; the workers inherit
+        # it): where the kernel compacts memory to find huge pages (this machine: defrag =
+        # madvise, memory shared with other jobs) first touches of the bake's arrays stalled in
+        # the kernel. Measured on 0.25° aspect-3 bakes of this code (2 workers, load 3.6-4, 3
+        # interleaved pairs): workers' system time 0.56-1.05 -> 0.46-0.48 s, the parent's
+        # 0.22-1.10 -> 0.31-0.33 s, total CPU 21.6-23.6 -> 22.1-22.6 s (user time the same within
+        # this machine's noise).
         table = _bake_blocks(spec, workers, stack)
     return replace(table, bake_seconds=time.perf_counter() - t0)
 
