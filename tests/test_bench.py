@@ -207,6 +207,22 @@ def test_cone_wavelengths_reach_the_quality_label_and_json():
     assert Setting("table", 0.5, 1, integrator="cone").label() == "table cone 0.5°"
 
 
+def test_cone_settings_label_says_fine_or_the_grid():
+    """A cone setting that only refines the defaults (the references') reads "fine"; one that
+    coarsens says its polar grid and any other field, so two such points never share a label."""
+    from halo_addon.bench.measure import Setting
+    from halo_addon.bench.reference import FINE_CONE
+
+    cone = dict(integrator="cone", cone_kinds=("column",), cone_wavelengths=5)
+    assert Setting("table", 0.25, 1 << 25, cone_settings=FINE_CONE, **cone).label() == \
+        "table cone fine 5 λ (column) 0.25° + lattice 2^25"
+    coarse = Setting("table", 1.0, 1 << 21, cone_settings=(("d_step_deg", 0.2), ("alpha_step_deg", 0.5)), **cone)
+    assert coarse.label() == "table cone 5 λ (column) 1° grid 0.2°×0.5° + lattice 2^21"
+    assert coarse.quality().cone().alpha_step_deg == 0.5 and coarse.as_dict()["cone_settings"]["d_step_deg"] == 0.2
+    other = Setting("table", 1.0, 1, integrator="cone", cone_settings=(("alpha_step_deg", 0.5), ("faint_power", 0.01)))
+    assert other.label() == "table cone 1° grid 0.1°×0.5°, faint_power 0.01"
+
+
 def test_random_table_cell_reaches_the_quality_label_and_json():
     from halo_addon.bench.measure import Setting
 

@@ -352,3 +352,24 @@ def test_disk_convolution_of_a_band_of_rows_equals_the_whole_sphere_computation(
     whole[-1] += 1e-300
     np.testing.assert_allclose(banded, convolve_solar_disk(whole, np.radians(2.0)), rtol=0, atol=1e-12)
     assert not np.any(convolve_solar_disk(np.zeros((90, 180)), 0.01))
+
+
+@pytest.mark.parametrize("threads", [2, 3, 7])
+def test_threaded_row_blocks_give_the_same_map_to_the_bit(threads, monkeypatch):
+    """The disk and the Gaussian run blocks of output rows on threads (maps.APPLY_BLOCK_ROWS,
+    shrunk here so a small map has many, some with no light); each block is computed alone, so
+    any thread count gives exactly the one-thread map, the default count included."""
+    import halo_addon.core.maps as maps
+
+    monkeypatch.setattr(maps, "APPLY_BLOCK_ROWS", 16)
+    rng = np.random.default_rng(11)
+    p = np.zeros((180, 360, 3))
+    p[20:70] = rng.random((50, 360, 3))
+    p[120:125] = rng.random((5, 360, 3))
+    for op, angle in ((convolve_solar_disk, np.radians(2.0)), (gaussian_blur_sphere, np.radians(1.0))):
+        one = op(p, angle, threads=1)
+        np.testing.assert_array_equal(op(p, angle, threads=threads), one)
+        monkeypatch.setattr(maps, "default_threads", lambda: threads)
+        np.testing.assert_array_equal(op(p, angle), one)
+        monkeypatch.undo()
+        monkeypatch.setattr(maps, "APPLY_BLOCK_ROWS", 16)

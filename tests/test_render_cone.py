@@ -357,3 +357,104 @@ def test_kernel_cache_returns_the_laws_own_kernels_read_only():
     assert _cached_law_kernels(COLUMN.orientation, _sun(26.0), edges, step, 1 << 14) is not a
     with pytest.raises(ValueError):
         a[0, 0, 0] = 1.0
+
+
+# --- anchor maps on coarser α grids (ConeSettings.alpha_band_tol) ----------------------------
+
+def _wrapped_gaussian(n_alpha, sigma_deg):
+    ang = (np.arange(n_alpha) + 0.5) * (360.0 / n_alpha)
+    x = np.minimum(ang, 360.0 - ang)
+    k = np.exp(-0.5 * (x / sigma_deg) ** 2)
+    return k / k.sum()
+
+
+def test_alpha_decimation_follows_the_kernels_smoothness():
+    """Gaussian kernels on a 0.25° grid: the coarse tents' aliases are second order in
+    (frequency / coarse grid), so the factor a tolerance allows grows with the kernel's width
+    (never shrinks) and with the tolerance; a 5° kernel takes the coarsest grid allowed at 1 %,
+    a third of a degree keeps the fine grid; a tolerance of 0 (the default) keeps every map fine."""
+    from halo_addon.core.render_cone import _alpha_decimation
+
+    sigmas = (0.3, 1.0, 2.0, 5.0, 10.0, 20.0)
+    shapes = np.stack([_wrapped_gaussian(1440, s) for s in sigmas])
+    loose, tight = _alpha_decimation(shapes, 1e-2, 8), _alpha_decimation(shapes, 1e-3, 8)
+    assert loose[0] == 1 and loose[3] == 8 and tight[0] == 1
+    assert np.all(np.diff(loose) >= 0) and np.all(np.diff(tight) >= 0) and np.all(tight <= loose)
+    assert tight[-1] == 8 and tight[3] > 1
+    assert np.all(_alpha_decimation(shapes, 0.0, 8) == 1) and np.all(_alpha_decimation(shapes, 1e-2, 1) == 1)
+
+
+#: The coarse path's response to impulses at random positions, against the fine path's, for the
+#: kernel the probes passed at 1e-3 (L1, relative): the probes' mean bounds the mean, and the
+#: spread over positions is small against it (checked here with margin 2).
+COARSE_PATH_L1_TOL = 2e-3
+
+
+def test_coarse_anchor_path_reproduces_the_fine_one_for_a_smooth_kernel():
+    from halo_addon.core.render_cone import (_PolarAccumulator, _alpha_decimation, _alpha_impulses,
+                                             _coarse_impulses)
+
+    n_alpha, rows = 1440, 6
+    kernel = _wrapped_gaussian(n_alpha, 5.0)
+    f = int(_alpha_decimation(kernel[None], 1e-3, 8)[0])
+    assert f > 1
+    rng = np.random.default_rng(3)
+    n = 500
+    row8 = rng.integers(0, rows - 1, size=(n, 8))
+    g8 = rng.normal(size=(n, 8))
+    x = rng.uniform(0.0, n_alpha, size=n)
+    fine, coarse = _PolarAccumulator(rows, n_alpha, 0), _PolarAccumulator(rows, n_alpha, 0)
+    idx, w = _alpha_impulses(row8 * n_alpha, g8, x, n_alpha)
+    m = np.zeros(rows * n_alpha)
+    np.add.at(m, idx.ravel(), w.ravel())
+    fine.add_raw(m, kernel)
+    ci, cw = _coarse_impulses(row8, g8, x, n_alpha, f)
+    mc = np.zeros(rows * n_alpha // f)
+    np.add.at(mc, ci.ravel(), cw.ravel())
+    coarse.add_coarse(mc, kernel, f)
+    a = np.fft.irfft(fine.acc_hat, n=n_alpha, axis=1)
+    b = np.fft.irfft(coarse.acc_hat, n=n_alpha, axis=1)
+    # row sums: the DC terms agree exactly (mass); the shapes to the tolerance
+    np.testing.assert_allclose(b.sum(axis=1), a.sum(axis=1), rtol=1e-9, atol=1e-9 * np.abs(a).sum())
+    assert np.abs(b - a).sum() <= COARSE_PATH_L1_TOL * np.abs(a).sum()
+
+
+#: The map moves by at most the tolerance of the anchors it decimates (L1, relative): each
+#: anchor's response moves by at most that much (the probes' mean), the map is their sum.
+DECIMATED_MAP_TOL = 0.01
+#: Energy: the coarse path keeps every anchor's mass (its zero frequency exactly), but its
+#: ringing can dip a bin below 0, which the map clips (masses ≥ 0): 1.2e-6 seen for columns.
+DECIMATED_ENERGY_TOL = 1e-5
+
+
+@pytest.mark.parametrize("pop", [COLUMN, PLATE], ids=["column", "plate"])
+def test_decimated_anchor_maps_keep_energy_and_move_the_map_within_the_tolerance(pop, shared_table_cache,
+                                                                                  monkeypatch):
+    """Columns' kernels (degrees wide in α) take coarser grids and the map moves within the
+    tolerance; plates' (about σ = 1° wide) are too sharp at 1 %: every map stays fine, and the
+    map is the default's to the bit."""
+    from dataclasses import replace
+
+    import halo_addon.core.render_cone as rc
+
+    seen = []
+    real = rc._alpha_decimation
+    monkeypatch.setattr(rc, "_alpha_decimation", lambda *a: seen.append(real(*a)) or seen[-1])
+    table = _table(shared_table_cache, pop, 2.0)
+    s = _sun(25.0)
+    base = replace(TEST_SETTINGS, alpha_step_deg=0.25)
+    p1, f1 = cone_polar_map(table, pop.orientation, s, None, base)
+    p2, f2 = cone_polar_map(table, pop.orientation, s, None, replace(base, alpha_band_tol=DECIMATED_MAP_TOL))
+    assert np.all(seen[0] == 1)
+    if pop.orientation.kind == "plate":
+        assert np.all(seen[1] == 1)
+        np.testing.assert_array_equal(p2, p1)
+        return
+    assert np.any(seen[1] > 1), seen[1]
+    assert np.all(np.isfinite(p2)) and p2.min() >= 0.0 and f1 == f2
+    w = _polar_solid_angles(p1.shape)
+    e1, e2 = float(np.sum(p1 * w)), float(np.sum(p2 * w))
+    diff = float(np.sum(np.abs(p2 - p1) * w)) / e1
+    print(f"{pop.orientation.kind}: factors {np.bincount(seen[1]).tolist()}, L1 {diff:.2e}, energy {e2 / e1 - 1:.1e}")
+    assert abs(e2 - e1) <= DECIMATED_ENERGY_TOL * e1
+    assert 0.0 < diff <= DECIMATED_MAP_TOL

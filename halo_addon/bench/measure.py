@@ -72,13 +72,14 @@ class Setting:
         if self.method == "table":
             if random_only:
                 return f"table {self.table_resolution_deg:g}°"
-            fine = " fine" if self.cone_settings else ""
+            grid = _cone_grid_label(self.cone_settings)
+            fine, grid = (grid, "") if grid == " fine" else ("", grid)
             nodes = "" if self.cone_wavelengths is None else f" {self.cone_wavelengths} λ"
             if self.integrator == "cone" and self.cone_kinds is not None:
-                return (f"table cone{fine}{nodes} ({'+'.join(self.cone_kinds)}) {self.table_resolution_deg:g}° "
+                return (f"table cone{fine}{nodes} ({'+'.join(self.cone_kinds)}) {self.table_resolution_deg:g}°{grid} "
                         f"+ lattice 2^{int(round(np.log2(self.orientations)))}")
             if self.integrator == "cone":
-                return f"table cone{nodes} {self.table_resolution_deg:g}°{fine}"
+                return f"table cone{nodes} {self.table_resolution_deg:g}°{fine}{grid}"
             tiers = "" if self.beam_tiers is None else (" exact" if tuple(self.beam_tiers) == EXACT_TIERS else
                                                        " tiers " + "/".join(str(st) for _, st in self.beam_tiers))
             exits = "" if self.exit_model is None else f" {self.exit_model} exits"
@@ -129,6 +130,26 @@ class Setting:
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
                             cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings),
                             cone_wavelengths=self.cone_wavelengths, **extra)
+
+
+def _cone_grid_label(cone_settings):
+    """Label part of a cone's non-default settings: " fine" when every one refines the default
+    (a finer step or tolerance, the references'), else the polar grid and what else differs."""
+    from ..core.render_cone import DEFAULT_SETTINGS
+
+    if not cone_settings:
+        return ""
+    given = dict(cone_settings)
+    refining = ("d_step_deg", "alpha_step_deg", "kernel_tol", "column_kernel_tol")
+    if all(k in refining and v <= getattr(DEFAULT_SETTINGS, k) for k, v in given.items()):
+        return " fine"
+    parts = []
+    if "d_step_deg" in given or "alpha_step_deg" in given:
+        d = given.pop("d_step_deg", DEFAULT_SETTINGS.d_step_deg)
+        a = given.pop("alpha_step_deg", DEFAULT_SETTINGS.alpha_step_deg)
+        parts.append(f"grid {d:g}°×{a:g}°")
+    parts += [f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}" for k, v in given.items()]
+    return " " + ", ".join(parts)
 
 
 def _mix(wavelengths):

@@ -82,7 +82,21 @@ def full_plan(name, scene):
                          wavelength_share_floor=1.0, **cone),
                  # the random columns on 0.3° tables (their profile's cost does not depend on the cell)
                  Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
-                         **dict(cone, random_table_resolution_deg=0.3))]
+                         **dict(cone, random_table_resolution_deg=0.3)),
+                 # the cone's smooth anchor kernels on coarser α grids (ConeSettings.alpha_band_tol;
+                 # 2026-12-25: 0.478 → 0.480 %) …
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                         **dict(cone, cone_settings=(("alpha_band_tol", 0.01),))),
+                 # … and with the columns' kernels blended 10× looser (ConeSettings.column_kernel_tol:
+                 # they carry a fifth of the light; 39 → 20 anchor maps per node; 0.478 → 0.486 %
+                 # alone), the random columns on 0.3°
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                         **dict(cone, random_table_resolution_deg=0.3,
+                                cone_settings=(("alpha_band_tol", 0.01), ("column_kernel_tol", 0.01)))),
+                 # the cone's polar grid twice as coarse each way (D 0.2°, α 0.5°: its maps, FFTs and
+                 # fine-grid splat a quarter) and the time put into the plates' lattice
+                 Setting("table", 1.0, 1 << 21, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                         **dict(cone, cone_settings=(("d_step_deg", 0.2), ("alpha_step_deg", 0.5))))]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:

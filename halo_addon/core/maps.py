@@ -29,6 +29,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from .runtime import default_threads
+
 #: Gauss–Legendre nodes per output pixel row (in cos θ) for the disk kernel.
 DISK_OUTPUT_NODES = 3
 #: Gauss–Legendre nodes per input row, in the cap-edge variable t (θ' = θ + ρ sin t).
@@ -79,7 +81,7 @@ def _balance(R, offsets, target):
 APPLY_BLOCK_ROWS = 256
 
 
-def _apply(p, spectra, offsets, omega_row):
+def _apply(p, spectra, offsets, omega_row, threads=None):
     """q_i = (1/Ω_i) Σ_k S_hat[i, k] * rfft(p)[i + off_k], back to real space.
 
     ``spectra`` holds the real kernel spectra of the northern rows only, (H/2, n_offsets, M)
@@ -87,6 +89,12 @@ def _apply(p, spectra, offsets, omega_row):
     offset ``off`` is row H − 1 − i at ``−off`` (:func:`_spectra_rows`); numpy multiplies
     complex by real as fast as the float views of spectra stored twice did (2026-12-22: 7.9
     against 7.1 ms per 1080 × 2161 block), at a quarter of the memory with the mirroring.
+
+    Blocks of output rows run on ``threads`` threads (None: :func:`runtime.default_threads`);
+    numpy's FFTs and array operations release the GIL, so a render's tail — S6's three
+    channels on the 3× grid, after its workers are done — uses both cores: 0.62–0.92 → 0.37–
+    0.49 s wall for the three (2026-12-25, alternating runs on this 2-core VM). The map is the
+    same for any count (each block is computed alone and writes its own rows).
     """
     H, W = p.shape[:2]
     # Channels first so every FFT runs along contiguous memory.
@@ -100,14 +108,15 @@ def _apply(p, spectra, offsets, omega_row):
         r0, r1 = int(filled[0]), int(filled[-1]) + 1
         o0, o1 = max(0, r0 - reach), min(H, r1 + reach)
         M = W // 2 + 1
-        tmp = np.empty((APPLY_BLOCK_ROWS, M), dtype=np.complex128)
-        # Output rows block by block, each from the input rows within the kernel's reach of it:
-        # the FFTs' arrays stay a block's size (a few per cent more row transforms).
-        for a0 in range(o0, o1, APPLY_BLOCK_ROWS):
+
+        def block(a0):
+            """Output rows a0 … from the input rows within the kernel's reach of them: the
+            FFTs' arrays stay a block's size (a few per cent more row transforms)."""
             b0 = min(o1, a0 + APPLY_BLOCK_ROWS)
             ia, ib = max(r0, a0 - reach), min(r1, b0 + reach)
             if ib <= ia:
-                continue
+                return
+            tmp = np.empty((b0 - a0, M), dtype=np.complex128)
             P = np.fft.rfft(pc[:, ia:ib], axis=-1)
             Q = np.zeros((pc.shape[0], b0 - a0, M), dtype=np.complex128)
             for c in range(pc.shape[0]):
@@ -119,6 +128,19 @@ def _apply(p, spectra, offsets, omega_row):
                         np.multiply(P[c, a + off - ia : b + off - ia], s_rows, out=t)  # complex × real
                         Q[c, a - a0 : b - a0] += t
             q[:, a0:b0] = np.fft.irfft(Q, n=W, axis=-1)
+
+        starts = range(o0, o1, APPLY_BLOCK_ROWS)
+        n_threads = min(len(starts), default_threads() if threads is None else max(1, int(threads)))
+        if n_threads > 1:
+            # Blocks write disjoint rows of q, and numpy's FFTs and ufuncs release the GIL: the
+            # same map from any thread count.
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(n_threads) as pool:
+                list(pool.map(block, starts))
+        else:
+            for a0 in starts:
+                block(a0)
         q[:, o0:o1] /= omega_row[None, o0:o1, None]
     return np.moveaxis(q, 0, -1).copy() if p.ndim == 3 else q[0]
 
@@ -326,7 +348,7 @@ def clear_kernel_cache():
     _gauss_spectra.cache_clear()
 
 
-def convolve_solar_disk(equirect, disk_diameter_rad):
+def convolve_solar_disk(equirect, disk_diameter_rad, threads=None):
     """Convolve an equirect map with a uniform disk (the sun) on the sphere.
 
     Parameters
@@ -335,6 +357,9 @@ def convolve_solar_disk(equirect, disk_diameter_rad):
         Pixel means of a density (1/sr), Blender environment mapping.
     disk_diameter_rad : float
         Angular diameter of the disk, radians (≥ 0; 0 returns the map unchanged).
+    threads : int or None
+        Threads for blocks of rows (None: :func:`runtime.default_threads`; the map is the same
+        for any count).
 
     Returns
     -------
@@ -366,10 +391,10 @@ def convolve_solar_disk(equirect, disk_diameter_rad):
         return p.copy()
     H, W = p.shape[:2]
     spectra, offsets, omega_row = _disk_spectra(H, W, rho)
-    return _apply(p, spectra, offsets, omega_row)
+    return _apply(p, spectra, offsets, omega_row, threads)
 
 
-def gaussian_blur_sphere(equirect, sigma_rad):
+def gaussian_blur_sphere(equirect, sigma_rad, threads=None):
     """Blur an equirect map with a spherical Gaussian of standard deviation ``sigma_rad``.
 
     Parameters
@@ -378,6 +403,8 @@ def gaussian_blur_sphere(equirect, sigma_rad):
         Pixel means of a density, Blender environment mapping.
     sigma_rad : float
         Standard deviation of the angular distance per axis, radians (≥ 0; 0 = identity).
+    threads : int or None
+        As in :func:`convolve_solar_disk`.
 
     Returns
     -------
@@ -398,7 +425,7 @@ def gaussian_blur_sphere(equirect, sigma_rad):
         return p.copy()
     H, W = p.shape[:2]
     spectra, offsets, omega_row = _gauss_spectra(H, W, sigma)
-    return _apply(p, spectra, offsets, omega_row)
+    return _apply(p, spectra, offsets, omega_row, threads)
 
 
 def bin_equirect(equirect, factor):

@@ -62,6 +62,7 @@ The result matches :func:`render_table._render_oriented`: a density in 1/sr on t
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+import functools
 import math
 import threading
 
@@ -152,6 +153,21 @@ class ConeSettings:
         Splat the faint beams' parts into their kernel's nearest anchor map only (else into
         both anchors it is blended from): S3 at 0.5° 145 → 124 M impulses, 0.4114 → 0.4111 %
         from the 2^26 reference.
+    alpha_band_tol : float
+        0 (default): every anchor map on the polar grid's α step. Above 0: an anchor whose
+        kernel is smooth enough in α (a unit impulse's response moves by less than this L1
+        fraction, :func:`_alpha_decimation`) takes its impulses, as tents, on an α grid up to
+        ``max_alpha_decimation`` times coarser, whose spectrum feeds the low frequencies of
+        the fine accumulator (tents corrected to the fine grid's, :meth:`_PolarAccumulator.add_coarse`):
+        its map, FFTs and accumulation shrink by that factor. S6's columns (1° table, sun 25°,
+        one wavelength; 2026-12-25, a noisy VM): at 0.01, 31 of 39 anchor maps on grids 2–8×
+        coarser, the polar map moved by 0.17 % (L1; 0.12 % after a disk-wide blur in D), per node
+        1.47 → 1.38 CPU-s (medians of six alternating rounds; the coarse tents cost part of what
+        the FFTs save); S6 (standard metric, cone 5 λ + plates' lattice 2^20 on 0.5°): 0.478 →
+        0.479 / 0.480 / 0.486 % at 0.005 / 0.01 / 0.02. Plates' kernels (≈ σ wide) stay fine at
+        0.01. Off by default: the references and every figure so far are on the fine grid.
+    max_alpha_decimation : int
+        Coarsest α grid of an anchor map, in polar-grid steps.
     """
 
     d_step_deg: float = 0.1
@@ -175,6 +191,8 @@ class ConeSettings:
     faint_rows: tuple = ("column",)
     exact_exits: bool = True
     faint_nearest_anchor: bool = True
+    alpha_band_tol: float = 0.0
+    max_alpha_decimation: int = 8
 
 
 DEFAULT_SETTINGS = ConeSettings()
@@ -526,6 +544,72 @@ def _plan_kernels(kern, roll, tol):
 
 # --- splatting ---------------------------------------------------------------------------------
 
+def _tent_response(k, n):
+    """Mean DFT response at frequencies ``k`` of tent splats on an n-point circular grid:
+    sinc²(πk/n) (the tent's transform; an impulse's sub-bin position averaged)."""
+    x = np.pi * np.asarray(k, dtype=float) / n
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.where(x == 0.0, 1.0, np.sin(x) / np.where(x == 0.0, 1.0, x))
+    return r * r
+
+
+def _coarse_filter(kernel, n_alpha, factor):
+    """The spectrum :meth:`_PolarAccumulator.add_coarse` multiplies a coarse map's by."""
+    n_c = n_alpha // factor
+    k = np.arange(n_c // 2 + 1)
+    phase = np.exp(-1j * np.pi * k * (factor - 1) / n_alpha)
+    return np.fft.rfft(kernel)[:k.size] * phase * (_tent_response(k, n_alpha) / _tent_response(k, n_c))
+
+
+#: Sub-bin impulse positions per coarse cell at which :func:`_alpha_decimation` compares the paths.
+DECIMATION_PROBES = 16
+
+
+def _alpha_decimation(shapes, tol, max_factor):
+    """Per anchor kernel (rows of ``shapes``, unit mass on n_α bins) the coarsest α grid factor
+    f (a divisor of n_α, ≤ ``max_factor``, ≥ 16 coarse bins) at which its map may be splatted
+    (:attr:`ConeSettings.alpha_band_tol`); 1 where none qualifies or ``tol`` ≤ 0.
+
+    A factor qualifies when the coarse path (:func:`_coarse_impulses`, :meth:`_PolarAccumulator.add_coarse`)
+    gives a unit impulse's convolved response within ``tol`` in L1 of the fine path's
+    (:func:`_alpha_impulses`, :meth:`_PolarAccumulator.add_raw`), averaged over
+    :data:`DECIMATION_PROBES` sub-bin positions across a coarse cell: the map is linear in
+    its impulses, so that is the fraction of the anchor's map the factor moves (its spectrum
+    truncated at the coarse Nyquist frequency and the coarse tents' aliases, both)."""
+    g, n_alpha = shapes.shape
+    out = np.ones(g, dtype=np.int64)
+    if tol <= 0.0 or g == 0:
+        return out
+    factors = [f for f in range(int(max_factor), 1, -1) if n_alpha % f == 0 and n_alpha // f >= 16]
+    spec = np.fft.rfft(shapes, axis=1)
+    probes = {}
+    for f in factors:
+        x = (np.arange(DECIMATION_PROBES) + 0.5) / DECIMATION_PROBES * f + n_alpha // 2
+        rows = np.arange(x.size)
+        fine = np.zeros((x.size, n_alpha))
+        a0 = np.floor(x).astype(np.int64)
+        fine[rows, a0 % n_alpha] += 1.0 - (x - a0)
+        fine[rows, (a0 + 1) % n_alpha] += x - a0
+        n_c = n_alpha // f
+        coarse = np.zeros((x.size, n_c))
+        xc = (x - 0.5 * (f - 1)) / f
+        c0 = np.floor(xc).astype(np.int64)
+        coarse[rows, c0 % n_c] += 1.0 - (xc - c0)
+        coarse[rows, (c0 + 1) % n_c] += xc - c0
+        probes[f] = (np.fft.rfft(fine, axis=1), np.fft.rfft(coarse, axis=1))
+    for i in range(g):
+        for f in factors:
+            fine_hat, coarse_hat = probes[f]
+            want = np.fft.irfft(fine_hat * spec[i][None, :], n=n_alpha, axis=1)
+            got_hat = np.zeros_like(fine_hat)
+            got_hat[:, :coarse_hat.shape[1]] = coarse_hat * _coarse_filter(shapes[i], n_alpha, f)[None, :]
+            got = np.fft.irfft(got_hat, n=n_alpha, axis=1)
+            if float(np.abs(got - want).sum(axis=1).mean()) <= tol:
+                out[i] = f
+                break
+    return out
+
+
 class _PolarAccumulator:
     """Second-derivative (in D) impulse maps on the polar grid, convolved along α by FFT."""
 
@@ -544,6 +628,21 @@ class _PolarAccumulator:
         spec = np.fft.rfft(m.reshape(self.rows, self.n_alpha)[lo:hi], axis=1)
         spec *= np.fft.rfft(kernel)[None, :]
         self.acc_hat[lo:hi] += spec
+
+    def add_coarse(self, m, kernel, factor, lo=0, hi=None):
+        """:meth:`add_raw` of an impulse map on an α grid ``factor`` times coarser (tents at
+        the coarse nodes, node j at fine position j·factor + (factor − 1)/2): its spectrum, with
+        the node offset's phase, the coarse tent's mean response replaced by the fine one's and
+        the kernel's, is added to the accumulator's lowest ``n_α/(2·factor) + 1`` frequencies
+        (the kernel holds nothing above them: :func:`_alpha_decimation`)."""
+        hi = self.rows if hi is None else min(hi, self.rows)
+        lo = max(lo, 0)
+        if hi <= lo:
+            return
+        n_c = self.n_alpha // factor
+        spec = np.fft.rfft(m.reshape(self.rows, n_c)[lo:hi], axis=1)
+        spec *= _coarse_filter(kernel, self.n_alpha, factor)[None, :]
+        self.acc_hat[lo:hi, :spec.shape[1]] += spec
 
     def masses(self, d_step):
         d2 = np.fft.irfft(self.acc_hat, n=self.n_alpha, axis=1)
@@ -682,12 +781,18 @@ def _faint_row_groups(row_all_band, edges, kmap, kmass):
     return emit, lo, hi, mass
 
 
-def _splat_groups(pending, size, idx, w, kk, blends, span):
-    """Add parts' impulses (``idx``, ``w``: (n, m)) of kernels ``kk`` into the anchor maps they
-    blend: per ``(maps, share)`` of ``blends``, kernel k feeds map ``maps[k]`` with ``share[k]``.
+def _splat_groups(pending, size, impulses, kk, blends, span, coarse=None):
+    """Add parts' impulses (``impulses()`` gives them, ``idx``, ``w``: (n, m); asked for once,
+    when a map takes them) of kernels ``kk`` into the anchor maps they blend: per ``(maps,
+    share)`` of ``blends``, kernel k feeds map ``maps[k]`` with ``share[k]``.
 
     ``pending[g] = [map, lo, hi]``: anchor g's impulses so far and the span of polar rows they
-    may touch, widened to ``span`` (the rows of every part splatted now)."""
+    may touch, widened to ``span`` (the rows of every part splatted now). ``coarse = (factor,
+    row8, g8, x_alpha, n_alpha)`` (``row8`` the impulses' polar rows): anchors with
+    ``factor[g]`` > 1 take the parts' impulses on their coarser α grid instead
+    (:func:`_coarse_impulses`)."""
+    fine = []
+    coarse_done = {}
     for maps, share in blends:
         gk = maps[kk]  # non-decreasing: bands in order, anchors in band order per slot
         cuts = np.flatnonzero(np.diff(gk)) + 1
@@ -697,10 +802,24 @@ def _splat_groups(pending, size, idx, w, kk, blends, span):
             if live.size == 0:
                 continue
             g = int(gk[a0])
+            f = 1 if coarse is None else int(coarse[0][g])
             if g not in pending:
-                pending[g] = [np.zeros(size), span[0], span[1]]
+                pending[g] = [np.zeros(size // f), span[0], span[1]]
             entry = pending[g]
             entry[1], entry[2] = min(entry[1], span[0]), max(entry[2], span[1])
+            if f > 1:
+                if f not in coarse_done:  # once per factor for all parts (a part feeds two anchors)
+                    coarse_done[f] = _coarse_impulses(coarse[1], coarse[2], coarse[3], coarse[4], f)
+                ci, cw = coarse_done[f]
+                if live.size == sh.size:
+                    scatter_add(entry[0], ci[a0:a1].ravel(), (cw[a0:a1] * sh[:, None]).ravel())
+                else:
+                    pick = a0 + live
+                    scatter_add(entry[0], ci[pick].ravel(), (cw[pick] * sh[live, None]).ravel())
+                continue
+            if not fine:
+                fine.extend(impulses())
+            idx, w = fine
             # in place, cost ∝ impulses (a bincount of the whole map per group, and the sum of
             # two whole maps, cost ∝ map: 8 of S3's 26 CPU s at 1°)
             if live.size == sh.size:
@@ -708,6 +827,26 @@ def _splat_groups(pending, size, idx, w, kk, blends, span):
             else:
                 pick = a0 + live
                 scatter_add(entry[0], idx[pick].ravel(), (w[pick] * sh[live, None]).ravel())
+
+
+def _coarse_impulses(row8, g8, x_alpha, n_alpha, factor):
+    """:func:`_alpha_impulses` (tents) on an α grid ``factor`` times coarser, for impulses in
+    polar rows ``row8``: node j of n_α/factor at fine position j·factor + (factor − 1)/2."""
+    n_c = n_alpha // factor
+    xc = (x_alpha - 0.5 * (factor - 1)) / factor
+    c0 = np.floor(xc).astype(np.int64)
+    fa = (xc - c0)[:, None]
+    c0 %= n_c
+    c1 = (c0 + 1) % n_c
+    m = row8.shape[1]
+    idx = np.empty((row8.shape[0], 2 * m), dtype=np.int64)
+    w = np.empty((row8.shape[0], 2 * m))
+    np.multiply(row8, n_c, out=idx[:, :m])
+    np.add(idx[:, :m], c1[:, None], out=idx[:, m:])
+    idx[:, :m] += c0[:, None]
+    np.multiply(g8, fa, out=w[:, m:])
+    np.subtract(g8, w[:, m:], out=w[:, :m])
+    return idx, w
 
 
 def _d_impulses(i0, f, amp4, n_alpha):
@@ -899,6 +1038,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
         route = tuple((v, False) for v in range(2 * halves))
     tol = q.column_kernel_tol if orientation.kind == "column" else q.kernel_tol
     src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(planned, halves == 1, tol)
+    factor = _alpha_decimation(shapes, q.alpha_band_tol, q.max_alpha_decimation)
+    decimated = bool(np.any(factor > 1))
 
     # Rows beyond D = 0 and π wide enough for every part's trapezoid (folded back at the end).
     spread = np.minimum(np.abs(grad_d[:, 0]) * table.d_theta_rad + np.abs(grad_d[:, 1]) * table.d_phi_rad,
@@ -960,18 +1101,30 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                     a_v = a_v + sign * peak[cls][sel]
                 if negate:
                     a_v = -a_v
-                idx, w = _alpha_impulses(rows_sel, g_sel, a_v / a_step + shift[kk], n_alpha, tent)
-                _splat_groups(pending, size, idx, w, kk, nearest if (dim and q.faint_nearest_anchor) else blends, span)
+                x_alpha = a_v / a_step + shift[kk]
+                fine_impulses = functools.partial(_alpha_impulses, rows_sel, g_sel, x_alpha, n_alpha, tent)
+                coarse = None
+                if decimated:
+                    coarse = (factor, rows_sel // n_alpha, g_sel, x_alpha, n_alpha)
+                _splat_groups(pending, size, fine_impulses, kk, nearest if (dim and q.faint_nearest_anchor) else blends,
+                              span, coarse)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
-            m, lo, hi = pending.pop(g)
-            accum.add_raw(m, shapes[g], lo, hi)
+            _convolve_anchor(accum, pending.pop(g), shapes[g], factor[g])
     for g in sorted(pending):
-        m, lo, hi = pending.pop(g)
-        accum.add_raw(m, shapes[g], lo, hi)
+        _convolve_anchor(accum, pending.pop(g), shapes[g], factor[g])
     mass = accum.masses(d_step)
     mass = mass + mass[:, ::-1]  # the mirrored images (f̃ is symmetric in β)
     return mass / _polar_bin_solid_angles(n_d, n_alpha), forward
+
+
+def _convolve_anchor(accum, entry, kernel, factor):
+    """Convolve one anchor's impulse map ``entry = [map, lo, hi]`` into ``accum``."""
+    m, lo, hi = entry
+    if factor > 1:
+        accum.add_coarse(m, kernel, int(factor), lo, hi)
+    else:
+        accum.add_raw(m, kernel, lo, hi)
 
 
 def polar_to_projection(p, s_world, projection, settings=None):
