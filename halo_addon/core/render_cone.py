@@ -810,16 +810,11 @@ def _splat_groups(pending, size, impulses, kk, blends, span, coarse=None):
             if f > 1:
                 if f not in coarse_done:  # once per factor for all parts (a part feeds two anchors)
                     coarse_done[f] = _coarse_impulses(coarse[1], coarse[2], coarse[3], coarse[4], f)
-                ci, cw = coarse_done[f]
-                if live.size == sh.size:
-                    scatter_add(entry[0], ci[a0:a1].ravel(), (cw[a0:a1] * sh[:, None]).ravel())
-                else:
-                    pick = a0 + live
-                    scatter_add(entry[0], ci[pick].ravel(), (cw[pick] * sh[live, None]).ravel())
-                continue
-            if not fine:
-                fine.extend(impulses())
-            idx, w = fine
+                idx, w = coarse_done[f]
+            else:
+                if not fine:
+                    fine.extend(impulses())
+                idx, w = fine
             # in place, cost ∝ impulses (a bincount of the whole map per group, and the sum of
             # two whole maps, cost ∝ map: 8 of S3's 26 CPU s at 1°)
             if live.size == sh.size:
@@ -833,20 +828,7 @@ def _coarse_impulses(row8, g8, x_alpha, n_alpha, factor):
     """:func:`_alpha_impulses` (tents) on an α grid ``factor`` times coarser, for impulses in
     polar rows ``row8``: node j of n_α/factor at fine position j·factor + (factor − 1)/2."""
     n_c = n_alpha // factor
-    xc = (x_alpha - 0.5 * (factor - 1)) / factor
-    c0 = np.floor(xc).astype(np.int64)
-    fa = (xc - c0)[:, None]
-    c0 %= n_c
-    c1 = (c0 + 1) % n_c
-    m = row8.shape[1]
-    idx = np.empty((row8.shape[0], 2 * m), dtype=np.int64)
-    w = np.empty((row8.shape[0], 2 * m))
-    np.multiply(row8, n_c, out=idx[:, :m])
-    np.add(idx[:, :m], c1[:, None], out=idx[:, m:])
-    idx[:, :m] += c0[:, None]
-    np.multiply(g8, fa, out=w[:, m:])
-    np.subtract(g8, w[:, m:], out=w[:, :m])
-    return idx, w
+    return _alpha_impulses(row8 * n_c, g8, (x_alpha - 0.5 * (factor - 1)) / factor, n_c)
 
 
 def _d_impulses(i0, f, amp4, n_alpha):
