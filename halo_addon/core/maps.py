@@ -91,10 +91,11 @@ def _apply(p, spectra, offsets, omega_row, threads=None):
     against 7.1 ms per 1080 × 2161 block), at a quarter of the memory with the mirroring.
 
     Blocks of output rows run on ``threads`` threads (None: :func:`runtime.default_threads`);
-    numpy's FFTs and array operations release the GIL, so a render's tail — S6's three
-    channels on the 3× grid, after its workers are done — uses both cores: 0.62–0.92 → 0.37–
-    0.49 s wall for the three (2026-12-25, alternating runs on this 2-core VM). The map is the
-    same for any count (each block is computed alone and writes its own rows).
+    numpy's FFTs and array operations release the GIL, so a render's tail (S6: one per colour
+    channel on the 3× grid, after its workers are done) uses both cores: three convolutions of
+    a 4320 × 2160 map with 60 % of its rows lit 0.62–0.92 → 0.37–0.49 s wall (2026-12-25, four
+    alternating rounds on this 2-core VM). The map is the same for any count (each block is
+    computed alone and writes its own rows).
     """
     H, W = p.shape[:2]
     # Channels first so every FFT runs along contiguous memory.
