@@ -411,7 +411,7 @@ def test_coarse_anchor_path_reproduces_the_fine_one_for_a_smooth_kernel():
     ci, cw = _coarse_impulses(row8, g8, x, n_alpha, f)
     mc = np.zeros(rows * n_alpha // f)
     np.add.at(mc, ci.ravel(), cw.ravel())
-    coarse.add_coarse(mc, kernel, f)
+    coarse.add_raw(mc, kernel, factor=f)
     a = np.fft.irfft(fine.acc_hat, n=n_alpha, axis=1)
     b = np.fft.irfft(coarse.acc_hat, n=n_alpha, axis=1)
     # row sums: the DC terms agree exactly (mass); the shapes to the tolerance

@@ -158,7 +158,7 @@ class ConeSettings:
         kernel is smooth enough in α (a unit impulse's response moves by less than this L1
         fraction, :func:`_alpha_decimation`) takes its impulses, as tents, on an α grid up to
         ``max_alpha_decimation`` times coarser, whose spectrum feeds the low frequencies of
-        the fine accumulator (tents corrected to the fine grid's, :meth:`_PolarAccumulator.add_coarse`):
+        the fine accumulator (tents corrected to the fine grid's, :meth:`_PolarAccumulator.add_raw`):
         its map, FFTs and accumulation shrink by that factor. S6's columns (1° table, sun 25°,
         one wavelength; 2026-12-25, a noisy VM): at 0.01, 31 of 39 anchor maps on grids 2–8×
         coarser, the polar map moved by 0.17 % (L1; 0.12 % after a disk-wide blur in D), per node
@@ -553,12 +553,13 @@ def _tent_response(k, n):
     return r * r
 
 
-def _coarse_filter(kernel, n_alpha, factor):
-    """The spectrum :meth:`_PolarAccumulator.add_coarse` multiplies a coarse map's by."""
+def _coarse_filter(kernel_hat, n_alpha, factor):
+    """The spectrum :meth:`_PolarAccumulator.add_raw` multiplies a map's by when the map is on
+    an α grid ``factor`` times coarser (``kernel_hat``: the kernel's rfft on the fine grid)."""
     n_c = n_alpha // factor
     k = np.arange(n_c // 2 + 1)
     phase = np.exp(-1j * np.pi * k * (factor - 1) / n_alpha)
-    return np.fft.rfft(kernel)[:k.size] * phase * (_tent_response(k, n_alpha) / _tent_response(k, n_c))
+    return kernel_hat[:k.size] * phase * (_tent_response(k, n_alpha) / _tent_response(k, n_c))
 
 
 #: Sub-bin impulse positions per coarse cell at which :func:`_alpha_decimation` compares the paths.
@@ -570,7 +571,7 @@ def _alpha_decimation(shapes, tol, max_factor):
     f (a divisor of n_α, ≤ ``max_factor``, ≥ 16 coarse bins) at which its map may be splatted
     (:attr:`ConeSettings.alpha_band_tol`); 1 where none qualifies or ``tol`` ≤ 0.
 
-    A factor qualifies when the coarse path (:func:`_coarse_impulses`, :meth:`_PolarAccumulator.add_coarse`)
+    A factor qualifies when the coarse path (:func:`_coarse_impulses`, :meth:`_PolarAccumulator.add_raw`)
     gives a unit impulse's convolved response within ``tol`` in L1 of the fine path's
     (:func:`_alpha_impulses`, :meth:`_PolarAccumulator.add_raw`), averaged over
     :data:`DECIMATION_PROBES` sub-bin positions across a coarse cell: the map is linear in
@@ -583,26 +584,25 @@ def _alpha_decimation(shapes, tol, max_factor):
     factors = [f for f in range(int(max_factor), 1, -1) if n_alpha % f == 0 and n_alpha // f >= 16]
     spec = np.fft.rfft(shapes, axis=1)
     probes = {}
+    # one unit impulse per probe row, splatted as the render splats them
+    row = np.arange(DECIMATION_PROBES)[:, None]
+    one = np.ones((DECIMATION_PROBES, 1))
     for f in factors:
         x = (np.arange(DECIMATION_PROBES) + 0.5) / DECIMATION_PROBES * f + n_alpha // 2
-        rows = np.arange(x.size)
-        fine = np.zeros((x.size, n_alpha))
-        a0 = np.floor(x).astype(np.int64)
-        fine[rows, a0 % n_alpha] += 1.0 - (x - a0)
-        fine[rows, (a0 + 1) % n_alpha] += x - a0
         n_c = n_alpha // f
-        coarse = np.zeros((x.size, n_c))
-        xc = (x - 0.5 * (f - 1)) / f
-        c0 = np.floor(xc).astype(np.int64)
-        coarse[rows, c0 % n_c] += 1.0 - (xc - c0)
-        coarse[rows, (c0 + 1) % n_c] += xc - c0
-        probes[f] = (np.fft.rfft(fine, axis=1), np.fft.rfft(coarse, axis=1))
+        fine = np.zeros(DECIMATION_PROBES * n_alpha)
+        idx, w = _alpha_impulses(row * n_alpha, one, x, n_alpha)
+        np.add.at(fine, idx.ravel(), w.ravel())
+        coarse = np.zeros(DECIMATION_PROBES * n_c)
+        idx, w = _coarse_impulses(row, one, x, n_alpha, f)
+        np.add.at(coarse, idx.ravel(), w.ravel())
+        probes[f] = (np.fft.rfft(fine.reshape(-1, n_alpha), axis=1), np.fft.rfft(coarse.reshape(-1, n_c), axis=1))
     for i in range(g):
         for f in factors:
             fine_hat, coarse_hat = probes[f]
             want = np.fft.irfft(fine_hat * spec[i][None, :], n=n_alpha, axis=1)
             got_hat = np.zeros_like(fine_hat)
-            got_hat[:, :coarse_hat.shape[1]] = coarse_hat * _coarse_filter(shapes[i], n_alpha, f)[None, :]
+            got_hat[:, :coarse_hat.shape[1]] = coarse_hat * _coarse_filter(spec[i], n_alpha, f)[None, :]
             got = np.fft.irfft(got_hat, n=n_alpha, axis=1)
             if float(np.abs(got - want).sum(axis=1).mean()) <= tol:
                 out[i] = f
@@ -618,30 +618,23 @@ class _PolarAccumulator:
         self.rows = n_d + 2 * pad
         self.acc_hat = np.zeros((self.rows, n_alpha // 2 + 1), dtype=np.complex128)
 
-    def add_raw(self, m, kernel, lo=0, hi=None):
+    def add_raw(self, m, kernel, lo=0, hi=None, factor=1):
         """Convolve impulse map ``m`` (flat) with ``kernel`` along α and add it; only its rows
-        ``lo:hi`` may hold impulses (S3 at 0.5°: 72 % of them, the padding mostly empty)."""
-        hi = self.rows if hi is None else min(hi, self.rows)
-        lo = max(lo, 0)
-        if hi <= lo:
-            return
-        spec = np.fft.rfft(m.reshape(self.rows, self.n_alpha)[lo:hi], axis=1)
-        spec *= np.fft.rfft(kernel)[None, :]
-        self.acc_hat[lo:hi] += spec
+        ``lo:hi`` may hold impulses (S3 at 0.5°: 72 % of them, the padding mostly empty).
 
-    def add_coarse(self, m, kernel, factor, lo=0, hi=None):
-        """:meth:`add_raw` of an impulse map on an α grid ``factor`` times coarser (tents at
-        the coarse nodes, node j at fine position j·factor + (factor − 1)/2): its spectrum, with
-        the node offset's phase, the coarse tent's mean response replaced by the fine one's and
-        the kernel's, is added to the accumulator's lowest ``n_α/(2·factor) + 1`` frequencies
-        (the kernel holds nothing above them: :func:`_alpha_decimation`)."""
+        ``factor`` > 1: ``m`` is on an α grid that many times coarser (tents at the coarse
+        nodes, node j at fine position j·factor + (factor − 1)/2); its spectrum, with the node
+        offset's phase, the coarse tent's mean response replaced by the fine one's and the
+        kernel's (:func:`_coarse_filter`), is added to the accumulator's lowest
+        ``n_α/(2·factor) + 1`` frequencies (the kernel holds nothing above them:
+        :func:`_alpha_decimation`)."""
         hi = self.rows if hi is None else min(hi, self.rows)
         lo = max(lo, 0)
         if hi <= lo:
             return
-        n_c = self.n_alpha // factor
-        spec = np.fft.rfft(m.reshape(self.rows, n_c)[lo:hi], axis=1)
-        spec *= _coarse_filter(kernel, self.n_alpha, factor)[None, :]
+        spec = np.fft.rfft(m.reshape(self.rows, self.n_alpha // factor)[lo:hi], axis=1)
+        kernel_hat = np.fft.rfft(kernel)
+        spec *= (kernel_hat if factor == 1 else _coarse_filter(kernel_hat, self.n_alpha, factor))[None, :]
         self.acc_hat[lo:hi, :spec.shape[1]] += spec
 
     def masses(self, d_step):
@@ -1092,21 +1085,14 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                               span, coarse)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
-            _convolve_anchor(accum, pending.pop(g), shapes[g], factor[g])
+            m, lo, hi = pending.pop(g)
+            accum.add_raw(m, shapes[g], lo, hi, int(factor[g]))
     for g in sorted(pending):
-        _convolve_anchor(accum, pending.pop(g), shapes[g], factor[g])
+        m, lo, hi = pending.pop(g)
+        accum.add_raw(m, shapes[g], lo, hi, int(factor[g]))
     mass = accum.masses(d_step)
     mass = mass + mass[:, ::-1]  # the mirrored images (f̃ is symmetric in β)
     return mass / _polar_bin_solid_angles(n_d, n_alpha), forward
-
-
-def _convolve_anchor(accum, entry, kernel, factor):
-    """Convolve one anchor's impulse map ``entry = [map, lo, hi]`` into ``accum``."""
-    m, lo, hi = entry
-    if factor > 1:
-        accum.add_coarse(m, kernel, int(factor), lo, hi)
-    else:
-        accum.add_raw(m, kernel, lo, hi)
 
 
 def polar_to_projection(p, s_world, projection, settings=None):
