@@ -419,6 +419,34 @@ def test_coarse_anchor_path_reproduces_the_fine_one_for_a_smooth_kernel():
     assert np.abs(b - a).sum() <= COARSE_PATH_L1_TOL * np.abs(a).sum()
 
 
+#: Float64 FFT convolution against a direct circular sum: rounding only (~1e-16 per term).
+ACCUMULATOR_REL_TOL = 1e-12
+
+
+def test_accumulator_convolves_each_row_with_its_kernel_whatever_the_span_and_empty_rows():
+    """``add_raw`` is the circular α convolution of every row in ``lo:hi`` with the kernel
+    (a direct sum here), rows outside the span left out, and maps added up: a span across
+    several row blocks, rows empty in between and a block holding no impulse at all."""
+    from halo_addon.core import render_cone
+    from halo_addon.core.render_cone import _PolarAccumulator
+
+    n_alpha, rows = 48, 3 * render_cone.ADD_ROW_BLOCK + 7
+    rng = np.random.default_rng(11)
+    acc = _PolarAccumulator(rows, n_alpha, 0)
+    want = np.zeros((rows, n_alpha))
+    shift = (np.arange(n_alpha)[:, None] - np.arange(n_alpha)[None, :]) % n_alpha  # [out, in]
+    for lo, hi in ((5, rows - 3), (render_cone.ADD_ROW_BLOCK - 2, 2 * render_cone.ADD_ROW_BLOCK + 9)):
+        m = np.zeros((rows, n_alpha))
+        live = rng.random(rows) < 0.4
+        live[render_cone.ADD_ROW_BLOCK:2 * render_cone.ADD_ROW_BLOCK] = False  # a whole empty block
+        m[live] = rng.normal(size=(int(live.sum()), n_alpha)) * (rng.random((int(live.sum()), n_alpha)) < 0.2)
+        kernel = rng.random(n_alpha)
+        acc.add_raw(m.ravel(), kernel, lo, hi)
+        want[lo:hi] += m[lo:hi] @ kernel[shift].T
+    got = np.fft.irfft(acc.acc_hat, n=n_alpha, axis=1)
+    assert np.abs(got - want).max() <= ACCUMULATOR_REL_TOL * np.abs(want).max()
+
+
 #: The map moves by at most the tolerance of the anchors it decimates (L1, relative): each
 #: anchor's response moves by at most that much (the probes' mean), the map is their sum.
 DECIMATED_MAP_TOL = 0.01

@@ -792,6 +792,24 @@ def test_ordered_tasks_consume_in_submission_order_per_stream_and_raise_errors()
         release.set()
     assert seen == {"a": [0, 1, 2], "b": [0, 1, 2, 3, 4]}
 
+    # poll: what is ready, in order, without waiting; drain(streams): those streams only
+    gate = threading.Event()
+    with OrderedTasks(2) as tasks:
+        got = {"a": [], "b": []}
+        tasks.submit(lambda: 0, got["a"].append, stream="a")
+        tasks.submit(lambda: (gate.wait(5.0), 1)[1], got["a"].append, stream="a")
+        tasks.submit(lambda: 2, got["a"].append, stream="a")
+        tasks.submit(lambda: (gate.wait(5.0), 9)[1], got["b"].append, stream="b")
+        deadline = time.monotonic() + 5.0
+        while not got["a"] and time.monotonic() < deadline:
+            assert tasks.poll("a") >= 2  # piece 1 (waiting) and everything after it stay pending
+            time.sleep(0.01)
+        assert got["a"] == [0] and tasks.poll("a") == 2 and tasks.poll("none") == 0
+        gate.set()
+        tasks.drain(("a",))
+        assert got["a"] == [0, 1, 2] and tasks.poll("a") == 0
+    assert got["b"] == [9]
+
     def fail():
         raise RuntimeError("worker failed")
 

@@ -610,6 +610,11 @@ def _alpha_decimation(shapes, tol, max_factor):
     return out
 
 
+#: Polar rows per FFT batch of :meth:`_PolarAccumulator.add_raw` (S6's column node, one
+#: wavelength, single thread, alternating rounds: 1.32 → 1.27 CPU-s at 128, 2026-12-25).
+ADD_ROW_BLOCK = 128
+
+
 class _PolarAccumulator:
     """Second-derivative (in D) impulse maps on the polar grid, convolved along α by FFT."""
 
@@ -632,10 +637,22 @@ class _PolarAccumulator:
         lo = max(lo, 0)
         if hi <= lo:
             return
-        spec = np.fft.rfft(m.reshape(self.rows, self.n_alpha // factor)[lo:hi], axis=1)
         kernel_hat = np.fft.rfft(kernel)
-        spec *= (kernel_hat if factor == 1 else _coarse_filter(kernel_hat, self.n_alpha, factor))[None, :]
-        self.acc_hat[lo:hi, :spec.shape[1]] += spec
+        filt = kernel_hat if factor == 1 else _coarse_filter(kernel_hat, self.n_alpha, factor)
+        m = m.reshape(self.rows, self.n_alpha // factor)
+        # Row blocks (their spectra stay in cache), empty rows skipped: S6's column maps hold
+        # impulses in 76 % of the rows of their spans. Each row's FFT is the same computed alone.
+        for a in range(lo, hi, ADD_ROW_BLOCK):
+            b = min(a + ADD_ROW_BLOCK, hi)
+            live = np.flatnonzero(m[a:b].any(axis=1))
+            if live.size == b - a:
+                spec = np.fft.rfft(m[a:b], axis=1)
+                spec *= filt
+                self.acc_hat[a:b, :filt.size] += spec
+            elif live.size:
+                spec = np.fft.rfft(m[a + live], axis=1)
+                spec *= filt
+                self.acc_hat[a + live, :filt.size] += spec
 
     def masses(self, d_step):
         d2 = np.fft.irfft(self.acc_hat, n=self.n_alpha, axis=1)
@@ -774,13 +791,33 @@ def _faint_row_groups(row_all_band, edges, kmap, kmass):
     return emit, lo, hi, mass
 
 
+class _AnchorMaps(dict):
+    """``anchor → [impulse map, lo, hi]`` of the anchors being splatted, and the maps of
+    finished anchors zeroed again for the next ones: S6's column node allocates 39 maps of 30
+    MB with at most 5 alive at once, and a fresh one either faults its pages in or (a block
+    glibc hands back) is zeroed whole by calloc, where only its span of rows was written."""
+
+    def __init__(self):
+        super().__init__()
+        self.spare = {}  # size → zeroed maps
+
+    def take(self, size):
+        free = self.spare.get(size)
+        return free.pop() if free else np.zeros(size)
+
+    def give_back(self, m, lo, hi, rows):
+        """``m`` (rows × columns, flat) written only in its rows ``lo:hi``: zeroed, kept."""
+        m.reshape(rows, -1)[max(lo, 0):min(hi, rows)] = 0.0
+        self.spare.setdefault(m.size, []).append(m)
+
+
 def _splat_groups(pending, size, impulses, kk, blends, span, coarse=None):
     """Add parts' impulses (``impulses()`` gives them, ``idx``, ``w``: (n, m); asked for once,
     when a map takes them) of kernels ``kk`` into the anchor maps they blend: per ``(maps,
     share)`` of ``blends``, kernel k feeds map ``maps[k]`` with ``share[k]``.
 
-    ``pending[g] = [map, lo, hi]``: anchor g's impulses so far and the span of polar rows they
-    may touch, widened to ``span`` (the rows of every part splatted now). ``coarse = (factor,
+    ``pending`` (:class:`_AnchorMaps`) ``[g] = [map, lo, hi]``: anchor g's impulses so far and
+    the span of polar rows they may touch, widened to ``span`` (the rows of every part splatted now). ``coarse = (factor,
     row8, g8, x_alpha, n_alpha)`` (``row8`` the impulses' polar rows): anchors with
     ``factor[g]`` > 1 take the parts' impulses on their coarser α grid instead
     (:func:`_coarse_impulses`)."""
@@ -797,7 +834,7 @@ def _splat_groups(pending, size, impulses, kk, blends, span, coarse=None):
             g = int(gk[a0])
             f = 1 if coarse is None else int(coarse[0][g])
             if g not in pending:
-                pending[g] = [np.zeros(size // f), span[0], span[1]]
+                pending[g] = [pending.take(size // f), span[0], span[1]]
             entry = pending[g]
             entry[1], entry[2] = min(entry[1], span[0]), max(entry[2], span[1])
             if f > 1:
@@ -1041,7 +1078,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     faint_rows = _faint_row_groups(row_all_band, edges, kmap, kmass_live) if orientation.kind in q.faint_rows else None
     blends = ((lo_map, 1.0 - lam), (hi_map, lam))
     nearest = ((np.where(lam < 0.5, lo_map, hi_map), np.ones_like(lam)),)
-    pending = {}  # anchor → [its impulse map so far, row span]
+    pending = _AnchorMaps()  # anchor → [its impulse map so far, row span]
     size = accum.rows * n_alpha
     for bands in np.split(live_bands, np.flatnonzero(np.diff(chunk)) + 1):
         if bands.size == 0:
@@ -1087,6 +1124,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
         for g in [g for g in pending if last_use[g] <= done]:
             m, lo, hi = pending.pop(g)
             accum.add_raw(m, shapes[g], lo, hi, int(factor[g]))
+            pending.give_back(m, lo, hi, accum.rows)
     for g in sorted(pending):
         m, lo, hi = pending.pop(g)
         accum.add_raw(m, shapes[g], lo, hi, int(factor[g]))
@@ -1109,11 +1147,12 @@ def polar_to_projection(p, s_world, projection, settings=None):
     return polar_to_buffers(np.asarray(p)[None], s_world, projection, settings)[0].density()
 
 
-def polar_to_buffers(p, s_world, projection, settings=None):
+def polar_to_buffers(p, s_world, projection, settings=None, buffers=None):
     """:func:`polar_to_projection` of C polar maps ``p`` (C, nD, nα) at once, as C splat buffers
     (``render_table._SplatBuffer``; ``.density()`` gives each map): the points and their pixels
     are computed once for all (the three colour channels of S6's columns on the 3× grid, densities
-    included: 2.35 → 1.35–1.44 CPU-s, the same maps)."""
+    included: 2.35 → 1.35–1.44 CPU-s, the same maps). ``buffers``: C empty buffers on
+    ``projection`` to splat into (a caller on a worker thread allocates them on its own)."""
     from .render_table import _SplatBuffer
 
     p = np.asarray(p)
@@ -1132,7 +1171,10 @@ def polar_to_buffers(p, s_world, projection, settings=None):
     dd = (np.arange(n_d)[:, None] + ((np.arange(k_d) + 0.5) / k_d)[None, :]) * d_step
     cos_d, sin_d = np.cos(dd).astype(np.float32), np.sin(dd).astype(np.float32)
     s32 = s.astype(np.float32)
-    buffers = [_SplatBuffer(projection) for _ in range(n_c)]
+    if buffers is None:
+        buffers = [_SplatBuffer(projection) for _ in range(n_c)]
+    elif len(buffers) != n_c:
+        raise ValueError(f"polar_to_buffers: {len(buffers)} buffers for {n_c} maps")
     any_mass = mass[0] if n_c == 1 else np.any(mass != 0.0, axis=0)
     for k in np.unique(k_a):
         rows = np.nonzero(k_a == k)[0]

@@ -572,8 +572,66 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         pieces = n_values.size * (lattice_pops + n_cone)
     else:  # a wavelength's lattice laws are one piece; the cone runs at its nodes
         pieces = n_values.size * min(lattice_pops, 1) + n_cone * int(np.count_nonzero(cone_h.any(axis=0)))
+    def oriented_table(pop, n):
+        """The table of an oriented population at index ``n``, loaded (or baked) and noted."""
+        nonlocal t_tables
+        t0 = time.perf_counter()
+        spec = q.table_spec(pop, n, scene.max_internal, is_equirect)
+        table, hit = cache.get(spec)
+        t_tables += time.perf_counter() - t0
+        info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
+        _warn_narrow_tilt(pop, spec.resolution_deg, info)
+        return table
+
+    def mix_polar(result, li, pi, w):
+        """A cone node's polar map, mixed into the C channels' polar maps (on this thread)."""
+        polar, fwd, q_splat = result
+        slot = mixed_polar.get((polar.shape, q_splat))
+        if slot is None:
+            slot = mixed_polar[polar.shape, q_splat] = np.zeros((mix.shape[1],) + polar.shape)
+        for c in range(mix.shape[1]):
+            slot[c] += (w * cone_mix[li, c]) * polar
+        cone_forward[pi, li] = fwd  # interpolated like its map, after the loop
+
+    cone_buffers = []  # mixed: per polar grid, the C channels' splat buffers of the cone's maps
+
+    def submit_cone_splat(tasks):
+        """Every cone node mixed: their fine-grid splat (one per polar grid, the C channels at
+        once) as a piece of work of its own, beside the lattice's wavelengths still running."""
+        from .render_cone import polar_to_buffers
+
+        grids = list(mixed_polar.items())
+        mixed_polar.clear()
+        # allocated on this thread (a worker's malloc arena would map and fault them in anew)
+        buffers = [[_SplatBuffer(fine) for _ in range(mix.shape[1])] for _ in grids]
+
+        def work():
+            return [polar_to_buffers(polar, s_world, fine, q_splat, buffers=b)
+                    for ((_, q_splat), polar), b in zip(grids, buffers)]
+
+        tasks.submit(work, cone_buffers.extend, stream="cone splat")
+
     with OrderedTasks(1 if pieces < 2 else threads) as tasks:
+        splat_pending = mix is not None and n_cone > 0
+        if splat_pending:
+            from .render_cone import cone_polar
+
+            # The cone's nodes first (S6: ~1.3 CPU-s each, the longest pieces), so that their
+            # fine-grid splat runs beside the lattice's last wavelengths instead of alone after
+            # them (S6 at 2^20: ~1 s of a single thread). Each stream keeps its pieces' order,
+            # so the maps are those of the serial loop to the last bit.
+            for li, n in enumerate(n_values):
+                for pi, (pop, w) in enumerate(zip(scene.populations, weights)):
+                    if cone_pops[pi] and cone_h[:, li].any():
+                        table = oriented_table(pop, n)
+                        info.setdefault("integrators", []).append("cone")
+                        tasks.submit(functools.partial(cone_polar, table, pop, s_world, sun.disk_diameter_rad,
+                                                       scene.path_filter, q.cone()),
+                                     functools.partial(mix_polar, li=li, pi=pi, w=w), stream="cone")
         for li, n in enumerate(n_values):
+            if splat_pending and tasks.poll("cone") == 0:
+                submit_cone_splat(tasks)
+                splat_pending = False
             # This index's random populations (mixed renders mix their profiles instead).
             acc = np.zeros((projection.height, projection.width)) if mix is None else None
             # The fine-grid map of this index's lattice (and unmixed cone) populations, allocated
@@ -614,29 +672,11 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                                                          rings)
                     tasks.submit(_nothing, functools.partial(_add_known, forward, li, w * fwd))
                     continue
-                spec = q.table_spec(pop, n, scene.max_internal, is_equirect)
-                table, hit = cache.get(spec)
-                t_tables += time.perf_counter() - t0
-                info["tables"].append({"key": spec.key(), "cached": bool(hit), "bake_seconds": table.bake_seconds})
-                _warn_narrow_tilt(pop, spec.resolution_deg, info)
+                if cone and mix is not None:
+                    continue  # a node: submitted above, mixed on the polar grid, splatted once per channel
+                table = oriented_table(pop, n)
                 if q.integrator == "cone" and pop.orientation.kind != "random":
                     info.setdefault("integrators", []).append("cone" if cone else "lattice")
-                if cone and mix is not None:
-                    from .render_cone import cone_polar
-
-                    # Mixed on the polar grid, splatted once per channel and grid at the end.
-                    def mix_polar(result, li=li, pi=pi, w=w):
-                        polar, fwd, q_splat = result
-                        slot = mixed_polar.get((polar.shape, q_splat))
-                        if slot is None:
-                            slot = mixed_polar[polar.shape, q_splat] = np.zeros((mix.shape[1],) + polar.shape)
-                        for c in range(mix.shape[1]):
-                            slot[c] += (w * cone_mix[li, c]) * polar
-                        cone_forward[pi, li] = fwd  # interpolated like its map, after the loop
-
-                    tasks.submit(functools.partial(cone_polar, table, pop, s_world, sun.disk_diameter_rad,
-                                                   scene.path_filter, q.cone()), mix_polar, stream="cone")
-                    continue
                 if cone:
                     from .render_cone import render_cone
 
@@ -695,26 +735,23 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                     maps[li] = acc + _finish_oriented(oriented[0], sun, is_equirect, fine, projection)
 
                 tasks.submit(_nothing, finish)
-        tasks.drain()
-        if mix is not None:
-            forward += (weights[:, None] * (cone_forward @ cone_h.T)).sum(axis=0)
+        if splat_pending:  # the cone's nodes ended after the loop: their splat now
+            tasks.drain(("cone",))
+            submit_cone_splat(tasks)
         if mixed_profile is not None:
+            # (mixed in the loop above: projected here while the workers finish)
             rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
             edges, masses = mixed_profile
             for c in range(mix.shape[1]):
                 # unclipped: colour weights can make a channel's mix negative
                 maps[c] += profile_to_projection(edges, masses[c], s_world, sun.disk_diameter_rad, projection, rings,
                                                  clip=False)
+        tasks.drain()
+        if mix is not None:
+            forward += (weights[:, None] * (cone_forward @ cone_h.T)).sum(axis=0)
         if mix is not None and any_oriented:
             # Channel by channel, each accumulator dropped once read.
             columns = _equirect_mirror_columns(fine, s_world)
-            cone_buffers = []  # per polar grid: the C channels' splat buffers, splatted together
-            if mixed_polar:
-                from .render_cone import polar_to_buffers
-
-                for (_, q_splat), polar in mixed_polar.items():
-                    cone_buffers.append(polar_to_buffers(polar, s_world, fine, q_splat))
-                mixed_polar.clear()
 
             # On this thread: a channel's full-grid temporaries (75 MB each on S6's 3× grid) are
             # above what a worker thread's malloc arena can hold (64 MB heaps), so a worker maps

@@ -286,9 +286,21 @@ class OrderedTasks:
         if consume is not None:
             consume(result)
 
-    def drain(self):
-        """Consume every pending result (in order, stream by stream)."""
-        for queue in self._pending.values():
+    def poll(self, stream=None):
+        """Consume the results of ``stream`` that are ready, in order, without waiting; return
+        how many of its pieces are still pending (0: all of it consumed)."""
+        queue = self._pending.get(stream)
+        if not queue:
+            return 0
+        while queue and queue[0][0].done():
+            self._consume_one(queue)
+        return len(queue)
+
+    def drain(self, streams=None):
+        """Consume every pending result (in order, stream by stream), or those of ``streams``."""
+        for stream, queue in self._pending.items():
+            if streams is not None and stream not in streams:
+                continue
             while queue:
                 self._consume_one(queue)
 
