@@ -165,7 +165,9 @@ class ConeSettings:
         1.47 → 1.38 CPU-s (medians of six alternating rounds; the coarse tents cost part of what
         the FFTs save); S6 (standard metric, cone 5 λ + plates' lattice 2^20 on 0.5°): 0.478 →
         0.479 / 0.480 / 0.486 % at 0.005 / 0.01 / 0.02. Plates' kernels (≈ σ wide) stay fine at
-        0.01. Off by default: the references and every figure so far are on the fine grid.
+        0.01. Off by default: the references and every figure so far are on the fine grid,
+        and whole S6 renders are slower with it (five paired rounds in one process, two
+        threads, 2026-12-25: 1.11× the wall time, 1.07× the CPU).
     max_alpha_decimation : int
         Coarsest α grid of an anchor map, in polar-grid steps.
     """
