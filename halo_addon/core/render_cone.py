@@ -819,9 +819,9 @@ def _splat_groups(pending, size, impulses, kk, blends, span, coarse=None):
     share)`` of ``blends``, kernel k feeds map ``maps[k]`` with ``share[k]``.
 
     ``pending`` (:class:`_AnchorMaps`) ``[g] = [map, lo, hi]``: anchor g's impulses so far and
-    the span of polar rows they may touch, widened to ``span`` (the rows of every part splatted now). ``coarse = (factor,
-    row8, g8, x_alpha, n_alpha)`` (``row8`` the impulses' polar rows): anchors with
-    ``factor[g]`` > 1 take the parts' impulses on their coarser α grid instead
+    the span of polar rows they may touch, widened to ``span`` (the rows of every part splatted
+    now). ``coarse = (factor, row8, g8, x_alpha, n_alpha)`` (``row8`` the impulses' polar rows):
+    anchors with ``factor[g]`` > 1 take the parts' impulses on their coarser α grid instead
     (:func:`_coarse_impulses`)."""
     fine = []
     coarse_done = {}
