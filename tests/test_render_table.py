@@ -765,6 +765,41 @@ def test_maps_are_the_same_to_the_bit_for_any_thread_count(mixed):
     assert one.maps.any()
 
 
+@pytest.mark.parametrize("height", [1, 7, 2 * render_table.DENSITY_BLOCK_ROWS + 5])
+def test_sum_of_densities_by_row_blocks_is_the_serial_sum_to_the_bit(height):
+    """``_sum_densities`` (blocks of rows, any thread count) gives what each buffer's
+    ``density`` (the projection's fold: longitude wrapped, poles clamped), the mirror mean and
+    the serial sum give, to the bit: mass in the padding rows and columns, mirrored and plain
+    parts, a height of one row and heights across several blocks; other projections take the
+    serial path."""
+    from halo_addon.core.projection import PinholeProjection
+
+    rng = np.random.default_rng(height)
+    proj = EquirectProjection(2 * height + 6, height)
+    s = sun_direction(math.radians(20.0), math.radians(90.0))
+    columns = render_table._equirect_mirror_columns(proj, s)
+    assert columns is not None
+    bufs = [render_table._SplatBuffer(proj) for _ in range(3)]
+    parts = []
+    for buf, mirrored in zip(bufs, (True, False, True)):
+        acc = rng.normal(size=buf.acc.size) * (rng.random(buf.acc.size) < 0.7)
+        parts.append((buf, acc, mirrored))
+    want = None
+    for buf, acc, mirrored in parts:
+        d = buf.density(acc.copy())
+        if mirrored:
+            d = render_table._mirror_mean(d, columns)
+        want = d if want is None else want + d
+    for threads in (1, 3):
+        got = render_table._sum_densities(parts, columns, threads)
+        np.testing.assert_array_equal(got, want)
+    pin = PinholeProjection((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), math.radians(60.0), 9, 5) if height == 7 else None
+    if pin is not None:
+        pbuf = render_table._SplatBuffer(pin)
+        acc = rng.normal(size=pbuf.acc.size)
+        np.testing.assert_array_equal(render_table._sum_densities([(pbuf, acc, False)], None), pbuf.density(acc.copy()))
+
+
 def test_ordered_tasks_consume_in_submission_order_per_stream_and_raise_errors():
     """Results are consumed in submission order within a stream whatever the finishing order,
     at most threads + 1 pending per stream; a failing piece of work raises on the caller."""

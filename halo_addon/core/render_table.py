@@ -753,21 +753,20 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             # Channel by channel, each accumulator dropped once read.
             columns = _equirect_mirror_columns(fine, s_world)
 
-            # On this thread: a channel's full-grid temporaries (75 MB each on S6's 3× grid) are
-            # above what a worker thread's malloc arena can hold (64 MB heaps), so a worker maps
-            # and faults them in anew every time (S6, 2 threads: 330 000 page faults, 1.2 s).
+            # On this thread, channel by channel: a channel's full-grid maps (75 MB each on S6's
+            # 3× grid) are above what a worker thread's malloc arena can hold (64 MB heaps), so a
+            # worker maps and faults them in anew every time (S6, 2 threads: 330 000 page faults,
+            # 1.2 s). The densities' sum goes by blocks of rows on both threads (_sum_densities),
+            # the solar disk too (maps.convolve_solar_disk).
             for c in range(mix.shape[1]):
-                oriented = None
-                for mirrored, total in mixed_acc.items():
-                    density = layout[0].density(total[c])
+                parts = [(layout[0], total[c], mirrored) for mirrored, total in mixed_acc.items()]
+                parts += [(buffers[c], buffers[c].acc, False) for buffers in cone_buffers]
+                for total in mixed_acc.values():
                     total[c] = None
-                    if mirrored:
-                        density = _mirror_mean(density, columns)
-                    oriented = density if oriented is None else np.add(oriented, density, out=oriented)
                 for buffers in cone_buffers:
-                    m = buffers[c].density()
                     buffers[c] = None
-                    oriented = m if oriented is None else np.add(oriented, m, out=oriented)
+                oriented = _sum_densities(parts, columns, threads) if parts else None
+                del parts
                 maps[c] += _finish_oriented(oriented, sun, is_equirect, fine, projection)
                 del oriented
     t_render = time.perf_counter() - t_start - t_tables
@@ -1649,6 +1648,83 @@ class _SplatBuffer:
     def density(self, acc=None):
         omega = self.projection.solid_angles()
         return np.divide(self.mass(acc), omega, out=np.zeros(omega.shape), where=omega > 0.0)
+
+
+#: Rows per block of :func:`_sum_densities` (a block's temporaries a few MB on S6's 3× grid).
+DENSITY_BLOCK_ROWS = 64
+
+
+def _sum_densities(parts, mirror_columns, threads=None):
+    """``Σ density(acc)`` over ``parts`` = ``[(buffer, acc, mirrored), ...]`` (``acc`` in the
+    buffer's layout; ``mirrored``: through :func:`_mirror_mean` first), in that order, as the
+    buffers' :meth:`_SplatBuffer.density` and the serial sum give it to the bit.
+
+    Equirect buffers go in blocks of rows on ``threads`` threads (None:
+    :func:`runtime.default_threads`) into one map allocated here: no full-map temporaries
+    (S6's tail made ten 75 MB ones per channel on the calling thread), the fold, division and
+    mirror row by row. Other layouts: the serial sum.
+    """
+    from .projection import EquirectProjection
+    from .runtime import default_threads
+
+    buf0 = parts[0][0]
+    if not all(type(b.projection) is EquirectProjection and b.fast and b.projection is buf0.projection
+               for b, _, _ in parts):
+        out = None
+        for buf, acc, mirrored in parts:
+            d = buf.density(acc)
+            if mirrored:
+                d = _mirror_mean(d, mirror_columns)
+            out = d if out is None else np.add(out, d, out=out)
+        return out
+    proj = buf0.projection
+    height, width = proj.height, proj.width
+    omega = proj.solid_angles()
+    out = np.empty((height, width))
+
+    def block(r0):
+        r1 = min(height, r0 + DENSITY_BLOCK_ROWS)
+        om = omega[r0:r1]
+        total = None
+        for _, acc, mirrored in parts:
+            d = np.divide(_equirect_fold_rows(acc.reshape(height + 2, width + 2), r0, r1), om,
+                          out=np.zeros(om.shape), where=om > 0.0)
+            if mirrored:
+                d = _mirror_mean(d, mirror_columns)
+            total = d if total is None else np.add(total, d, out=total)
+        out[r0:r1] = total
+
+    starts = range(0, height, DENSITY_BLOCK_ROWS)
+    n_threads = min(len(starts), default_threads() if threads is None else max(1, int(threads)))
+    if n_threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(n_threads, thread_name_prefix="halo-density") as pool:
+            list(pool.map(block, starts))
+    else:
+        for r0 in starts:
+            block(r0)
+    return out
+
+
+def _equirect_fold_rows(q, r0, r1):
+    """Rows ``r0:r1`` of ``EquirectProjection._fold(q)`` for the padded grid ``q`` (H + 2, W + 2),
+    computed alone with the same additions in the same order (columns wrapped, then the pole
+    rows clamped in), ``q`` untouched."""
+    height = q.shape[0] - 2
+
+    def wrapped(rows):
+        rows = rows.copy()
+        rows[:, -2] += rows[:, 0]
+        rows[:, 1] += rows[:, -1]
+        return rows
+
+    blk = wrapped(q[r0 + 1:r1 + 1])
+    if r0 == 0:
+        blk[0] += wrapped(q[:1])[0]
+    if r1 == height:
+        blk[-1] += wrapped(q[-1:])[0]
+    return blk[:, 1:-1]
 
 
 def _bin_to(fine_map, fine, coarse, k):
