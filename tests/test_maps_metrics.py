@@ -360,6 +360,7 @@ def test_threaded_row_blocks_give_the_same_map_to_the_bit(threads, monkeypatch):
     shrunk here so a small map has many, some with no light); each block is computed alone, so
     any thread count gives exactly the one-thread map, the default count included."""
     import halo_addon.core.maps as maps
+    import halo_addon.core.runtime as runtime
 
     monkeypatch.setattr(maps, "APPLY_BLOCK_ROWS", 16)
     rng = np.random.default_rng(11)
@@ -369,7 +370,7 @@ def test_threaded_row_blocks_give_the_same_map_to_the_bit(threads, monkeypatch):
     for op, angle in ((convolve_solar_disk, np.radians(2.0)), (gaussian_blur_sphere, np.radians(1.0))):
         one = op(p, angle, threads=1)
         np.testing.assert_array_equal(op(p, angle, threads=threads), one)
-        monkeypatch.setattr(maps, "default_threads", lambda: threads)
+        monkeypatch.setattr(runtime, "default_threads", lambda: threads)  # read by runtime.run_blocks
         np.testing.assert_array_equal(op(p, angle), one)
         monkeypatch.undo()
         monkeypatch.setattr(maps, "APPLY_BLOCK_ROWS", 16)

@@ -770,8 +770,8 @@ def test_sum_of_densities_by_row_blocks_is_the_serial_sum_to_the_bit(height):
     """``_sum_densities`` (blocks of rows, any thread count) gives what each buffer's
     ``density`` (the projection's fold: longitude wrapped, poles clamped), the mirror mean and
     the serial sum give, to the bit: mass in the padding rows and columns, mirrored and plain
-    parts, a height of one row and heights across several blocks; other projections take the
-    serial path."""
+    parts, a height of one row and heights across several blocks; a pinhole's fold (edges
+    clamped) by blocks too."""
     from halo_addon.core.projection import PinholeProjection
 
     rng = np.random.default_rng(height)
@@ -793,11 +793,14 @@ def test_sum_of_densities_by_row_blocks_is_the_serial_sum_to_the_bit(height):
     for threads in (1, 3):
         got = render_table._sum_densities(parts, columns, threads)
         np.testing.assert_array_equal(got, want)
-    pin = PinholeProjection((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), math.radians(60.0), 9, 5) if height == 7 else None
-    if pin is not None:
-        pbuf = render_table._SplatBuffer(pin)
-        acc = rng.normal(size=pbuf.acc.size)
-        np.testing.assert_array_equal(render_table._sum_densities([(pbuf, acc, False)], None), pbuf.density(acc.copy()))
+    pin = PinholeProjection((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), math.radians(60.0), 9, height)
+    pbufs = [render_table._SplatBuffer(pin) for _ in range(2)]
+    assert all(b.fast for b in pbufs)
+    accs = [rng.normal(size=b.acc.size) for b in pbufs]
+    want = pbufs[0].density(accs[0].copy()) + pbufs[1].density(accs[1].copy())
+    for threads in (1, 3):
+        got = render_table._sum_densities([(b, a, False) for b, a in zip(pbufs, accs)], None, threads)
+        np.testing.assert_array_equal(got, want)
 
 
 def test_ordered_tasks_consume_in_submission_order_per_stream_and_raise_errors():

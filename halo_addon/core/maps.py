@@ -29,7 +29,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .runtime import default_threads
+from .runtime import run_blocks
 
 #: Gauss–Legendre nodes per output pixel row (in cos θ) for the disk kernel.
 DISK_OUTPUT_NODES = 3
@@ -130,18 +130,7 @@ def _apply(p, spectra, offsets, omega_row, threads=None):
                         Q[c, a - a0 : b - a0] += t
             q[:, a0:b0] = np.fft.irfft(Q, n=W, axis=-1)
 
-        starts = range(o0, o1, APPLY_BLOCK_ROWS)
-        n_threads = min(len(starts), default_threads() if threads is None else max(1, int(threads)))
-        if n_threads > 1:
-            # Blocks write disjoint rows of q, and numpy's FFTs and ufuncs release the GIL: the
-            # same map from any thread count.
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(n_threads) as pool:
-                list(pool.map(block, starts))
-        else:
-            for a0 in starts:
-                block(a0)
+        run_blocks(block, range(o0, o1, APPLY_BLOCK_ROWS), threads)  # disjoint rows of q
         q[:, o0:o1] /= omega_row[None, o0:o1, None]
     return np.moveaxis(q, 0, -1).copy() if p.ndim == 3 else q[0]
 

@@ -647,14 +647,12 @@ class _PolarAccumulator:
         for a in range(lo, hi, ADD_ROW_BLOCK):
             b = min(a + ADD_ROW_BLOCK, hi)
             live = np.flatnonzero(m[a:b].any(axis=1))
-            if live.size == b - a:
-                spec = np.fft.rfft(m[a:b], axis=1)
-                spec *= filt
-                self.acc_hat[a:b, :filt.size] += spec
-            elif live.size:
-                spec = np.fft.rfft(m[a + live], axis=1)
-                spec *= filt
-                self.acc_hat[a + live, :filt.size] += spec
+            if live.size == 0:
+                continue
+            rows = slice(a, b) if live.size == b - a else a + live
+            spec = np.fft.rfft(m[rows], axis=1)
+            spec *= filt
+            self.acc_hat[rows, :filt.size] += spec
 
     def masses(self, d_step):
         d2 = np.fft.irfft(self.acc_hat, n=self.n_alpha, axis=1)
@@ -1154,7 +1152,8 @@ def polar_to_buffers(p, s_world, projection, settings=None, buffers=None):
     (``render_table._SplatBuffer``; ``.density()`` gives each map): the points and their pixels
     are computed once for all (the three colour channels of S6's columns on the 3× grid, densities
     included: 2.35 → 1.35–1.44 CPU-s, the same maps). ``buffers``: C empty buffers on
-    ``projection`` to splat into (a caller on a worker thread allocates them on its own)."""
+    ``projection`` to splat into (render_table allocates them on its own thread and runs this
+    on a worker)."""
     from .render_table import _SplatBuffer
 
     p = np.asarray(p)

@@ -1656,20 +1656,20 @@ DENSITY_BLOCK_ROWS = 64
 
 def _sum_densities(parts, mirror_columns, threads=None):
     """``Σ density(acc)`` over ``parts`` = ``[(buffer, acc, mirrored), ...]`` (``acc`` in the
-    buffer's layout; ``mirrored``: through :func:`_mirror_mean` first), in that order, as the
-    buffers' :meth:`_SplatBuffer.density` and the serial sum give it to the bit.
+    buffer's layout; ``mirrored``: through :func:`_mirror_mean` first), in that order: the
+    values of the buffers' :meth:`_SplatBuffer.density` summed serially.
 
-    Equirect buffers go in blocks of rows on ``threads`` threads (None:
-    :func:`runtime.default_threads`) into one map allocated here: no full-map temporaries
-    (S6's tail made ten 75 MB ones per channel on the calling thread), the fold, division and
-    mirror row by row. Other layouts: the serial sum.
+    Padded-grid (fast) buffers of one projection go in blocks of rows on ``threads`` threads
+    (:func:`runtime.run_blocks`) into one map allocated here: no full-map temporaries (S6's
+    tail made ten 75 MB ones per channel on the calling thread). A block is folded by the
+    projection's own ``_fold`` on its rows and their two padded neighbours, the neighbours
+    zeroed unless they are the pole (or edge) rows: the same sums as the whole map's fold.
+    Other layouts: the serial sum.
     """
-    from .projection import EquirectProjection
-    from .runtime import default_threads
+    from .runtime import run_blocks
 
     buf0 = parts[0][0]
-    if not all(type(b.projection) is EquirectProjection and b.fast and b.projection is buf0.projection
-               for b, _, _ in parts):
+    if not all(b.fast and b.projection is buf0.projection for b, _, _ in parts):
         out = None
         for buf, acc, mirrored in parts:
             d = buf.density(acc)
@@ -1687,44 +1687,19 @@ def _sum_densities(parts, mirror_columns, threads=None):
         om = omega[r0:r1]
         total = None
         for _, acc, mirrored in parts:
-            d = np.divide(_equirect_fold_rows(acc.reshape(height + 2, width + 2), r0, r1), om,
-                          out=np.zeros(om.shape), where=om > 0.0)
+            rows = acc.reshape(height + 2, width + 2)[r0:r1 + 2].copy()  # padded rows r0 … r1 + 1
+            if r0 > 0:
+                rows[0] = 0.0  # an image row of the block above, not padding
+            if r1 < height:
+                rows[-1] = 0.0
+            d = np.divide(proj._fold(rows), om, out=np.zeros(om.shape), where=om > 0.0)
             if mirrored:
                 d = _mirror_mean(d, mirror_columns)
             total = d if total is None else np.add(total, d, out=total)
         out[r0:r1] = total
 
-    starts = range(0, height, DENSITY_BLOCK_ROWS)
-    n_threads = min(len(starts), default_threads() if threads is None else max(1, int(threads)))
-    if n_threads > 1:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(n_threads, thread_name_prefix="halo-density") as pool:
-            list(pool.map(block, starts))
-    else:
-        for r0 in starts:
-            block(r0)
+    run_blocks(block, range(0, height, DENSITY_BLOCK_ROWS), threads, name="halo-density")
     return out
-
-
-def _equirect_fold_rows(q, r0, r1):
-    """Rows ``r0:r1`` of ``EquirectProjection._fold(q)`` for the padded grid ``q`` (H + 2, W + 2),
-    computed alone with the same additions in the same order (columns wrapped, then the pole
-    rows clamped in), ``q`` untouched."""
-    height = q.shape[0] - 2
-
-    def wrapped(rows):
-        rows = rows.copy()
-        rows[:, -2] += rows[:, 0]
-        rows[:, 1] += rows[:, -1]
-        return rows
-
-    blk = wrapped(q[r0 + 1:r1 + 1])
-    if r0 == 0:
-        blk[0] += wrapped(q[:1])[0]
-    if r1 == height:
-        blk[-1] += wrapped(q[-1:])[0]
-    return blk[:, 1:-1]
 
 
 def _bin_to(fine_map, fine, coarse, k):

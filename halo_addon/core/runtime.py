@@ -240,6 +240,23 @@ def default_threads():
         return max(1, os.cpu_count() or 1)
 
 
+def run_blocks(block, starts, threads=None, name="halo"):
+    """``block(start)`` for every start of ``starts`` (blocks that write disjoint parts of their
+    output), on up to ``threads`` threads (None: :func:`default_threads`), or here when one
+    suffices. numpy's FFTs and ufuncs release the GIL, so blocks of rows use every core; the
+    result does not depend on the count (each block is computed alone)."""
+    starts = list(starts)
+    n_threads = min(len(starts), default_threads() if threads is None else max(1, int(threads)))
+    if n_threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(n_threads, thread_name_prefix=name) as pool:
+            list(pool.map(block, starts))
+    else:
+        for start in starts:
+            block(start)
+
+
 class OrderedTasks:
     """Run pieces of work on worker threads and consume their results in submission order on
     the calling thread, per stream.
