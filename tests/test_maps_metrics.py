@@ -354,6 +354,37 @@ def test_disk_convolution_of_a_band_of_rows_equals_the_whole_sphere_computation(
     assert not np.any(convolve_solar_disk(np.zeros((90, 180)), 0.01))
 
 
+@pytest.mark.parametrize("H, W, k, diameter_deg, band", [
+    (90, 180, 3, 2.0, (20, 70)),  # a band of rows: whole blocks around it, the rest 0
+    (96, 192, 2, 0.53, (0, 96)),  # the disk under a pixel, light up to both poles
+    (60, 120, 4, 30.0, (25, 26)),  # one lit row, a cap wider than many blocks
+    (45, 75, 5, 9.0, (3, 44)),  # odd sizes: odd H (its middle row its own mirror), W/k odd
+])
+def test_binned_disk_equals_binning_the_convolved_map(H, W, k, diameter_deg, band, monkeypatch):
+    """``bin_factor`` k sums the fine rows' spectra and folds the k-column box's aliases
+    before one short inverse FFT: the k × k block means of the convolved map (bin_equirect of
+    it) to rounding, for maps of one and two channels, several row blocks (APPLY_BLOCK_ROWS
+    shrunk, not a multiple of k) and any thread count; no disk: the binned map itself."""
+    import halo_addon.core.maps as maps
+
+    monkeypatch.setattr(maps, "APPLY_BLOCK_ROWS", 7)
+    rng = np.random.default_rng(H + k)
+    p = np.zeros((H, W, 2))
+    p[band[0]:band[1]] = rng.random((band[1] - band[0], W, 2)) ** 4  # sharp, pixel-scale structure
+    d = np.radians(diameter_deg)
+    want = bin_equirect(convolve_solar_disk(p, d), k)
+    for threads in (1, 3):
+        got = convolve_solar_disk(p, d, threads=threads, bin_factor=k)
+        assert got.shape == (H // k, W // k, 2)
+        np.testing.assert_allclose(got, want, rtol=0, atol=ROUNDING_REL * np.abs(want).max())
+    np.testing.assert_allclose(convolve_solar_disk(p[..., 1], d, bin_factor=k), want[..., 1], rtol=0,
+                               atol=ROUNDING_REL * np.abs(want).max())
+    np.testing.assert_array_equal(convolve_solar_disk(p, 0.0, bin_factor=k), bin_equirect(p, k))
+    for bad in (0, 7, 2.5):
+        with pytest.raises(ValueError):
+            convolve_solar_disk(p, d, bin_factor=bad)
+
+
 @pytest.mark.parametrize("threads", [2, 3, 7])
 def test_threaded_row_blocks_give_the_same_map_to_the_bit(threads, monkeypatch):
     """The disk and the Gaussian run blocks of output rows on threads (maps.APPLY_BLOCK_ROWS,

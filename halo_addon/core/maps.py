@@ -81,7 +81,7 @@ def _balance(R, offsets, target):
 APPLY_BLOCK_ROWS = 256
 
 
-def _apply(p, spectra, offsets, omega_row, threads=None):
+def _apply(p, spectra, offsets, omega_row, threads=None, bin_factor=1):
     """q_i = (1/Ω_i) Σ_k S_hat[i, k] * rfft(p)[i + off_k], back to real space.
 
     ``spectra`` holds the real kernel spectra of the northern rows only, (H/2, n_offsets, M)
@@ -96,24 +96,36 @@ def _apply(p, spectra, offsets, omega_row, threads=None):
     a 4320 × 2160 map with 60 % of its rows lit 0.62–0.92 → 0.37–0.49 s wall (2026-12-25, four
     alternating rounds on this 2-core VM). The map is the same for any count (each block is
     computed alone and writes its own rows).
+
+    ``bin_factor`` k > 1: the k × k block means of q (:func:`bin_equirect`), shape (H/k, W/k),
+    without q itself. A fine pixel's power is q_i Ω_i = irfft(Q_i), so a block's power is the
+    sum over its k rows of the k-column box sums of irfft(Q_i): the rows' spectra are summed and
+    the box taken and decimated in Fourier space (:func:`_box_decimated_irfft`), one inverse FFT
+    of W/k points per block row instead of k of W, and no fine map (S6's 3× grid: 75 MB per
+    channel, then binned).
     """
     H, W = p.shape[:2]
+    k_bin = int(bin_factor)
+    if k_bin != bin_factor or k_bin < 1 or H % k_bin or W % k_bin:
+        raise ValueError(f"bin_factor must be a positive integer dividing the map size {W}x{H}, got {bin_factor!r}")
     # Channels first so every FFT runs along contiguous memory.
     pc = np.ascontiguousarray(np.moveaxis(p, -1, 0)) if p.ndim == 3 else p[None]
     # Only the rows that hold light, and the output rows within the kernel's reach of them
     # (an oriented halo map is often empty over whole bands of latitude).
     filled = np.flatnonzero(np.any(pc != 0.0, axis=(0, 2)))
-    q = np.zeros(pc.shape)
+    q = np.zeros((pc.shape[0], H // k_bin, W // k_bin))
     if filled.size:
         reach = max(abs(off) for off in offsets)
         r0, r1 = int(filled[0]), int(filled[-1]) + 1
         o0, o1 = max(0, r0 - reach), min(H, r1 + reach)
+        o0, o1 = o0 // k_bin * k_bin, -(-o1 // k_bin) * k_bin  # whole blocks (H is a multiple of k)
+        step = -(-APPLY_BLOCK_ROWS // k_bin) * k_bin
         M = W // 2 + 1
 
         def block(a0):
             """Output rows a0 … from the input rows within the kernel's reach of them: the
             FFTs' arrays stay a block's size (a few per cent more row transforms)."""
-            b0 = min(o1, a0 + APPLY_BLOCK_ROWS)
+            b0 = min(o1, a0 + step)
             ia, ib = max(r0, a0 - reach), min(r1, b0 + reach)
             if ib <= ia:
                 return
@@ -128,11 +140,51 @@ def _apply(p, spectra, offsets, omega_row, threads=None):
                         t = tmp[: b - a]
                         np.multiply(P[c, a + off - ia : b + off - ia], s_rows, out=t)  # complex × real
                         Q[c, a - a0 : b - a0] += t
-            q[:, a0:b0] = np.fft.irfft(Q, n=W, axis=-1)
+            if k_bin == 1:
+                q[:, a0:b0] = np.fft.irfft(Q, n=W, axis=-1)
+            else:
+                q[:, a0 // k_bin:b0 // k_bin] = _box_decimated_irfft(Q, W, k_bin)
 
-        run_blocks(block, range(o0, o1, APPLY_BLOCK_ROWS), threads)  # disjoint rows of q
-        q[:, o0:o1] /= omega_row[None, o0:o1, None]
+        run_blocks(block, range(o0, o1, step), threads)  # disjoint rows of q
+        if k_bin == 1:
+            q[:, o0:o1] /= omega_row[None, o0:o1, None]
+        else:
+            omega_block = _row_geometry(H // k_bin, W // k_bin)[2]
+            q[:, o0 // k_bin:o1 // k_bin] /= omega_block[None, o0 // k_bin:o1 // k_bin, None]
     return np.moveaxis(q, 0, -1).copy() if p.ndim == 3 else q[0]
+
+
+@lru_cache(maxsize=4)
+def _box_fold(W, k):
+    """The k-column box's spectrum on W columns, and per (r, j) of the fold onto W/k columns
+    the half-spectrum index of frequency j + r·W/k and whether it is the conjugate's."""
+    m = np.arange(W // 2 + 1)
+    box = np.exp(2j * np.pi * np.outer(m, np.arange(k)) / W).sum(axis=1)
+    box.setflags(write=False)
+    wc = W // k
+    freq = np.arange(wc // 2 + 1)[None, :] + wc * np.arange(k)[:, None]
+    conj = freq > W // 2
+    index = np.where(conj, W - freq, freq)
+    index.setflags(write=False)
+    conj.setflags(write=False)
+    return box, index, conj
+
+
+def _box_decimated_irfft(Q, W, k):
+    """Sums of k × k pixel blocks of ``irfft(Q, n=W)`` along the last two axes (rows in groups
+    of k, columns from 0 in groups of k): the k rows' spectra summed, times the box's spectrum
+    (columns kJ … kJ + k − 1), folded onto W/k frequencies (decimation in real space is the sum
+    of the spectrum's aliases; those above W/2 are the conjugates of the stored half), and one
+    inverse FFT of W/k points."""
+    box, index, conj = _box_fold(W, k)
+    s = Q.reshape(Q.shape[:-2] + (Q.shape[-2] // k, k, Q.shape[-1])).sum(axis=-2)
+    s *= box
+    z = np.zeros(s.shape[:-1] + (index.shape[1],), dtype=np.complex128)
+    for r in range(k):
+        part = s[..., index[r]]
+        np.conjugate(part, out=part, where=conj[r])
+        z += part
+    return np.fft.irfft(z, n=W // k, axis=-1) * (1.0 / k)
 
 
 def _spectra_rows(spectra, H, k, lo, hi):
@@ -338,7 +390,7 @@ def clear_kernel_cache():
     _gauss_spectra.cache_clear()
 
 
-def convolve_solar_disk(equirect, disk_diameter_rad, threads=None):
+def convolve_solar_disk(equirect, disk_diameter_rad, threads=None, bin_factor=1):
     """Convolve an equirect map with a uniform disk (the sun) on the sphere.
 
     Parameters
@@ -350,10 +402,15 @@ def convolve_solar_disk(equirect, disk_diameter_rad, threads=None):
     threads : int or None
         Threads for blocks of rows (None: :func:`runtime.default_threads`; the map is the same
         for any count).
+    bin_factor : int
+        k > 1: the k × k block means of the result, ``bin_equirect(q, k)`` to rounding, shape
+        (H/k, W/k[, C]), computed without the full-size ``q`` (a supersampled render's last
+        step: a 4320 × 2160 map with 60 % of its rows lit onto 1440 × 720, two threads, eight
+        alternating rounds, 2026-12-25: 0.13 s against 0.24 s convolved, then binned).
 
     Returns
     -------
-    ndarray, same shape, float64
+    ndarray, same shape (or binned), float64
         Pixel means of ``q(x) = (1/Ω_disk) ∫_{γ(x, y) < ρ} p(y) dΩ_y`` with ``ρ`` half the
         diameter and ``Ω_disk = 2π(1 − cos ρ)``; ``Σ q Ω = Σ p Ω`` exactly.
 
@@ -378,10 +435,10 @@ def convolve_solar_disk(equirect, disk_diameter_rad, threads=None):
     p = _as_map(equirect)
     rho = 0.5 * _check_angle(disk_diameter_rad, "disk_diameter_rad")
     if rho == 0.0:
-        return p.copy()
+        return p.copy() if bin_factor == 1 else bin_equirect(p, bin_factor)
     H, W = p.shape[:2]
     spectra, offsets, omega_row = _disk_spectra(H, W, rho)
-    return _apply(p, spectra, offsets, omega_row, threads)
+    return _apply(p, spectra, offsets, omega_row, threads, bin_factor)
 
 
 def gaussian_blur_sphere(equirect, sigma_rad, threads=None):

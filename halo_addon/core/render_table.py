@@ -73,6 +73,12 @@ WAVELENGTH_EDGE_BITS = 10
 #: Orientations per chunk when splatting (bounds memory: about 100 beams each).
 ORIENTATION_CHUNK = 1 << 15
 
+#: Elements per block when a wavelength's lattice buffer is mixed into the colour channels
+#: (render_table's ``mix_buffers``): a block of it and of its product stay in cache for the C
+#: channels' additions and its zeroing (8 M elements into 3 channels, 20 alternating rounds on
+#: this 2-core VM, 2026-12-25: 60 ms in whole-span passes, 35–40 ms in blocks of 2^14–2^18).
+MIX_BLOCK = 1 << 16
+
 
 #: Oriented maps are splatted bilinearly onto a grid this many times finer, convolved with the
 #: solar disk there, then binned by solid angle (DESIGN §1 asks for pixel means). The fine grid
@@ -550,7 +556,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     # Lattice buffers mixed and cleared, for the next wavelength's task (a fresh 75 MB buffer of
     # S6's 3× grid per task is faulted in anew: 16 × 18 000 pages).
     spare_buffers = []
-    mix_scratch = [None]  # one for every wavelength and buffer (the consumers run on this thread)
+    mix_scratch = np.empty(MIX_BLOCK)  # one for every wavelength and buffer (the consumers run on this thread)
     maps = np.zeros((n_values.size if mix is None else mix.shape[1], projection.height, projection.width))
     bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
     mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
@@ -583,6 +589,21 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         _warn_narrow_tilt(pop, spec.resolution_deg, info)
         return table
 
+    def random_profile(pop, n):
+        """A random population's radial profile at index ``n``: (deviation edges, mass, forward)."""
+        nonlocal t_tables
+        t0 = time.perf_counter()
+        # Only the table's radial profile is needed: cached apart, the table not kept — unless
+        # an oriented population of this render takes the same table (then it is loaded, or
+        # baked and saved, once, and the profile comes from it).
+        spec = q.table_spec(pop, n, scene.max_internal)
+        if spec.key() in oriented_tables:
+            cache.get(spec)
+        profile, hit = random_profile_cached(cache, spec, scene.path_filter)
+        t_tables += time.perf_counter() - t0
+        info["tables"].append({"key": spec.key(), "cached": bool(hit), "derived": "random_profile"})
+        return profile
+
     def mix_polar(result, li, pi, w):
         """A cone node's polar map, mixed into the C channels' polar maps (on this thread)."""
         polar, fwd, q_splat = result
@@ -612,6 +633,33 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         tasks.submit(work, cone_buffers.extend, stream="cone splat")
 
     with OrderedTasks(1 if pieces < 2 else threads) as tasks:
+        if mix is not None and any(p.orientation.kind == "random" for p in scene.populations):
+            # Random populations, mixed: the pixel means are linear in the profile, so the
+            # wavelengths' profiles are mixed here and C of them projected, not L (S6, 16 λ:
+            # 0.9 → 0.2 CPU s), on a worker beside the first oriented pieces (after the loop it
+            # ran alone on this thread once the workers were done: ~0.2 s of S6's tail).
+            for li, n in enumerate(n_values):
+                for pop, w in zip(scene.populations, weights):
+                    if pop.orientation.kind == "random":
+                        edges, mass, fwd = random_profile(pop, n)
+                        if mixed_profile is None:
+                            mixed_profile = (edges, np.zeros((mix.shape[1], mass.size)))
+                        elif not np.array_equal(edges, mixed_profile[0]):
+                            raise AssertionError("random profiles of one render share their deviation bins")
+                        mixed_profile[1][:] += (w * mix[li])[:, None] * mass[None, :]
+                        forward[li] += w * fwd
+
+            def project_random(edges=mixed_profile[0], masses=mixed_profile[1]):
+                rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
+                # unclipped: colour weights can make a channel's mix negative
+                return [profile_to_projection(edges, m, s_world, sun.disk_diameter_rad, projection, rings, clip=False)
+                        for m in masses]
+
+            def add_random(images):
+                for c, image in enumerate(images):
+                    maps[c] += image
+
+            tasks.submit(project_random, add_random, stream="random")
         splat_pending = mix is not None and n_cone > 0
         if splat_pending:
             from .render_cone import cone_polar
@@ -645,33 +693,15 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                     if q.integrator == "cone":
                         info.setdefault("integrators", []).append("cone (interpolated)")
                     continue  # this wavelength's cone map comes from its neighbouring nodes
-                t0 = time.perf_counter()
                 if pop.orientation.kind == "random":
-                    # Only the table's radial profile is needed: cached apart, the table not kept —
-                    # unless an oriented population of this render takes the same table (then it
-                    # is loaded, or baked and saved, once, and the profile comes from it).
-                    spec = q.table_spec(pop, n, scene.max_internal)
-                    if spec.key() in oriented_tables:
-                        cache.get(spec)
-                    profile, hit = random_profile_cached(cache, spec, scene.path_filter)
-                    t_tables += time.perf_counter() - t0
-                    info["tables"].append({"key": spec.key(), "cached": bool(hit), "derived": "random_profile"})
-                    edges, mass, fwd = profile
-                    if mix is not None:
-                        # The pixel means are linear in the profile: mix the wavelengths' profiles
-                        # and project C of them at the end, not L (S6, 16 λ: 0.9 → 0.2 CPU s).
-                        if mixed_profile is None:
-                            mixed_profile = (edges, np.zeros((mix.shape[1], mass.size)))
-                        elif not np.array_equal(edges, mixed_profile[0]):
-                            raise AssertionError("random profiles of one render share their deviation bins")
-                        mixed_profile[1][:] += (w * mix[li])[:, None] * mass[None, :]
-                    else:
+                    if mix is None:
+                        edges, mass, fwd = random_profile(pop, n)
                         if rings is None:
                             rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
                         acc += w * profile_to_projection(edges, mass, s_world, sun.disk_diameter_rad, projection,
                                                          rings)
-                    tasks.submit(_nothing, functools.partial(_add_known, forward, li, w * fwd))
-                    continue
+                        tasks.submit(_nothing, functools.partial(_add_known, forward, li, w * fwd))
+                    continue  # mixed: done before this loop
                 if cone and mix is not None:
                     continue  # a node: submitted above, mixed on the polar grid, splatted once per channel
                 table = oriented_table(pop, n)
@@ -718,13 +748,16 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                             if total is None:
                                 total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
                                 layout[0] = buf
-                            part = buf.acc[lo:hi]
-                            if mix_scratch[0] is None or mix_scratch[0].size < part.size:
-                                mix_scratch[0] = np.empty(buf.acc.size)
-                            scratch = mix_scratch[0][:part.size]
-                            for c in range(mix.shape[1]):
-                                total[c][lo:hi] += np.multiply(part, mix[li, c], out=scratch)
-                        buf.clear()  # (layout[0] keeps only its layout in use)
+                            # By blocks that stay in cache for the C channels, each block zeroed
+                            # once mixed (buf.clear's pass): S6, 16 λ × 3 channels over ~40 MB.
+                            for a in range(lo, hi, MIX_BLOCK):
+                                b = min(a + MIX_BLOCK, hi)
+                                part = buf.acc[a:b]
+                                scratch = mix_scratch[:b - a]
+                                for c in range(mix.shape[1]):
+                                    total[c][a:b] += np.multiply(part, mix[li, c], out=scratch)
+                                part[:] = 0.0
+                        buf.clear()  # (nothing left to zero; layout[0] keeps only its layout in use)
                         spare_buffers.append(buf)
                     for f in fwds:
                         forward[li] += f
@@ -738,14 +771,6 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         if splat_pending:  # the cone's nodes ended after the loop: their splat now
             tasks.drain(("cone",))
             submit_cone_splat(tasks)
-        if mixed_profile is not None:
-            # (mixed in the loop above: projected here while the workers finish)
-            rings = _PixelRings(projection, s_world, PROFILE_STEP_RAD)
-            edges, masses = mixed_profile
-            for c in range(mix.shape[1]):
-                # unclipped: colour weights can make a channel's mix negative
-                maps[c] += profile_to_projection(edges, masses[c], s_world, sun.disk_diameter_rad, projection, rings,
-                                                 clip=False)
         tasks.drain()
         if mix is not None:
             forward += (weights[:, None] * (cone_forward @ cone_h.T)).sum(axis=0)
@@ -843,12 +868,14 @@ def _finish_oriented(oriented, sun, is_equirect, fine, projection):
     """An oriented map on the fine grid → the caller's pixels: solar disk (equirect), binning."""
     if oriented is None:
         return 0.0
+    k = fine.width // projection.width
     if is_equirect and sun.disk_diameter_rad > 0.0 and oriented.any():
         from .maps import convolve_solar_disk
 
-        oriented = convolve_solar_disk(oriented, sun.disk_diameter_rad)  # linear: once per map
+        # linear: once per map; binned in the same pass (no convolved map on the fine grid)
+        return convolve_solar_disk(oriented, sun.disk_diameter_rad, bin_factor=k)
     if fine is not projection:
-        oriented = _bin_to(oriented, fine, projection, fine.width // projection.width)
+        oriented = _bin_to(oriented, fine, projection, k)
     return oriented
 
 
