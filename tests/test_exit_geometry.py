@@ -126,11 +126,15 @@ def test_wedge_minimum_deviation_is_the_closed_form(apex_deg, entry, exit_):
 def test_the_renderers_float32_exits_agree_with_the_reference(shared_table_cache):
     table, _ = shared_table_cache.get(TableSpec(2.0, N_ICE, 2.0))
     keep = render_table._beam_mask(table, None)
-    tiers, columns = render_table._tiers(table, keep, render_table.EXACT_TIERS, layout="exact")
-    assert columns.shape == (15, int(keep.sum())) and columns.dtype == np.float32
+    tiers, packed, keys = render_table._tiers(table, keep, render_table.EXACT_TIERS, layout="exact")
+    assert packed.shape == (3, int(keep.sum())) and packed.dtype == np.float32 and keys.shape == (int(keep.sum()),)
     beam_rows = np.flatnonzero(keep)
     rng = np.random.default_rng(5)
     pick = rng.integers(0, beam_rows.size, 20000)
+    # the renderer's gather: power rows from the packed columns, geometry by key from the lookup
+    columns = render_table._gather_beams(packed, keys, pick)
+    assert columns.shape == (15, pick.size) and columns.dtype == np.float32
+    np.testing.assert_array_equal(columns[:3], packed[:, pick])
     rows = beam_rows[pick]
     # incidences anywhere in each beam's cell
     k = table.node[rows]
@@ -141,7 +145,7 @@ def test_the_renderers_float32_exits_agree_with_the_reference(shared_table_cache
     s = direction_from_angles(theta, phi)
     orient = np.zeros((render_table._ORIENT_ROWS, rows.size), dtype=np.float32)
     orient[render_table._SD] = s.T
-    got, valid32 = render_table._exact_exits(orient, columns[:, pick], np.float32(N_ICE))
+    got, valid32 = render_table._exact_exits(orient, columns, np.float32(N_ICE))
     g, _ = xg.beam_group_elements(table)
     want, valid64 = xg.exit_directions(s, g[rows], table.entry_face[rows], table.exit_face[rows],
                                        table.length[rows], N_ICE, HexPrism(2.0))

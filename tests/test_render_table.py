@@ -576,7 +576,7 @@ def test_tier_samples_are_each_strided_orientation_times_its_nodes_beams(shared_
     prefix of the sequence) with each beam its node holds in that tier, once."""
     table, _ = shared_table_cache.get(TableSpec(2.0, N_ICE, TABLE_DEG))
     keep = render_table._beam_mask(table, None)
-    tiers, columns = render_table._tiers(table, keep, render_table.BEAM_TIERS)
+    tiers, columns, _ = render_table._tiers(table, keep, render_table.BEAM_TIERS)
     assert columns.shape == (12, int(keep.sum())) and columns.dtype == np.float32
     rng = np.random.default_rng(2)
     k = rng.integers(0, table.n_nodes, 3000)

@@ -1240,14 +1240,16 @@ class _Tier:
 
 
 def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
-    """The tiers' beams packed as columns of one (R, B) float32 array, tier by tier, by node.
+    """The tiers' beams packed as columns of one (R, B) float32 array, tier by tier, by node:
+    ``(tiers, columns, keys)``.
 
     Rows :data:`_P`, :data:`_GT`, :data:`_GP`: power and derivatives, times the tier's stride, so
     a sample's weight is ``max(p + g_θ δθ + g_φ δφ, 0) × area``. ``layout="linear"``: then
-    :data:`_E`, :data:`_JT`, :data:`_JP` (direction and its derivatives); R = 12.
-    ``layout="exact"``: then the exit geometry of :mod:`.exit_geometry` (rows :data:`_G`,
-    :data:`_GNE`, :data:`_NX`, :data:`_REFRACTED`); R = 15. Rows of an
-    (R, ·) array gather as R contiguous 1-D takes (:func:`_gather_columns`).
+    :data:`_E`, :data:`_JT`, :data:`_JP` (direction and its derivatives); R = 12, ``keys`` None.
+    ``layout="exact"``: R = 3, and ``keys`` (B,) int16 the beams' rows of the exit geometry's
+    lookup (:func:`_exact_rows`; rows :data:`_G` … :data:`_REFRACTED` of a sample,
+    :func:`_gather_beams`). Rows of an (R, ·) array gather as R contiguous 1-D takes
+    (:func:`_gather_columns`).
     """
     node = table.node
     power = table.power
@@ -1261,7 +1263,9 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         geometry = _exact_rows(table)
     # One array filled in place, row by row (a concatenation of per-tier blocks took 0.4 s and
     # twice the memory on a 0.25° table's 5.7 M beams).
-    columns = np.empty((15 if exact else 12, sum(idx.size for idx in selected)), dtype=np.float32)
+    n_packed = sum(idx.size for idx in selected)
+    columns = np.empty((3 if exact else 12, n_packed), dtype=np.float32)
+    keys = np.empty(n_packed, dtype=np.int16) if exact else None
     tiers = []
     offset = 0
     for (_, stride), idx in zip(beam_tiers, selected):
@@ -1269,8 +1273,7 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         start = offset + np.concatenate([[0], np.cumsum(count)])
         end = offset + idx.size
         if exact:
-            lookup, key = geometry
-            columns[_G.start:_REFRACTED + 1, offset:end] = lookup.take(key.take(idx), axis=0).T
+            keys[offset:end] = geometry[1].take(idx)
         else:
             columns[_E, offset:end] = table.direction[idx].T
             columns[_JT, offset:end] = table.jacobian[idx, 0].T
@@ -1280,7 +1283,20 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         columns[_P:_GP + 1, offset:end] *= np.float32(stride)
         tiers.append(_Tier(stride, start, count))
         offset = end
-    return tiers, columns
+    return tiers, columns, keys
+
+
+def _gather_beams(columns, keys, beam):
+    """The packed rows of beams ``beam`` (:func:`_tiers`): ``columns[:, beam]``, and in the exact
+    layout its 15 rows, the last 12 from the exit geometry's lookup (cached, 3 072 columns) by
+    the beams' keys instead of 12 more rows gathered across the table's beams (S6's plates on
+    0.5°: the lattice's gathers ~1.0 of its 3.7 CPU-s)."""
+    if keys is None:
+        return _gather_columns(columns, beam)
+    out = np.empty((_REFRACTED + 1, beam.size), dtype=np.float32)
+    np.take(columns, beam, axis=1, out=out[:_G.start], mode="clip")  # (indices in range: no check, no buffer)
+    np.take(_exact_lookup_rows(), keys.take(beam), axis=1, out=out[_G.start:], mode="clip")
+    return out
 
 
 def _exact_rows(table):
@@ -1297,6 +1313,14 @@ def _exact_rows(table):
         return _exact_lookup(), key.astype(np.int16)
 
     return table.cached("exit_rows", compute)
+
+
+@functools.cache
+def _exact_lookup_rows():
+    """:func:`_exact_lookup` transposed, (12, 24·8·8·2): rows :data:`_G` … :data:`_REFRACTED`."""
+    rows = np.ascontiguousarray(_exact_lookup().T)
+    rows.flags.writeable = False
+    return rows
 
 
 @functools.cache
@@ -1505,12 +1529,12 @@ def _render_oriented(table, population, s_world, disk_diameter_rad, projection, 
     for layout, beams in layouts:
         if not beams.any():
             continue
-        tiers, columns = _tiers(table, beams, beam_tiers, layout)
+        tiers, columns, keys = _tiers(table, beams, beam_tiers, layout)
         for index, k, orient in chunks:
             sample, beam = _tier_samples(tiers, k, index, n_orientations)
             for b0 in range(0, sample.size, SAMPLE_BATCH):
                 o = _gather_columns(orient, sample[b0:b0 + SAMPLE_BATCH])
-                c = _gather_columns(columns, beam[b0:b0 + SAMPLE_BATCH])
+                c = _gather_beams(columns, keys, beam[b0:b0 + SAMPLE_BATCH])
                 a, b = o[_DT], o[_DP]
                 pw = c[_P]  # power to first order in the cell: p + g_θ δθ + g_φ δφ
                 pw += c[_GT] * a
