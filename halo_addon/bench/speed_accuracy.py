@@ -96,7 +96,17 @@ def full_plan(name, scene):
                  # the cone's polar grid twice as coarse each way (D 0.2°, α 0.5°: its maps, FFTs and
                  # fine-grid splat a quarter) and the time put into the plates' lattice
                  Setting("table", 1.0, 1 << 21, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
-                         **dict(cone, cone_settings=(("d_step_deg", 0.2), ("alpha_step_deg", 0.5))))]
+                         **dict(cone, cone_settings=(("d_step_deg", 0.2), ("alpha_step_deg", 0.5)))),
+                 # the columns' beams cut into parts twice as long along φ (ConeSettings.
+                 # column_arc_target_deg 0.8: each part's α sweep collapsed to its centre; S6's map
+                 # moves by 0.03 %, S3's 1° cone by 0.15 %; 2026-12-25: 0.478 → 0.482 % at 2^20 for
+                 # 0.92× the time, eight paired rounds)
+                 *(Setting("table", 1.0, n, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                           **dict(cone, cone_settings=(("column_arc_target_deg", 0.8),)))
+                   for n in (1 << 20, 1 << 21)),
+                 # … 1.2° long, on D rows of 0.125° (0.492 %; paired 0.89× the 0.8° point's time)
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                         **dict(cone, cone_settings=(("column_arc_target_deg", 1.2), ("d_step_deg", 0.125))))]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:
