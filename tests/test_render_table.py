@@ -803,6 +803,29 @@ def test_sum_of_densities_by_row_blocks_is_the_serial_sum_to_the_bit(height):
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("block", [5, 1 << 16])
+def test_drain_into_adds_the_weighted_span_and_leaves_the_buffer_cleared(block):
+    """``_SplatBuffer.drain_into`` (a wavelength's lattice buffer into the colour channels, by
+    blocks) gives each total what ``total += w · acc`` gives, to the bit, over a span that is
+    not a multiple of the block, and leaves the buffer as ``clear`` does (zero, empty span)."""
+    rng = np.random.default_rng(3)
+    buf = render_table._SplatBuffer(EquirectProjection(24, 12))
+    d = rng.normal(size=(40, 3))
+    buf.add(d / np.linalg.norm(d, axis=1)[:, None], rng.random(40))
+    assert 0 < buf.lo < buf.hi < buf.acc.size and (buf.hi - buf.lo) % 5
+    acc = buf.acc.copy()
+    totals = [rng.normal(size=acc.size) for _ in range(3)]
+    weights = rng.normal(size=3)
+    want = [t + w * acc for t, w in zip(totals, weights)]
+    buf.drain_into(totals, weights, np.empty(block))
+    for t, w_ in zip(totals, want):
+        np.testing.assert_array_equal(t, w_)
+    assert not buf.acc.any() and (buf.lo, buf.hi) == (buf.acc.size, 0)
+    buf.drain_into(totals, weights, np.empty(block))  # an empty span: nothing added
+    for t, w_ in zip(totals, want):
+        np.testing.assert_array_equal(t, w_)
+
+
 def test_ordered_tasks_consume_in_submission_order_per_stream_and_raise_errors():
     """Results are consumed in submission order within a stream whatever the finishing order,
     at most threads + 1 pending per stream; a failing piece of work raises on the caller."""

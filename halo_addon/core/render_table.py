@@ -74,7 +74,7 @@ WAVELENGTH_EDGE_BITS = 10
 ORIENTATION_CHUNK = 1 << 15
 
 #: Elements per block when a wavelength's lattice buffer is mixed into the colour channels
-#: (render_table's ``mix_buffers``): a block of it and of its product stay in cache for the C
+#: (:meth:`_SplatBuffer.drain_into`): a block of it and of its product stay in cache for the C
 #: channels' additions and its zeroing (8 M elements into 3 channels, 20 alternating rounds on
 #: this 2-core VM, 2026-12-25: 60 ms in whole-span passes, 35–40 ms in blocks of 2^14–2^18).
 MIX_BLOCK = 1 << 16
@@ -742,23 +742,12 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
 
                 def mix_buffers(fwds, li=li, buffers=buffers):
                     for mirrored, buf in buffers.items():
-                        lo, hi = buf.lo, buf.hi
-                        if hi > lo:
-                            total = mixed_acc.get(mirrored)
-                            if total is None:
-                                total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
-                                layout[0] = buf
-                            # By blocks that stay in cache for the C channels, each block zeroed
-                            # once mixed (buf.clear's pass): S6, 16 λ × 3 channels over ~40 MB.
-                            for a in range(lo, hi, MIX_BLOCK):
-                                b = min(a + MIX_BLOCK, hi)
-                                part = buf.acc[a:b]
-                                scratch = mix_scratch[:b - a]
-                                for c in range(mix.shape[1]):
-                                    total[c][a:b] += np.multiply(part, mix[li, c], out=scratch)
-                                part[:] = 0.0
-                        buf.clear()  # (nothing left to zero; layout[0] keeps only its layout in use)
-                        spare_buffers.append(buf)
+                        total = mixed_acc.get(mirrored)
+                        if total is None and buf.hi > buf.lo:
+                            total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
+                            layout[0] = buf
+                        buf.drain_into(total, mix[li], mix_scratch)  # (S6: 16 λ × 3 channels over ~40 MB)
+                        spare_buffers.append(buf)  # (layout[0] keeps only its layout in use)
                     for f in fwds:
                         forward[li] += f
 
@@ -1686,6 +1675,19 @@ class _SplatBuffer:
         """Zero what was splatted (its span only), for the next map."""
         if self.hi > self.lo:
             self.acc[self.lo:self.hi] = 0.0
+        self.lo, self.hi = self.acc.size, 0
+
+    def drain_into(self, totals, weights, scratch):
+        """``totals[c] += weights[c] · acc`` (``totals``: arrays of ``acc``'s size) over the span
+        splatted, then :meth:`clear`: by blocks of ``scratch.size`` (:data:`MIX_BLOCK`), each
+        in cache for every total and for its zeroing, instead of a pass over the span per total
+        and one more to clear it."""
+        for a in range(self.lo, self.hi, scratch.size):
+            b = min(a + scratch.size, self.hi)
+            part = self.acc[a:b]
+            for total, w in zip(totals, weights):
+                total[a:b] += np.multiply(part, w, out=scratch[:b - a])
+            part[:] = 0.0
         self.lo, self.hi = self.acc.size, 0
 
     def mass(self, acc=None):
