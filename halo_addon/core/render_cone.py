@@ -111,7 +111,9 @@ class ConeSettings:
         The same for ``column`` laws, whose kernels (many degrees wide in α: the position angle
         of a horizontal c-axis about the sun moves fast with its azimuth) smooth a part's sweep:
         S3 at 0.5° 0.268 % from its 0.25° map at 0.1°, 0.270 % at 0.4°, 0.282 % at 1°, for
-        18 → 12 CPU-s (plates' kernels are about σ wide: S2 0.1° → 0.2° costs 0.04 %).
+        18 → 12 CPU-s (plates' kernels are about σ wide: S2 0.1° → 0.2° costs 0.04 %). S6 (the
+        columns a fifth of the light, 1° tables, 2026-12-25): 0.478 % at 0.4°, 0.482 % at 0.8°
+        for 0.92× the render's time, 0.487 % at 1.2°.
     kernel_samples : int
         Lattice points for the c-axis histogram of plate and column laws.
     kernel_tol : float
