@@ -537,7 +537,6 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     fine = _finer_projection(projection, q.supersample) or projection
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
-    mixed_profile = None  # mixed: (deviation edges, (C, K) Σ_l mix[l, c] · w · random profile mass)
     # keys of the tables the oriented populations take (a random one on the same table loads it)
     oriented_tables = {q.table_spec(p, n, scene.max_internal, is_equirect).key() for p in scene.populations
                        if p.orientation.kind != "random" for n in n_values}
@@ -638,6 +637,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
             # wavelengths' profiles are mixed here and C of them projected, not L (S6, 16 λ:
             # 0.9 → 0.2 CPU s), on a worker beside the first oriented pieces (after the loop it
             # ran alone on this thread once the workers were done: ~0.2 s of S6's tail).
+            mixed_profile = None  # (deviation edges, (C, K) Σ_l mix[l, c] · w · random profile mass)
             for li, n in enumerate(n_values):
                 for pop, w in zip(scene.populations, weights):
                     if pop.orientation.kind == "random":
@@ -1235,8 +1235,8 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
     Rows :data:`_P`, :data:`_GT`, :data:`_GP`: power and derivatives, times the tier's stride, so
     a sample's weight is ``max(p + g_θ δθ + g_φ δφ, 0) × area``. ``layout="linear"``: then
     :data:`_E`, :data:`_JT`, :data:`_JP` (direction and its derivatives); R = 12, ``keys`` None.
-    ``layout="exact"``: R = 3, and ``keys`` (B,) int16 the beams' rows of the exit geometry's
-    lookup (:func:`_exact_rows`; rows :data:`_G` … :data:`_REFRACTED` of a sample,
+    ``layout="exact"``: R = 3, and ``keys`` (B,) int16 the beams' columns of the exit geometry's
+    lookup (:func:`_exact_keys`; rows :data:`_G` … :data:`_REFRACTED` of a sample,
     :func:`_gather_beams`). Rows of an (R, ·) array gather as R contiguous 1-D takes
     (:func:`_gather_columns`).
     """
@@ -1249,7 +1249,7 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         upper = lower
     exact = layout == "exact"
     if exact:
-        geometry = _exact_rows(table)
+        beam_keys = _exact_keys(table)
     # One array filled in place, row by row (a concatenation of per-tier blocks took 0.4 s and
     # twice the memory on a 0.25° table's 5.7 M beams).
     n_packed = sum(idx.size for idx in selected)
@@ -1262,7 +1262,7 @@ def _tiers(table, keep, beam_tiers=BEAM_TIERS, layout="linear"):
         start = offset + np.concatenate([[0], np.cumsum(count)])
         end = offset + idx.size
         if exact:
-            keys[offset:end] = geometry[1].take(idx)
+            keys[offset:end] = beam_keys.take(idx)
         else:
             columns[_E, offset:end] = table.direction[idx].T
             columns[_JT, offset:end] = table.jacobian[idx, 0].T
@@ -1284,37 +1284,30 @@ def _gather_beams(columns, keys, beam):
         return _gather_columns(columns, beam)
     out = np.empty((_REFRACTED + 1, beam.size), dtype=np.float32)
     np.take(columns, beam, axis=1, out=out[:_G.start], mode="clip")  # (indices in range: no check, no buffer)
-    np.take(_exact_lookup_rows(), keys.take(beam), axis=1, out=out[_G.start:], mode="clip")
+    np.take(_exact_lookup(), keys.take(beam), axis=1, out=out[_G.start:], mode="clip")
     return out
 
 
-def _exact_rows(table):
-    """Rows :data:`_G` … :data:`_REFRACTED` of every beam of ``table``: ``(lookup, key)`` with
-    ``lookup`` (K, 12) float32 and ``key`` (B,) int16, the rows of beam b being
-    ``lookup[key[b]]``. A beam's rows depend only on its D6h element, entry and exit face and
-    whether it is refracted (3 072 combinations; the face normals do not depend on the aspect),
-    so a table keeps 2 bytes a beam instead of 48 (a 0.25° table's 5.7 M beams: 11 MB, not
-    277 MB), and :func:`_tiers` gathers from a table that stays in cache."""
+def _exact_keys(table):
+    """Per beam of ``table`` (B,) int16: its column of :func:`_exact_lookup`, which holds its
+    rows :data:`_G` … :data:`_REFRACTED`. A beam's rows depend only on its D6h element, entry
+    and exit face and whether it is refracted (3 072 combinations; the face normals do not
+    depend on the aspect), so a table keeps 2 bytes a beam instead of 48 (a 0.25° table's 5.7 M
+    beams: 11 MB, not 277 MB), and :func:`_gather_beams` gathers them from a lookup that stays
+    in cache."""
     def compute():
         g, _ = _group_elements(table)
         refracted = table.length > 1
         key = ((g.astype(np.int16) * N_FACES + table.entry_face) * N_FACES + table.exit_face) * 2 + refracted
-        return _exact_lookup(), key.astype(np.int16)
+        return key.astype(np.int16)
 
-    return table.cached("exit_rows", compute)
-
-
-@functools.cache
-def _exact_lookup_rows():
-    """:func:`_exact_lookup` transposed, (12, 24·8·8·2): rows :data:`_G` … :data:`_REFRACTED`."""
-    rows = np.ascontiguousarray(_exact_lookup().T)
-    rows.flags.writeable = False
-    return rows
+    return table.cached("exit_keys", compute)
 
 
 @functools.cache
 def _exact_lookup():
-    """(24·8·8·2, 12) float32: the exact layout's rows per (element, entry, exit, refracted)."""
+    """(12, 24·8·8·2) float32: the exact layout's rows :data:`_G` … :data:`_REFRACTED` per
+    (element, entry, exit, refracted), one column each (gathered by :func:`_gather_beams`)."""
     from .exit_geometry import D6H
 
     normals = HexPrism(1.0).normals
@@ -1330,6 +1323,7 @@ def _exact_lookup():
     rows[:, _GNE.start - base:_GNE.stop - base] = np.where(ok, gne, 0.0)
     rows[:, _NX.start - base:_NX.stop - base] = np.where(ok, normals[exit_], 0.0)
     rows[:, _REFRACTED - base] = refracted
+    rows = np.ascontiguousarray(rows.T)  # row by row, as the gathers read it
     rows.flags.writeable = False  # shared by every table
     return rows
 
