@@ -221,7 +221,8 @@ FOLD_L1_TOL = 2.0 * TEST_SETTINGS.column_kernel_tol
 @pytest.mark.parametrize("h_deg", [2.0, 25.0, 70.0])
 def test_columns_folded_into_one_class_give_the_unfolded_map(shared_table_cache, monkeypatch, h_deg):
     """A column axis has no sign: class 1's kernels are class 0's reversed, so both classes'
-    parts go into class 0's maps (half the anchors), the same map as integrating them apart."""
+    parts go into class 0's maps (half the anchors), where class 1's slots land on class 0's
+    (splatted once at twice the weight): the same map as integrating them apart."""
     import halo_addon.core.render_cone as rc
 
     table = _table(shared_table_cache, COLUMN, 2.0)

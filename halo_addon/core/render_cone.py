@@ -1043,9 +1043,15 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     planned = kern[:n_bands_dom] if fold else kern[:2 * n_bands_dom] if mirror else kern
     # Per slot v = class + 2·half: the kernel slot whose maps take its parts, and whether they go
     # in as mirror images (at −α): a half-1 kernel is its half 0's reverse (mirror); folded, class
-    # 1's half-0 kernel is class 0's reverse and its half-1 kernel equals class 0's.
+    # 1's half-0 kernel is class 0's reverse and its half-1 kernel equals class 0's. Folded, the
+    # slots pair up on the circle: slot 3 at α_b + π − β₀(π − θ) = α_b + β₀(θ) is slot 0, and slot
+    # 2 at −(α_b − β₀) is slot 1 at −(α_b + π + β₀(π − θ)) (mod 2π; β₀(π − θ) = π − β₀(θ)): a
+    # column's axis has no sign, so class 1's orientations are class 0's. Slots 0 and 1 are
+    # splatted once each at twice the weight (``twins``): half the impulses.
+    twins = 1.0
     if fold:
-        route = ((0, False), (0, True), (0, True), (0, False))
+        route = ((0, False), (0, True))
+        twins = 2.0
     elif mirror:
         route = ((0, False), (1, False), (0, True), (1, True))
     else:
@@ -1097,7 +1103,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
         # their D-impulses weighted by the kernel mass; slots sharing a kernel slot (the
         # folds) share them.
         picked = {}
-        for v in range(n_slots):
+        for v in range(len(route)):
             kslot, negate = route[v]
             cls, sign = v % 2, (0.0 if halves == 1 else (1.0 if v < 2 else -1.0))
             for dim, tent in ((False, q.alpha_tent), (True, q.alpha_tent and q.faint_alpha_tent)):
@@ -1106,7 +1112,7 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                     sel = np.flatnonzero((k >= 0) & (faint == dim))
                     kk = k[sel]
                     mass_k = faint_rows[3][jb[sel], kslot] if dim and faint_rows is not None else kmass_live[kk]
-                    picked[kslot, dim] = (sel, kk, rows8[sel], g8[sel] * mass_k[:, None])
+                    picked[kslot, dim] = (sel, kk, rows8[sel], g8[sel] * (twins * mass_k)[:, None])
                 sel, kk, rows_sel, g_sel = picked[kslot, dim]
                 if sel.size == 0:
                     continue
