@@ -424,6 +424,23 @@ def test_coarse_anchor_path_reproduces_the_fine_one_for_a_smooth_kernel():
 ACCUMULATOR_REL_TOL = 1e-12
 
 
+def test_anchor_maps_reuse_one_block_size_for_every_alpha_grid():
+    """Maps of anchors on coarser α grids are prefixes of full-size blocks: a block given back
+    (zeroed in the rows written) serves the next map of any grid, zero-filled."""
+    from halo_addon.core.render_cone import _AnchorMaps
+
+    rows, n_alpha = 6, 16
+    pool = _AnchorMaps(rows * n_alpha)
+    coarse = pool.take(rows * n_alpha // 4)
+    assert coarse.shape == (rows * 4,) and not coarse.any()
+    coarse.reshape(rows, -1)[1:4] = 7.0
+    pool.give_back(coarse, 1, 4, rows)
+    fine = pool.take(rows * n_alpha)
+    assert np.shares_memory(fine, coarse), "the block given back was not reused"
+    assert fine.shape == (rows * n_alpha,) and not fine.any()
+    assert not pool.spare
+
+
 def test_accumulator_convolves_each_row_with_its_kernel_whatever_the_span_and_empty_rows():
     """``add_raw`` is the circular α convolution of every row in ``lo:hi`` with the kernel
     (a direct sum here), rows outside the span left out, and maps added up: a span across

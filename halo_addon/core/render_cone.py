@@ -167,9 +167,14 @@ class ConeSettings:
         1.47 → 1.38 CPU-s (medians of six alternating rounds; the coarse tents cost part of what
         the FFTs save); S6 (standard metric, cone 5 λ + plates' lattice 2^20 on 0.5°): 0.478 →
         0.479 / 0.480 / 0.486 % at 0.005 / 0.01 / 0.02. Plates' kernels (≈ σ wide) stay fine at
-        0.01. Off by default: the references and every figure so far are on the fine grid,
-        and whole S6 renders are slower with it (five paired rounds in one process, two
-        threads, 2026-12-25: 1.11× the wall time, 1.07× the CPU).
+        0.01. Whole S6 renders were slower with it (1.11× the wall time, five paired rounds)
+        while coarse maps took blocks of their own size (:class:`_AnchorMaps`); with every
+        map a prefix of one block size (2026-12-25, after the folded slots' twins): a column
+        node 0.808× the CPU at 0.01, 0.836× at 0.005 (ten alternating rounds, one thread),
+        whole S6 renders at 0.01 0.87× and 0.99× in two sets of paired rounds (a noisy VM);
+        with ``column_arc_target_deg`` 0.8, 0.483 % at 0.724× the node's CPU and 0.917× the
+        render's wall time (eight paired rounds). Off by default: the references are on the
+        fine grid (their specifications take the defaults).
     max_alpha_decimation : int
         Coarsest α grid of an anchor map, in polar-grid steps.
     """
@@ -797,20 +802,23 @@ class _AnchorMaps(dict):
     """``anchor → [impulse map, lo, hi]`` of the anchors being splatted, and the maps of
     finished anchors zeroed again for the next ones: S6's column node allocates 39 maps of 30
     MB with at most 5 alive at once, and a fresh one either faults its pages in or (a block
-    glibc hands back) is zeroed whole by calloc, where only its span of rows was written."""
+    glibc hands back) is zeroed whole by calloc, where only its span of rows was written.
+    Every map is a prefix of a full-size block (an anchor on a coarser α grid takes a shorter
+    one), so the blocks are reused whatever mix of grids the anchors have."""
 
-    def __init__(self):
+    def __init__(self, full_size):
         super().__init__()
-        self.spare = {}  # size → zeroed maps
+        self.full_size = full_size
+        self.spare = []  # zeroed full-size blocks
 
     def take(self, size):
-        free = self.spare.get(size)
-        return free.pop() if free else np.zeros(size)
+        block = self.spare.pop() if self.spare else np.zeros(self.full_size)
+        return block[:size]
 
     def give_back(self, m, lo, hi, rows):
         """``m`` (rows × columns, flat) written only in its rows ``lo:hi``: zeroed, kept."""
         m.reshape(rows, -1)[max(lo, 0):min(hi, rows)] = 0.0
-        self.spare.setdefault(m.size, []).append(m)
+        self.spare.append(m if m.base is None else m.base)
 
 
 def _splat_groups(pending, size, impulses, kk, blends, span, coarse=None):
@@ -1086,8 +1094,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     faint_rows = _faint_row_groups(row_all_band, edges, kmap, kmass_live) if orientation.kind in q.faint_rows else None
     blends = ((lo_map, 1.0 - lam), (hi_map, lam))
     nearest = ((np.where(lam < 0.5, lo_map, hi_map), np.ones_like(lam)),)
-    pending = _AnchorMaps()  # anchor → [its impulse map so far, row span]
     size = accum.rows * n_alpha
+    pending = _AnchorMaps(size)  # anchor → [its impulse map so far, row span]
     for bands in np.split(live_bands, np.flatnonzero(np.diff(chunk)) + 1):
         if bands.size == 0:
             continue
