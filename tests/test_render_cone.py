@@ -360,6 +360,28 @@ def test_kernel_cache_returns_the_laws_own_kernels_read_only():
         a[0, 0, 0] = 1.0
 
 
+def test_plan_cache_returns_the_planners_own_anchors_read_only():
+    """The wavelength nodes of a spectral render share their kernels, so their anchor plan and
+    α grids: the cache hands back :func:`_plan_kernels`' and :func:`_alpha_decimation`'s
+    results, the same objects for equal kernels, new ones for other kernels or tolerances."""
+    from halo_addon.core.render_cone import _alpha_decimation, _cached_law_kernels, _cached_plan, _plan_kernels
+
+    s = _sun(25.0)
+    edges = np.linspace(0.0, math.pi, 181)
+    kern = np.asarray(_cached_law_kernels(COLUMN.orientation, s, edges, math.radians(0.5), 1 << 14)[0])
+    plan, factor = _cached_plan(kern, False, 1e-3, 1e-2, 8)
+    want = _plan_kernels(kern, False, 1e-3)
+    for got, ref in zip(plan, want):
+        assert np.array_equal(got, ref)
+    assert np.array_equal(factor, _alpha_decimation(want[5], 1e-2, 8))
+    again = _cached_plan(kern.copy(), False, 1e-3, 1e-2, 8)
+    assert again[0] is plan and again[1] is factor
+    assert _cached_plan(kern, False, 2e-3, 1e-2, 8)[0] is not plan
+    assert _cached_plan(kern[::-1].copy(), False, 1e-3, 1e-2, 8)[0] is not plan
+    with pytest.raises(ValueError):
+        plan[2][0] = 1
+
+
 # --- anchor maps on coarser α grids (ConeSettings.alpha_band_tol) ----------------------------
 
 def _wrapped_gaussian(n_alpha, sigma_deg):

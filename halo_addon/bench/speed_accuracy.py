@@ -106,7 +106,16 @@ def full_plan(name, scene):
                    for n in (1 << 20, 1 << 21)),
                  # … 1.2° long, on D rows of 0.125° (0.492 %; paired 0.89× the 0.8° point's time)
                  Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
-                         **dict(cone, cone_settings=(("column_arc_target_deg", 1.2), ("d_step_deg", 0.125))))]
+                         **dict(cone, cone_settings=(("column_arc_target_deg", 1.2), ("d_step_deg", 0.125)))),
+                 # both with the smooth anchor kernels on coarser α grids (alpha_band_tol 0.01;
+                 # 2026-12-25, since every anchor map is a prefix of one block size: 0.483 % at
+                 # 0.724× a column node's CPU, 0.494 % with the 1.2° parts on 0.125° rows)
+                 *(Setting("table", 1.0, n, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                           **dict(cone, cone_settings=(("alpha_band_tol", 0.01), ("column_arc_target_deg", 0.8))))
+                   for n in (1 << 20, 1 << 21)),
+                 Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                         **dict(cone, cone_settings=(("alpha_band_tol", 0.01), ("column_arc_target_deg", 1.2),
+                                                     ("d_step_deg", 0.125))))]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:

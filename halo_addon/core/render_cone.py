@@ -374,6 +374,32 @@ def _cached_law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples
     return hit
 
 
+#: Anchor plans (:func:`_plan_kernels`, :func:`_alpha_decimation`) of the last few kernel sets:
+#: a spectral render's wavelength nodes share their kernels (S6's column node: 50 ms of 0.9 s
+#: for the decimation probes alone).
+_PLAN_CACHE = {}
+PLAN_CACHE_SIZE = 8
+
+
+def _cached_plan(planned, roll, tol, alpha_band_tol, max_decimation):
+    """``(_plan_kernels(planned, roll, tol), _alpha_decimation(shapes, alpha_band_tol,
+    max_decimation))``, kept for its exact inputs (read-only arrays)."""
+    key = (planned.shape, planned.tobytes(), bool(roll), float(tol), float(alpha_band_tol), int(max_decimation))
+    with _KERNEL_LOCK:
+        hit = _PLAN_CACHE.get(key)
+    if hit is None:
+        plan = _plan_kernels(planned, roll, tol)
+        factor = _alpha_decimation(plan[5], alpha_band_tol, max_decimation)
+        for a in (*plan, factor):
+            a.setflags(write=False)
+        hit = (plan, factor)
+        with _KERNEL_LOCK:
+            while len(_PLAN_CACHE) >= PLAN_CACHE_SIZE:
+                _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
+            _PLAN_CACHE[key] = hit
+    return hit
+
+
 def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
     """Mass of the law's c-axis in bands of θ (from s) × bins of position angle about s.
 
@@ -821,47 +847,70 @@ class _AnchorMaps(dict):
         self.spare.append(m if m.base is None else m.base)
 
 
-def _splat_groups(pending, size, impulses, kk, blends, span, coarse=None):
-    """Add parts' impulses (``impulses()`` gives them, ``idx``, ``w``: (n, m); asked for once,
-    when a map takes them) of kernels ``kk`` into the anchor maps they blend: per ``(maps,
+def _splat_groups(pending, size, impulses, kk, blends, span, factor=None):
+    """Add parts' impulses of kernels ``kk`` into the anchor maps they blend: per ``(maps,
     share)`` of ``blends``, kernel k feeds map ``maps[k]`` with ``share[k]``.
+
+    ``impulses(f, sub)`` gives the impulses (``idx``, ``w``: (n, m)) of parts ``sub`` (indices
+    into ``kk``; None: all) on the α grid ``f`` times coarser than the polar grid; anchor g's
+    map is on grid ``factor[g]`` (all 1 when ``factor`` is None). Each grid's impulses are
+    computed once, for the parts that feed an anchor on it (a part feeds two anchors, and a
+    batch's anchors mix grids: computing every part on every grid met cost 40 % of the splat).
 
     ``pending`` (:class:`_AnchorMaps`) ``[g] = [map, lo, hi]``: anchor g's impulses so far and
     the span of polar rows they may touch, widened to ``span`` (the rows of every part splatted
-    now). ``coarse = (factor, row8, g8, x_alpha, n_alpha)`` (``row8`` the impulses' polar rows):
-    anchors with ``factor[g]`` > 1 take the parts' impulses on their coarser α grid instead
-    (:func:`_coarse_impulses`)."""
-    fine = []
-    coarse_done = {}
+    now)."""
+    groups = []
+    need = {}  # grid factor → parts that feed an anchor on it
     for maps, share in blends:
         gk = maps[kk]  # non-decreasing: bands in order, anchors in band order per slot
+        sk = share[kk]
+        fk = None if factor is None else factor[gk]
+        live = sk != 0.0
+        for f in ((1,) if fk is None else np.unique(fk[live])):
+            on = live if fk is None else live & (fk == f)
+            need[int(f)] = on if int(f) not in need else need[int(f)] | on
+        groups.append((gk, sk, fk))
+    made = {}
+    for f, mask in need.items():
+        if mask.all():
+            made[f] = (*impulses(f, None), None)
+        else:
+            sub = np.flatnonzero(mask)
+            made[f] = (*impulses(f, sub), np.cumsum(mask) - 1)  # part → its row in sub
+    for gk, sk, fk in groups:
         cuts = np.flatnonzero(np.diff(gk)) + 1
         for a0, a1 in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [kk.size]])):
-            sh = share[kk[a0:a1]]
+            sh = sk[a0:a1]
             live = np.flatnonzero(sh)
             if live.size == 0:
                 continue
             g = int(gk[a0])
-            f = 1 if coarse is None else int(coarse[0][g])
+            f = 1 if fk is None else int(fk[a0])
             if g not in pending:
                 pending[g] = [pending.take(size // f), span[0], span[1]]
             entry = pending[g]
             entry[1], entry[2] = min(entry[1], span[0]), max(entry[2], span[1])
-            if f > 1:
-                if f not in coarse_done:  # once per factor for all parts (a part feeds two anchors)
-                    coarse_done[f] = _coarse_impulses(coarse[1], coarse[2], coarse[3], coarse[4], f)
-                idx, w = coarse_done[f]
-            else:
-                if not fine:
-                    fine.extend(impulses())
-                idx, w = fine
+            idx, w, pos = made[f]
+            b0 = a0 if pos is None else int(pos[a0])  # the group's live parts are consecutive in sub
             # in place, cost ∝ impulses (a bincount of the whole map per group, and the sum of
             # two whole maps, cost ∝ map: 8 of S3's 26 CPU s at 1°)
             if live.size == sh.size:
-                scatter_add(entry[0], idx[a0:a1].ravel(), (w[a0:a1] * sh[:, None]).ravel())
+                b1 = b0 + sh.size
+                scatter_add(entry[0], idx[b0:b1].ravel(), (w[b0:b1] * sh[:, None]).ravel())
             else:
-                pick = a0 + live
+                pick = a0 + live if pos is None else pos[a0 + live]
                 scatter_add(entry[0], idx[pick].ravel(), (w[pick] * sh[live, None]).ravel())
+
+
+def _part_impulses(rows8, g8, x_alpha, n_alpha, tent, f, sub):
+    """``impulses(f, sub)`` of :func:`_splat_groups` for parts whose D-impulses sit at flat row
+    offsets ``rows8`` with weights ``g8`` and α at ``x_alpha`` (bins of the polar grid)."""
+    if sub is not None:
+        rows8, g8, x_alpha = rows8[sub], g8[sub], x_alpha[sub]
+    if f == 1:
+        return _alpha_impulses(rows8, g8, x_alpha, n_alpha, tent)
+    return _coarse_impulses(rows8 // n_alpha, g8, x_alpha, n_alpha, f)
 
 
 def _coarse_impulses(row8, g8, x_alpha, n_alpha, factor):
@@ -1065,8 +1114,8 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
     else:
         route = tuple((v, False) for v in range(2 * halves))
     tol = q.column_kernel_tol if orientation.kind == "column" else q.kernel_tol
-    src, shift, lo_map, hi_map, lam, shapes, kmass_live = _plan_kernels(planned, halves == 1, tol)
-    factor = _alpha_decimation(shapes, q.alpha_band_tol, q.max_alpha_decimation)
+    (src, shift, lo_map, hi_map, lam, shapes, kmass_live), factor = _cached_plan(
+        planned, halves == 1, tol, q.alpha_band_tol, q.max_alpha_decimation)
     decimated = bool(np.any(factor > 1))
 
     # Rows beyond D = 0 and π wide enough for every part's trapezoid (folded back at the end).
@@ -1130,12 +1179,9 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                 if negate:
                     a_v = -a_v
                 x_alpha = a_v / a_step + shift[kk]
-                fine_impulses = functools.partial(_alpha_impulses, rows_sel, g_sel, x_alpha, n_alpha, tent)
-                coarse = None
-                if decimated:
-                    coarse = (factor, rows_sel // n_alpha, g_sel, x_alpha, n_alpha)
-                _splat_groups(pending, size, fine_impulses, kk, nearest if (dim and q.faint_nearest_anchor) else blends,
-                              span, coarse)
+                impulses = functools.partial(_part_impulses, rows_sel, g_sel, x_alpha, n_alpha, tent)
+                _splat_groups(pending, size, impulses, kk, nearest if (dim and q.faint_nearest_anchor) else blends,
+                              span, factor if decimated else None)
         done = int(bands[-1])
         for g in [g for g in pending if last_use[g] <= done]:
             m, lo, hi = pending.pop(g)
