@@ -447,16 +447,18 @@ ACCUMULATOR_REL_TOL = 1e-12
 
 
 def test_anchor_maps_reuse_one_block_size_for_every_alpha_grid():
-    """Maps of anchors on coarser α grids are prefixes of full-size blocks: a block given back
-    (zeroed in the rows written) serves the next map of any grid, zero-filled."""
-    from halo_addon.core.render_cone import _AnchorMaps
+    """Maps of anchors on coarser α grids are prefixes of full-size blocks: a block whose rows
+    the accumulator read and cleared serves the next map of any grid, zero-filled."""
+    from halo_addon.core.render_cone import _AnchorMaps, _PolarAccumulator
 
-    rows, n_alpha = 6, 16
+    rows, n_alpha, f = 6, 16, 4
     pool = _AnchorMaps(rows * n_alpha)
-    coarse = pool.take(rows * n_alpha // 4)
-    assert coarse.shape == (rows * 4,) and not coarse.any()
+    coarse = pool.take(rows * n_alpha // f)
+    assert coarse.shape == (rows * n_alpha // f,) and not coarse.any()
     coarse.reshape(rows, -1)[1:4] = 7.0
-    pool.give_back(coarse, 1, 4, rows)
+    _PolarAccumulator(rows, n_alpha, 0).add_maps([(coarse, np.ones(n_alpha) / n_alpha, 1, 4, f)], clear=True)
+    assert not coarse.any(), "the accumulator did not clear the rows it read"
+    pool.give_back(coarse)
     fine = pool.take(rows * n_alpha)
     assert np.shares_memory(fine, coarse), "the block given back was not reused"
     assert fine.shape == (rows * n_alpha,) and not fine.any()
@@ -474,6 +476,7 @@ def test_accumulator_convolves_each_row_with_its_kernel_whatever_the_span_and_em
     rng = np.random.default_rng(11)
     acc = _PolarAccumulator(rows, n_alpha, 0)
     want = np.zeros((rows, n_alpha))
+    items = []
     shift = (np.arange(n_alpha)[:, None] - np.arange(n_alpha)[None, :]) % n_alpha  # [out, in]
     for lo, hi in ((5, rows - 3), (render_cone.ADD_ROW_BLOCK - 2, 2 * render_cone.ADD_ROW_BLOCK + 9)):
         m = np.zeros((rows, n_alpha))
@@ -483,8 +486,15 @@ def test_accumulator_convolves_each_row_with_its_kernel_whatever_the_span_and_em
         kernel = rng.random(n_alpha)
         acc.add_raw(m.ravel(), kernel, lo, hi)
         want[lo:hi] += m[lo:hi] @ kernel[shift].T
+        items.append((m.ravel().copy(), kernel, lo, hi, 1))
     got = np.fft.irfft(acc.acc_hat, n=n_alpha, axis=1)
     assert np.abs(got - want).max() <= ACCUMULATOR_REL_TOL * np.abs(want).max()
+    # the maps in one call, cleared as read: the same spectra to the bit, the spans zeroed
+    together = _PolarAccumulator(rows, n_alpha, 0)
+    together.add_maps(items, clear=True)
+    assert np.array_equal(together.acc_hat, acc.acc_hat)
+    for m, _, lo, hi, _ in items:
+        assert not m.reshape(rows, n_alpha)[lo:hi].any()
 
 
 #: The map moves by at most the tolerance of the anchors it decimates (L1, relative): each

@@ -659,33 +659,57 @@ class _PolarAccumulator:
         self.acc_hat = np.zeros((self.rows, n_alpha // 2 + 1), dtype=np.complex128)
 
     def add_raw(self, m, kernel, lo=0, hi=None, factor=1):
-        """Convolve impulse map ``m`` (flat) with ``kernel`` along α and add it; only its rows
-        ``lo:hi`` may hold impulses (S3 at 0.5°: 72 % of them, the padding mostly empty).
+        """:meth:`add_maps` of one map, left as it is."""
+        self.add_maps([(m, kernel, lo, hi, factor)])
+
+    def add_maps(self, items, clear=False):
+        """Convolve impulse maps along α with their kernels and add them: ``items`` of ``(m,
+        kernel, lo, hi, factor)``, ``m`` flat, only its rows ``lo:hi`` holding impulses (S3 at
+        0.5°: 72 % of them, the padding mostly empty); ``clear``: each map's rows ``lo:hi``
+        zeroed once read.
 
         ``factor`` > 1: ``m`` is on an α grid that many times coarser (tents at the coarse
         nodes, node j at fine position j·factor + (factor − 1)/2); its spectrum, with the node
         offset's phase, the coarse tent's mean response replaced by the fine one's and the
         kernel's (:func:`_coarse_filter`), is added to the accumulator's lowest
         ``n_α/(2·factor) + 1`` frequencies (the kernel holds nothing above them:
-        :func:`_alpha_decimation`)."""
-        hi = self.rows if hi is None else min(hi, self.rows)
-        lo = max(lo, 0)
-        if hi <= lo:
-            return
-        kernel_hat = np.fft.rfft(kernel)
-        filt = kernel_hat if factor == 1 else _coarse_filter(kernel_hat, self.n_alpha, factor)
-        m = m.reshape(self.rows, self.n_alpha // factor)
-        # Row blocks (their spectra stay in cache), empty rows skipped: S6's column maps hold
-        # impulses in 76 % of the rows of their spans. Each row's FFT is the same computed alone.
-        for a in range(lo, hi, ADD_ROW_BLOCK):
-            b = min(a + ADD_ROW_BLOCK, hi)
-            live = np.flatnonzero(m[a:b].any(axis=1))
-            if live.size == 0:
+        :func:`_alpha_decimation`).
+
+        By blocks of rows, every map's block in turn: a block of the spectra is read and written
+        once for all the maps, and a map's block is zeroed while in cache (the anchors a batch
+        of parts ends; a pass over the accumulator per map and one more over each map to zero it
+        cost memory bandwidth, which the two cores of a small machine share). Each row's FFT is
+        the same computed alone, and each spectrum bin takes the maps' terms in their order."""
+        work = []
+        for m, kernel, lo, hi, factor in items:
+            hi = self.rows if hi is None else min(hi, self.rows)
+            lo = max(lo, 0)
+            if hi <= lo:
                 continue
-            rows = slice(a, b) if live.size == b - a else a + live
-            spec = np.fft.rfft(m[rows], axis=1)
-            spec *= filt
-            self.acc_hat[rows, :filt.size] += spec
+            kernel_hat = np.fft.rfft(kernel)
+            filt = kernel_hat if factor == 1 else _coarse_filter(kernel_hat, self.n_alpha, factor)
+            work.append((m.reshape(self.rows, self.n_alpha // factor), filt, lo, hi))
+        if not work:
+            return
+        start = min(w[2] for w in work)
+        stop = max(w[3] for w in work)
+        # Row blocks (their spectra stay in cache), empty rows skipped: S6's column maps hold
+        # impulses in 76 % of the rows of their spans.
+        for a0 in range(start, stop, ADD_ROW_BLOCK):
+            b0 = min(a0 + ADD_ROW_BLOCK, stop)
+            for m, filt, lo, hi in work:
+                a, b = max(a0, lo), min(b0, hi)
+                if b <= a:
+                    continue
+                block = m[a:b]
+                live = np.flatnonzero(block.any(axis=1))
+                if live.size:
+                    rows = slice(a, b) if live.size == b - a else a + live
+                    spec = np.fft.rfft(m[rows], axis=1)
+                    spec *= filt
+                    self.acc_hat[rows, :filt.size] += spec
+                    if clear:
+                        block[:] = 0.0
 
     def masses(self, d_step):
         d2 = np.fft.irfft(self.acc_hat, n=self.n_alpha, axis=1)
@@ -841,9 +865,8 @@ class _AnchorMaps(dict):
         block = self.spare.pop() if self.spare else np.zeros(self.full_size)
         return block[:size]
 
-    def give_back(self, m, lo, hi, rows):
-        """``m`` (rows × columns, flat) written only in its rows ``lo:hi``: zeroed, kept."""
-        m.reshape(rows, -1)[max(lo, 0):min(hi, rows)] = 0.0
+    def give_back(self, m):
+        """``m``, zeroed again (:meth:`_PolarAccumulator.add_maps` with ``clear``), kept."""
         self.spare.append(m if m.base is None else m.base)
 
 
@@ -1183,13 +1206,13 @@ def cone_polar_map(table, orientation, s_world, path_filter=None, settings=None)
                 _splat_groups(pending, size, impulses, kk, nearest if (dim and q.faint_nearest_anchor) else blends,
                               span, factor if decimated else None)
         done = int(bands[-1])
-        for g in [g for g in pending if last_use[g] <= done]:
-            m, lo, hi = pending.pop(g)
-            accum.add_raw(m, shapes[g], lo, hi, int(factor[g]))
-            pending.give_back(m, lo, hi, accum.rows)
-    for g in sorted(pending):
-        m, lo, hi = pending.pop(g)
-        accum.add_raw(m, shapes[g], lo, hi, int(factor[g]))
+        ended = [g for g in pending if last_use[g] <= done]
+        if ended:
+            maps = [pending.pop(g) for g in ended]
+            accum.add_maps([(m, shapes[g], lo, hi, int(factor[g])) for g, (m, lo, hi) in zip(ended, maps)], clear=True)
+            for m, _, _ in maps:
+                pending.give_back(m)
+    accum.add_maps([(m, shapes[g], lo, hi, int(factor[g])) for g, (m, lo, hi) in sorted(pending.items())])
     mass = accum.masses(d_step)
     mass = mass + mass[:, ::-1]  # the mirrored images (f̃ is symmetric in β)
     return mass / _polar_bin_solid_angles(n_d, n_alpha), forward
