@@ -200,12 +200,16 @@ def test_no_nan_or_inf_for_any_kind_mixture_or_spectrum():
     assert np.all(np.isfinite(res.rgb)) and np.isfinite(res.forward_fraction)
 
 
-@pytest.mark.parametrize("view", ["equirect", "pinhole"])
-def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps(view):
+@pytest.mark.parametrize("view, float32_max", [("equirect", None), ("pinhole", None), ("equirect", 0)])
+def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps(view, float32_max, monkeypatch):
     """``mix``: the solar disk and binning are linear, so mixing before them changes nothing —
     nor does gathering the lattice laws' splats per wavelength and taking density and mirror
     image once per channel (the ``axes`` law, not mirror-symmetric, is gathered apart; a
-    pinhole view mirrors each splat instead, and samples the disk)."""
+    pinhole view mirrors each splat instead, and samples the disk) — whether the gathered
+    splats and channel sums are float32 (the default at these counts) or float64 (above
+    ``LATTICE_FLOAT32_MAX_ORIENTATIONS``)."""
+    if float32_max is not None:
+        monkeypatch.setattr(render_table, "LATTICE_FLOAT32_MAX_ORIENTATIONS", float32_max)
     from halo_addon.core.projection import PinholeProjection
     from halo_addon.core.scene import AxisLaw
     from halo_addon.core.spectrum import spectral_rgb_weights

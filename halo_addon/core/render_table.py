@@ -555,7 +555,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     # Lattice buffers mixed and cleared, for the next wavelength's task (a fresh 75 MB buffer of
     # S6's 3× grid per task is faulted in anew: 16 × 18 000 pages).
     spare_buffers = []
-    mix_scratch = np.empty(MIX_BLOCK)  # one for every wavelength and buffer (the consumers run on this thread)
+    # Float32 lattice buffers and channel sums for a mixed render of modest point counts
+    # (LATTICE_FLOAT32_MAX_ORIENTATIONS): half the memory traffic of the splats and the mixing.
+    buffer_dtype = np.float32 if q.orientations <= LATTICE_FLOAT32_MAX_ORIENTATIONS else np.float64
+    mix_scratch = np.empty(MIX_BLOCK, dtype=buffer_dtype)  # one for every wavelength and buffer (the consumers run on this thread)
     maps = np.zeros((n_values.size if mix is None else mix.shape[1], projection.height, projection.width))
     bin_cache = {}  # the lattice's wavelength bins, shared by the wavelengths' calls
     mixed_polar = {}  # (polar grid shape, cone settings) -> (C, nD, nα): the cone's mixed maps
@@ -623,7 +626,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
         grids = list(mixed_polar.items())
         mixed_polar.clear()
         # allocated on this thread (a worker's malloc arena would map and fault them in anew)
-        buffers = [[_SplatBuffer(fine) for _ in range(mix.shape[1])] for _ in grids]
+        # float32: a polar bin is about a fine pixel, so a pixel sums a few splats (LATTICE_FLOAT32_MAX_ORIENTATIONS)
+        buffers = [[_SplatBuffer(fine, np.float32) for _ in range(mix.shape[1])] for _ in grids]
 
         def work():
             return [polar_to_buffers(polar, s_world, fine, q_splat, buffers=b)
@@ -735,7 +739,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 buffers = {}
                 for _, _, mirrored in lattice_jobs:
                     if mirrored not in buffers:
-                        buffers[mirrored] = spare_buffers.pop() if spare_buffers else _SplatBuffer(fine)
+                        buffers[mirrored] = spare_buffers.pop() if spare_buffers else _SplatBuffer(fine, buffer_dtype)
 
                 def splat(jobs=tuple(lattice_jobs), buffers=buffers):
                     return [w * lattice(into=buffers[mirrored], scale=w)[1] for lattice, w, mirrored in jobs]
@@ -744,7 +748,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                     for mirrored, buf in buffers.items():
                         total = mixed_acc.get(mirrored)
                         if total is None and buf.hi > buf.lo:
-                            total = mixed_acc[mirrored] = [np.zeros(buf.acc.size) for _ in range(mix.shape[1])]
+                            total = mixed_acc[mirrored] = [np.zeros(buf.acc.size, dtype=buf.acc.dtype) for _ in range(mix.shape[1])]
                             layout[0] = buf
                         buf.drain_into(total, mix[li], mix_scratch)  # (S6: 16 λ × 3 channels over ~40 MB)
                         spare_buffers.append(buf)  # (layout[0] keeps only its layout in use)
@@ -786,6 +790,16 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     t_render = time.perf_counter() - t_start - t_tables
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
     return MethodResult(maps=maps.astype(np.float32), forward_fraction=forward, info=info, mixed=mix is not None)
+
+
+#: Most lattice points (all wavelengths) at which a mixed render splats its wavelengths' lattice
+#: buffers, and sums their colour channels, in float32 (else float64). A pixel's sum of c splats
+#: is then off by at most c·2⁻²⁴ of itself: S6's plates at 2^20 points put at most a few hundred
+#: splats of one wavelength in a pixel (≤ 3e-5), and the map moved by 2.3e-7 (largest pixel
+#: difference over the largest pixel) for 0.95× the CPU of a plates-only 16-λ render (eight
+#: alternating rounds, two threads, 2026-12-25; the splats and the mixing stream half the
+#: bytes). The references (S6: 2^25 points) stay in float64.
+LATTICE_FLOAT32_MAX_ORIENTATIONS = 1 << 22
 
 
 def _nothing():
@@ -1566,7 +1580,7 @@ _FAST_UFUNC_AT = tuple(int(p) for p in np.__version__.split(".")[:2]) >= (1, 25)
 
 
 def scatter_add(target, idx, w):
-    """``target[idx] += w`` in place, repeated indices summed (``target`` flat float64).
+    """``target[idx] += w`` in place, repeated indices summed (``target`` flat, float32 or 64).
 
     ``ufunc.at`` (numpy ≥ 1.25: an indexed fast path) costs in proportion to the points, with no
     map-sized result to allocate and add per call. Older numpy (a Blender that bundles one) has
@@ -1589,10 +1603,11 @@ class _SplatBuffer:
     Equirect and pinhole maps accumulate on the grid padded by one pixel all round, as
     ``projection.splat`` does, so a splat's four pixels are one base index plus fixed offsets
     (no wrap or clamp per point); :meth:`mass` folds the border back (equirect: wrapped in
-    longitude, clamped at the poles; pinhole: clamped).
+    longitude, clamped at the poles; pinhole: clamped). ``dtype``: the accumulator's (float32
+    where a pixel sums few enough splats: :data:`LATTICE_FLOAT32_MAX_ORIENTATIONS`).
     """
 
-    def __init__(self, projection):
+    def __init__(self, projection, dtype=np.float64):
         from .projection import EquirectProjection, PinholeProjection
 
         self.projection = projection
@@ -1601,9 +1616,9 @@ class _SplatBuffer:
         if self.fast:
             pw = self.width + 2
             self.offsets = np.array([0, 1, pw, pw + 1], dtype=np.intp)
-            self.acc = np.zeros((self.height + 2) * pw)
+            self.acc = np.zeros((self.height + 2) * pw, dtype=dtype)
         else:
-            self.acc = np.zeros(self.width * self.height)
+            self.acc = np.zeros(self.width * self.height, dtype=dtype)
         self.lo, self.hi = self.acc.size, 0  # the span of flat indices splatted so far
 
     def add(self, d, w):
@@ -1619,7 +1634,7 @@ class _SplatBuffer:
         """Splat weights ``w`` (N,) at directions given by components (N,) each, in their dtype.
 
         Pixel coordinates and tent fractions are computed in the components' dtype (float32 on
-        the lattice path); the four weights are accumulated in float64. ``more``: pairs
+        the lattice path); the four weights are accumulated in the buffer's dtype. ``more``: pairs
         (buffer, weights (N,)) of other buffers on the same projection to splat at the same
         points — the pixel coordinates and tents are computed once for all.
         """
@@ -1649,9 +1664,9 @@ class _SplatBuffer:
         index = (base[None, :] + self.offsets[:, None]).ravel()
         span = (int(base.min()), int(base.max()) + int(self.offsets[-1]) + 1) if base.size else None
         wx0 = 1.0 - x
-        weights = np.empty((4, x.size))
+        weights = np.empty((4, x.size), dtype=self.acc.dtype)
         for buf, w_b in ((self, w),) + tuple(more):
-            if buf.acc.shape != self.acc.shape:
+            if buf.acc.shape != self.acc.shape or buf.acc.dtype != self.acc.dtype:
                 raise ValueError("buffers splatted together must share their projection's layout")
             if valid is not None:
                 w_b = w_b[valid]
