@@ -63,6 +63,16 @@ def test_equirect_solid_angles_sum_to_four_pi():
     assert EquirectProjection(1440, 720).solid_angles().sum() == pytest.approx(4 * np.pi, rel=ROUNDING_REL)
 
 
+@pytest.mark.parametrize("size", [(1440, 720), (7, 5), (8, 5), (9, 4)])
+def test_equirect_median_solid_angle_is_the_pixels_median(size):
+    """The rows' median is the pixels' (every row holds W equal ones), for odd and even H and W;
+    the rows' solid angles broadcast to the pixels'."""
+    proj = EquirectProjection(*size)
+    assert proj.median_solid_angle() == np.median(proj.solid_angles())
+    np.testing.assert_array_equal(np.broadcast_to(proj.solid_angles_broadcast(), (size[1], size[0])),
+                                  proj.solid_angles())
+
+
 # --- pinhole ------------------------------------------------------------------------------
 
 

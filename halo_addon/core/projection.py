@@ -70,6 +70,14 @@ class _Projection:
     def solid_angles(self):  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def median_solid_angle(self):
+        """Median pixel solid angle, sr (the scale of a pixel)."""
+        return float(np.median(self.solid_angles()))
+
+    def solid_angles_broadcast(self):
+        """:meth:`solid_angles` or a smaller array that broadcasts to it (H, W)."""
+        return self.solid_angles()
+
     def pixel_directions(self):
         """Unit viewing directions at the pixel centres, world frame, shape (H, W, 3)."""
         x = np.arange(self.width) + 0.5
@@ -364,6 +372,15 @@ class EquirectProjection(_Projection):
         """Exact pixel solid angles, shape (H, W), sr; they sum to 4π."""
         row = equirect_row_solid_angle(self.width, self.height)
         return np.repeat(row[:, None], self.width, axis=1)
+
+    def median_solid_angle(self):
+        """Median pixel solid angle, sr: the rows' median, every row holding W pixels of one
+        solid angle (S6's 3× grid: 0.26 s for the median of 9.3 M pixels)."""
+        return float(np.median(equirect_row_solid_angle(self.width, self.height)))
+
+    def solid_angles_broadcast(self):
+        """The rows' solid angles, (H, 1) (a full (H, W) map of them is 75 MB on S6's 3× grid)."""
+        return equirect_row_solid_angle(self.width, self.height)[:, None]
 
     def _fold(self, q):
         """Wrap columns in longitude; clamp rows at the poles."""

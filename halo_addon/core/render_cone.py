@@ -1249,7 +1249,7 @@ def polar_to_buffers(p, s_world, projection, settings=None, buffers=None):
     omega = _polar_bin_solid_angles(n_d, n_alpha)
     mass = p * omega[None]
     q = settings or DEFAULT_SETTINGS
-    pixel = math.sqrt(float(np.median(projection.solid_angles()))) * q.splat_spacing_px
+    pixel = math.sqrt(projection.median_solid_angle()) * q.splat_spacing_px
     d_centre = (np.arange(n_d) + 0.5) * d_step
     k_d = max(1, int(math.ceil(d_step / pixel)))
     k_a = np.maximum(1, np.ceil(np.sin(d_centre) * a_step / pixel)).astype(np.int64)

@@ -1708,8 +1708,9 @@ class _SplatBuffer:
         return self.projection._fold(acc.reshape(self.height + 2, self.width + 2).copy())
 
     def density(self, acc=None):
-        omega = self.projection.solid_angles()
-        return np.divide(self.mass(acc), omega, out=np.zeros(omega.shape), where=omega > 0.0)
+        omega = self.projection.solid_angles_broadcast()
+        mass = self.mass(acc)
+        return np.divide(mass, omega, out=np.zeros(mass.shape), where=omega > 0.0)
 
 
 #: Rows per block of :func:`_sum_densities` (a block's temporaries a few MB on S6's 3× grid).
@@ -1741,7 +1742,7 @@ def _sum_densities(parts, mirror_columns, threads=None):
         return out
     proj = buf0.projection
     height, width = proj.height, proj.width
-    omega = proj.solid_angles()
+    omega = proj.solid_angles_broadcast()
     out = np.empty((height, width))
 
     def block(r0):
@@ -1754,7 +1755,7 @@ def _sum_densities(parts, mirror_columns, threads=None):
                 rows[0] = 0.0  # an image row of the block above, not padding
             if r1 < height:
                 rows[-1] = 0.0
-            d = np.divide(proj._fold(rows), om, out=np.zeros(om.shape), where=om > 0.0)
+            d = np.divide(proj._fold(rows), om, out=np.zeros((r1 - r0, width)), where=om > 0.0)
             if mirrored:
                 d = _mirror_mean(d, mirror_columns)
             total = d if total is None else np.add(total, d, out=total)
