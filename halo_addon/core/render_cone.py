@@ -1273,7 +1273,9 @@ def polar_to_buffers(p, s_world, projection, settings=None, buffers=None):
         r = rows[i]
         c, sd, ua = cos_d[r][:, :, None], sin_d[r][:, :, None], u[a][:, None, :, :]
         comps = [(c * s32[j] + sd * ua[..., j]).ravel() for j in range(3)]
-        ws = [np.repeat(mass[ch, r, a] / (k * k_d), k * k_d) for ch in range(n_c)]
+        ws = [mass[ch, r, a] / (k * k_d) for ch in range(n_c)]
+        if k * k_d > 1:
+            ws = [np.repeat(w, k * k_d) for w in ws]
         buffers[0].add_components(*comps, ws[0], more=tuple(zip(buffers[1:], ws[1:])))
     return buffers
 
