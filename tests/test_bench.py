@@ -264,3 +264,13 @@ def test_wavelength_share_floor_reaches_the_quality_label_and_json():
     plain = Setting("table", 1.0, 1 << 20)
     assert plain.quality().wavelength_share_floor == WAVELENGTH_SHARE_FLOOR
     assert "wavelength_share_floor" not in plain.as_dict()
+
+
+def test_chart_labels_abbreviate_every_part_of_a_label():
+    """The chart's annotations: the docstring's two examples, and the equal-shares suffix."""
+    from halo_addon.bench.chart import short_label
+
+    assert short_label("table cone 5 λ (column) 1° + lattice 2^21, random 0.5°") == "cone 5λ 1°+2^21 r0.5°"
+    assert (short_label("table cone 5 λ (column) 1° alpha_band_tol 0.01, column_arc_target_deg 0.8 + lattice "
+                        "2^20 on 0.5°, random 0.5°") == "cone 5λ 1° αtol0.01, arc0.8+2^20/0.5° r0.5°")
+    assert short_label("table cone 5 λ (column) 1° + lattice 2^20 on 0.5°, random 0.5°, equal λ shares").endswith(" eqλ")

@@ -430,11 +430,11 @@ def test_coarse_anchor_path_reproduces_the_fine_one_for_a_smooth_kernel():
     idx, w = _alpha_impulses(row8 * n_alpha, g8, x, n_alpha)
     m = np.zeros(rows * n_alpha)
     np.add.at(m, idx.ravel(), w.ravel())
-    fine.add_raw(m, kernel)
+    fine.add_maps([(m, kernel, 0, None, 1)])
     ci, cw = _coarse_impulses(row8, g8, x, n_alpha, f)
     mc = np.zeros(rows * n_alpha // f)
     np.add.at(mc, ci.ravel(), cw.ravel())
-    coarse.add_raw(mc, kernel, factor=f)
+    coarse.add_maps([(mc, kernel, 0, None, f)])
     a = np.fft.irfft(fine.acc_hat, n=n_alpha, axis=1)
     b = np.fft.irfft(coarse.acc_hat, n=n_alpha, axis=1)
     # row sums: the DC terms agree exactly (mass); the shapes to the tolerance
@@ -466,7 +466,7 @@ def test_anchor_maps_reuse_one_block_size_for_every_alpha_grid():
 
 
 def test_accumulator_convolves_each_row_with_its_kernel_whatever_the_span_and_empty_rows():
-    """``add_raw`` is the circular α convolution of every row in ``lo:hi`` with the kernel
+    """``add_maps`` is the circular α convolution of every row in ``lo:hi`` with the kernel
     (a direct sum here), rows outside the span left out, and maps added up: a span across
     several row blocks, rows empty in between and a block holding no impulse at all."""
     from halo_addon.core import render_cone
@@ -484,7 +484,7 @@ def test_accumulator_convolves_each_row_with_its_kernel_whatever_the_span_and_em
         live[render_cone.ADD_ROW_BLOCK:2 * render_cone.ADD_ROW_BLOCK] = False  # a whole empty block
         m[live] = rng.normal(size=(int(live.sum()), n_alpha)) * (rng.random((int(live.sum()), n_alpha)) < 0.2)
         kernel = rng.random(n_alpha)
-        acc.add_raw(m.ravel(), kernel, lo, hi)
+        acc.add_maps([(m.ravel(), kernel, lo, hi, 1)])  # one map at a time
         want[lo:hi] += m[lo:hi] @ kernel[shift].T
         items.append((m.ravel().copy(), kernel, lo, hi, 1))
     got = np.fft.irfft(acc.acc_hat, n=n_alpha, axis=1)

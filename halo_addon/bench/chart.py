@@ -20,12 +20,19 @@ _TABLE_SERIES = (
 
 #: Label abbreviations on the chart (the JSON and markdown keep the full labels).
 _SHORT = (("table ", ""), (" linear exits", " lin."), (" (column)", ""), (" + lattice ", "+"), (", random ", " r"),
-          (" λ", "λ"))
+          (", equal λ shares", " eqλ"), (" λ", "λ"), ("alpha_band_tol ", "αtol"), ("column_arc_target_deg ", "arc"),
+          ("column_kernel_tol ", "ktol"), ("grid ", "D×α "), (" on ", "/"))
+
+
+#: Panels with more table points than this label only the points on their error–time front.
+LABEL_ALL_UP_TO = 12
 
 
 def short_label(label):
     """A point's label as annotated on the chart: ``cone 5λ 1°+2^21 r0.5°`` for ``table cone 5 λ
-    (column) 1° + lattice 2^21, random 0.5°``."""
+    (column) 1° + lattice 2^21, random 0.5°``; ``cone 5λ 1° αtol0.01, arc0.8+2^20/0.5° r0.5°``
+    for ``table cone 5 λ (column) 1° alpha_band_tol 0.01, column_arc_target_deg 0.8 + lattice
+    2^20 on 0.5°, random 0.5°``."""
     for a, b in _SHORT:
         label = label.replace(a, b)
     return label
@@ -54,6 +61,15 @@ def write_chart(doc, path, time_key="time_s"):
     for ax, name in zip(axes.flat, names):
         s = doc["scenes"][name]
         pts = [p for p in s["points"] if time_key in p]
+        tables = [p for p in pts if p["method"] != "montecarlo"]
+        # A crowded panel (S6: 25 table points within a factor 3 of time) names only the points
+        # no other beats in both error and time; the markdown table lists them all.
+        named = tables if len(tables) <= LABEL_ALL_UP_TO else [
+            p for p in tables if not any(q[time_key] <= p[time_key] and q["error"] <= p["error"]
+                                         and (q[time_key], q["error"]) != (p[time_key], p["error"]) for q in tables)]
+        # … staggered downwards in order of time, so neighbours on the front do not overprint
+        step = 0 if len(named) == len(tables) else 7
+        named = {id(p): (3, 3 - step * i) for i, p in enumerate(sorted(named, key=lambda p: p[time_key]))}
         for method, label, keep, mk, line in _TABLE_SERIES:
             sel = [p for p in pts if p["method"] == method and keep(p["setting"])]
             if sel:
@@ -63,8 +79,9 @@ def write_chart(doc, path, time_key="time_s"):
                         label=label, lw=1.2 if line else 0.0, ls="-" if line else "none",
                         mfc="none" if not line else c)
                 for p in sel:
-                    ax.annotate(short_label(p["label"]), (p[time_key], 100 * p["error"]), fontsize=6,
-                                xytext=(3, 3), textcoords="offset points", color=c)
+                    if id(p) in named:
+                        ax.annotate(short_label(p["label"]), (p[time_key], 100 * p["error"]), fontsize=6,
+                                    xytext=named[id(p)], textcoords="offset points", color=c)
         mc = sorted((p for p in pts if p["method"] == "montecarlo"), key=lambda p: p["setting"]["rays"])
         c, mk = STYLE["montecarlo"]
         if mc:

@@ -160,7 +160,7 @@ class ConeSettings:
         kernel is smooth enough in α (a unit impulse's response moves by less than this L1
         fraction, :func:`_alpha_decimation`) takes its impulses, as tents, on an α grid up to
         ``max_alpha_decimation`` times coarser, whose spectrum feeds the low frequencies of
-        the fine accumulator (tents corrected to the fine grid's, :meth:`_PolarAccumulator.add_raw`):
+        the fine accumulator (tents corrected to the fine grid's, :meth:`_PolarAccumulator.add_maps`):
         its map, FFTs and accumulation shrink by that factor. S6's columns (1° table, sun 25°,
         one wavelength; 2026-12-25, a noisy VM): at 0.01, 31 of 39 anchor maps on grids 2–8×
         coarser, the polar map moved by 0.17 % (L1; 0.12 % after a disk-wide blur in D), per node
@@ -589,7 +589,7 @@ def _tent_response(k, n):
 
 
 def _coarse_filter(kernel_hat, n_alpha, factor):
-    """The spectrum :meth:`_PolarAccumulator.add_raw` multiplies a map's by when the map is on
+    """The spectrum :meth:`_PolarAccumulator.add_maps` multiplies a map's by when the map is on
     an α grid ``factor`` times coarser (``kernel_hat``: the kernel's rfft on the fine grid)."""
     n_c = n_alpha // factor
     k = np.arange(n_c // 2 + 1)
@@ -606,9 +606,9 @@ def _alpha_decimation(shapes, tol, max_factor):
     f (a divisor of n_α, ≤ ``max_factor``, ≥ 16 coarse bins) at which its map may be splatted
     (:attr:`ConeSettings.alpha_band_tol`); 1 where none qualifies or ``tol`` ≤ 0.
 
-    A factor qualifies when the coarse path (:func:`_coarse_impulses`, :meth:`_PolarAccumulator.add_raw`)
+    A factor qualifies when the coarse path (:func:`_coarse_impulses`, :meth:`_PolarAccumulator.add_maps`)
     gives a unit impulse's convolved response within ``tol`` in L1 of the fine path's
-    (:func:`_alpha_impulses`, :meth:`_PolarAccumulator.add_raw`), averaged over
+    (:func:`_alpha_impulses`, :meth:`_PolarAccumulator.add_maps`), averaged over
     :data:`DECIMATION_PROBES` sub-bin positions across a coarse cell: the map is linear in
     its impulses, so that is the fraction of the anchor's map the factor moves (its spectrum
     truncated at the coarse Nyquist frequency and the coarse tents' aliases, both)."""
@@ -645,7 +645,7 @@ def _alpha_decimation(shapes, tol, max_factor):
     return out
 
 
-#: Polar rows per FFT batch of :meth:`_PolarAccumulator.add_raw` (S6's column node, one
+#: Polar rows per FFT batch of :meth:`_PolarAccumulator.add_maps` (S6's column node, one
 #: wavelength, single thread, alternating rounds: 1.32 → 1.27 CPU-s at 128, 2026-12-25).
 ADD_ROW_BLOCK = 128
 
@@ -657,10 +657,6 @@ class _PolarAccumulator:
         self.n_d, self.n_alpha, self.pad = n_d, n_alpha, pad
         self.rows = n_d + 2 * pad
         self.acc_hat = np.zeros((self.rows, n_alpha // 2 + 1), dtype=np.complex128)
-
-    def add_raw(self, m, kernel, lo=0, hi=None, factor=1):
-        """:meth:`add_maps` of one map, left as it is."""
-        self.add_maps([(m, kernel, lo, hi, factor)])
 
     def add_maps(self, items, clear=False):
         """Convolve impulse maps along α with their kernels and add them: ``items`` of ``(m,
