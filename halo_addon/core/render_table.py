@@ -796,9 +796,10 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
 #: buffers, and sums their colour channels, in float32 (else float64). A pixel's sum of c splats
 #: is then off by at most c·2⁻²⁴ of itself: S6's plates at 2^20 points put at most a few hundred
 #: splats of one wavelength in a pixel (≤ 3e-5), and the map moved by 2.3e-7 (largest pixel
-#: difference over the largest pixel) for 0.95× the CPU of a plates-only 16-λ render (eight
-#: alternating rounds, two threads, 2026-12-25; the splats and the mixing stream half the
-#: bytes). The references (S6: 2^25 points) stay in float64.
+#: difference over the largest pixel) for 0.95× the CPU of a plates-only 16-λ render and, with
+#: the cone's channel buffers in float32 too, 0.80× the wall time of a whole S6 render (eight
+#: alternating rounds each, two threads, 2026-12-25: the splats, the mixing and the channels'
+#: densities stream half the bytes). The references (S6: 2^25 points) stay in float64.
 LATTICE_FLOAT32_MAX_ORIENTATIONS = 1 << 22
 
 
