@@ -358,20 +358,34 @@ _KERNEL_LOCK = threading.Lock()
 KERNEL_CACHE_SIZE = 8
 
 
+def _memo(cache, size, key, compute):
+    """``cache[key]``, else ``compute()`` stored there (the oldest entry dropped beyond ``size``),
+    under one lock: a spectral render's wavelengths run on worker threads, and the second to ask
+    waits for the first's result instead of computing it again."""
+    with _KERNEL_LOCK:
+        hit = cache.get(key)
+        if hit is None:
+            hit = compute()
+            while len(cache) >= size:
+                cache.pop(next(iter(cache)))
+            cache[key] = hit
+    return hit
+
+
+def _read_only(*arrays):
+    """The arrays, made read-only (results shared through a cache)."""
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
 def _cached_law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
     """:func:`law_kernels`, kept for its exact inputs (read-only result)."""
     s = np.asarray(s_world, dtype=float)
     e = np.asarray(edges_rad, dtype=float)
     key = (orientation, s.tobytes(), e.tobytes(), float(alpha_step_rad), int(samples))
-    with _KERNEL_LOCK:  # a spectral render's wavelengths run on worker threads
-        hit = _KERNEL_CACHE.get(key)
-        if hit is None:
-            hit = law_kernels(orientation, s, e, alpha_step_rad, samples)
-            hit.setflags(write=False)
-            while len(_KERNEL_CACHE) >= KERNEL_CACHE_SIZE:
-                _KERNEL_CACHE.pop(next(iter(_KERNEL_CACHE)))
-            _KERNEL_CACHE[key] = hit
-    return hit
+    return _memo(_KERNEL_CACHE, KERNEL_CACHE_SIZE, key,
+                 lambda: _read_only(law_kernels(orientation, s, e, alpha_step_rad, samples))[0])
 
 
 #: Anchor plans (:func:`_plan_kernels`, :func:`_alpha_decimation`) of the last few kernel sets:
@@ -385,19 +399,12 @@ def _cached_plan(planned, roll, tol, alpha_band_tol, max_decimation):
     """``(_plan_kernels(planned, roll, tol), _alpha_decimation(shapes, alpha_band_tol,
     max_decimation))``, kept for its exact inputs (read-only arrays)."""
     key = (planned.shape, planned.tobytes(), bool(roll), float(tol), float(alpha_band_tol), int(max_decimation))
-    with _KERNEL_LOCK:
-        hit = _PLAN_CACHE.get(key)
-    if hit is None:
-        plan = _plan_kernels(planned, roll, tol)
-        factor = _alpha_decimation(plan[5], alpha_band_tol, max_decimation)
-        for a in (*plan, factor):
-            a.setflags(write=False)
-        hit = (plan, factor)
-        with _KERNEL_LOCK:
-            while len(_PLAN_CACHE) >= PLAN_CACHE_SIZE:
-                _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
-            _PLAN_CACHE[key] = hit
-    return hit
+
+    def compute():
+        plan = _read_only(*_plan_kernels(planned, roll, tol))
+        return plan, _read_only(_alpha_decimation(plan[5], alpha_band_tol, max_decimation))[0]
+
+    return _memo(_PLAN_CACHE, PLAN_CACHE_SIZE, key, compute)
 
 
 def law_kernels(orientation, s_world, edges_rad, alpha_step_rad, samples):
@@ -886,9 +893,9 @@ def _splat_groups(pending, size, impulses, kk, blends, span, factor=None):
         sk = share[kk]
         fk = None if factor is None else factor[gk]
         live = sk != 0.0
-        for f in ((1,) if fk is None else np.unique(fk[live])):
+        for f in ((1,) if fk is None else np.unique(fk[live]).tolist()):
             on = live if fk is None else live & (fk == f)
-            need[int(f)] = on if int(f) not in need else need[int(f)] | on
+            need[f] = need[f] | on if f in need else on
         groups.append((gk, sk, fk))
     made = {}
     for f, mask in need.items():
