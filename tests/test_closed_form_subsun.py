@@ -75,11 +75,13 @@ def subsun_closed_form(sigma_rad, elevation_rad, width, height):
 
 
 #: (tilt σ, sun elevation) in degrees, and the window L1 the renderer must stay within, per
-#: integrator (0.5° tables). Measured 2026-12-22 at the 3× grid (render_table.DEFAULT_SUPERSAMPLE):
-#: lattice 3.14 % / 0.94 %, cone 3.52 % / 1.27 %; the former 2× grid gave 6.60 / 1.91 and
-#: 6.58 / 2.24 %, and any grid blur grows these. Tolerances: the measured value plus the
-#: reference's own error (above) and the lattice's noise at 2^18 (0.1 %).
-CASES = {(0.5, 10.0): {"lattice": 0.040, "cone": 0.045}, (1.0, 20.0): {"lattice": 0.0135, "cone": 0.017}}
+#: integrator (0.5° tables). Measured 2026-12-25 at the 3× grid (render_table.DEFAULT_SUPERSAMPLE)
+#: with the splats' blur taken out (TableQuality.splat_deblur, the default): lattice 1.17 % /
+#: 0.45 %, cone 1.66 % / 0.92 %; with the blur kept 3.37 / 1.06 % and 3.74 / 1.32 % (2026-12-22:
+#: 3.14 / 0.94, 3.52 / 1.27), on the former 2× grid 6.8 / 2.0 and 6.8 / 2.3 %, deblurred there
+#: 2.5 / 0.77 %. Tolerances: the measured value plus the reference's own error (above) and the
+#: lattice's noise at 2^18 (0.1 %).
+CASES = {(0.5, 10.0): {"lattice": 0.020, "cone": 0.025}, (1.0, 20.0): {"lattice": 0.0085, "cone": 0.0125}}
 #: The window's power against the closed form's (table cells at 0.5°: the power gradient's
 #: first-order model; measured within 6e-5).
 POWER_RTOL = 1e-3
@@ -96,12 +98,17 @@ def test_subsun_matches_its_closed_form(sigma_deg, elevation_deg):
     scene = Scene(sun=Sun(math.radians(elevation_deg), math.radians(90.0), DISK_RAD),
                   populations=(Population(ASPECT, Orientation("plate", math.radians(sigma_deg)), 1.0),),
                   optics=Optics(refractive_index=N_ICE), path_filter=("reflection",))
-    for integrator, tol in CASES[sigma_deg, elevation_deg].items():
-        q = TableQuality("test", 0.5, 1 << 18 if integrator == "lattice" else 1, integrator)
+    errors = {}
+    for integrator, deblur in [(k, True) for k in CASES[sigma_deg, elevation_deg]] + [("lattice", False)]:
+        q = TableQuality("test", 0.5, 1 << 18 if integrator == "lattice" else 1, integrator, splat_deblur=deblur)
         m = render_table(scene, EquirectProjection(width, height), [N_ICE], quality=q).maps[0].astype(np.float64)
         assert np.all(np.isfinite(m))
         power = float((m * omega)[window].sum())
-        err = float(np.abs(m - ref)[window] @ omega[window]) / ref_power
-        print(f"σ {sigma_deg}° sun {elevation_deg}° {integrator}: window L1 {100 * err:.3f} %, power ratio {power / ref_power:.6f}")
+        err = errors[integrator, deblur] = float(np.abs(m - ref)[window] @ omega[window]) / ref_power
+        print(f"σ {sigma_deg}° sun {elevation_deg}° {integrator} deblur {deblur}: window L1 {100 * err:.3f} %, "
+              f"power ratio {power / ref_power:.6f}")
         assert power == pytest.approx(ref_power, rel=POWER_RTOL)
-        assert err < tol, (integrator, err)
+        if deblur:
+            assert err < CASES[sigma_deg, elevation_deg][integrator], (integrator, err)
+    # the splats' blur is what most of the lattice's error was: kept, the window's error is 2.3× or more
+    assert errors["lattice", False] > 2.0 * errors["lattice", True]

@@ -405,3 +405,69 @@ def test_threaded_row_blocks_give_the_same_map_to_the_bit(threads, monkeypatch):
         np.testing.assert_array_equal(op(p, angle), one)
         monkeypatch.undo()
         monkeypatch.setattr(maps, "APPLY_BLOCK_ROWS", 16)
+
+
+# --- the splats' blur taken out with the disk (splat_blur_px2) ----------------------------
+
+#: The disk kernel's per-pixel quadrature error (~0.3 % when ρ is a few pixels, the docstring's
+#: brute-force comparison) moves its second moment by less than this fraction.
+SECOND_MOMENT_REL = 0.01
+
+
+def test_deblurred_disk_of_bilinear_splats_has_the_disk_s_second_moment():
+    """A point splatted bilinearly on the pixel centres, read as pixel means, spreads by
+    f(1 − f) + 1/12 pixels² per axis (1/4 on average over its sub-pixel place f,
+    maps.SPLAT_BLUR_PX2). The exact answer for a point is the disk (variance ρ²/4 per axis,
+    flat near the equator) seen through the output pixels (+1/12): with the splat's blur taken
+    out, the mean second moment over an 8 × 8 set of sub-pixel places is that; without, 1/4
+    more (≈ 11 % here: ρ = 3 pixels)."""
+    from halo_addon.core.maps import SPLAT_BLUR_PX2
+
+    H, W = 360, 720  # 0.5° pixels
+    rho_px = 3.0
+    d = np.radians(2 * rho_px * 0.5)
+    om = omega(H, W)
+    cols, rows = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    want = rho_px ** 2 / 4 + 1.0 / 12.0
+    got = {0.0: [], SPLAT_BLUR_PX2: []}
+    for fx in (np.arange(8) + 0.5) / 8:
+        for fy in (np.arange(8) + 0.5) / 8:
+            x0, y0 = 300.5 + fx, 179.5 + fy  # between four pixel centres, at the equator
+            p = np.zeros((H, W))
+            jx, jy = int(np.floor(x0 - 0.5)), int(np.floor(y0 - 0.5))
+            tx, ty = x0 - 0.5 - jx, y0 - 0.5 - jy
+            for dy, wy in ((0, 1 - ty), (1, ty)):
+                for dx, wx in ((0, 1 - tx), (1, tx)):
+                    p[jy + dy, jx + dx] += wx * wy / om[jy + dy, 0]
+            for v in got:
+                q = convolve_solar_disk(p, d, splat_blur_px2=v) * om
+                got[v].append(((q * (cols - x0) ** 2).sum() / q.sum(), (q * (rows - y0) ** 2).sum() / q.sum()))
+    deblurred = np.mean(got[SPLAT_BLUR_PX2], axis=0)
+    plain = np.mean(got[0.0], axis=0)
+    np.testing.assert_allclose(deblurred, want, rtol=SECOND_MOMENT_REL)
+    np.testing.assert_allclose(plain, want + SPLAT_BLUR_PX2, rtol=SECOND_MOMENT_REL)
+
+
+@pytest.mark.parametrize("H, W, k, band", [(90, 180, 3, (0, 4)), (45, 75, 5, (30, 45)), (96, 192, 2, (40, 41))])
+def test_deblurred_disk_conserves_keeps_constants_and_bins(H, W, k, band, monkeypatch):
+    """The taps move mass between neighbouring pixels only (across rows in flux form, none past
+    the poles): the integral is kept to rounding, a constant stays constant, and the binned
+    pass equals binning the full one for any row blocks and threads; light up to a pole, odd
+    sizes and one lit row included."""
+    import halo_addon.core.maps as maps
+
+    monkeypatch.setattr(maps, "APPLY_BLOCK_ROWS", 7)
+    rng = np.random.default_rng(H)
+    p = np.zeros((H, W, 2))
+    p[band[0]:band[1]] = rng.random((band[1] - band[0], W, 2)) ** 4
+    d = np.radians(3.0)
+    q = convolve_solar_disk(p, d, splat_blur_px2=0.25)
+    np.testing.assert_allclose(integral(q), integral(p), rtol=ROUNDING_REL * 100)
+    np.testing.assert_allclose(convolve_solar_disk(np.full((H, W), 2.0), d, splat_blur_px2=0.25), 2.0, rtol=ROUNDING_REL)
+    want = bin_equirect(q, k)
+    for threads in (1, 3):
+        got = convolve_solar_disk(p, d, threads=threads, bin_factor=k, splat_blur_px2=0.25)
+        np.testing.assert_allclose(got, want, rtol=0, atol=ROUNDING_REL * np.abs(want).max())
+    assert np.abs(q - convolve_solar_disk(p, d)).max() > 1e-3 * np.abs(q).max()  # it does sharpen
+    with pytest.raises(ValueError):
+        convolve_solar_disk(p, d, splat_blur_px2=-0.1)

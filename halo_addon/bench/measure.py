@@ -56,6 +56,7 @@ class Setting:
     random_table_resolution_deg: float | None = None  # table: TableQuality.random_table_resolution_deg
     lattice_table_resolution_deg: float | None = None  # table: TableQuality.lattice_table_resolution_deg
     wavelength_share_floor: float | None = None  # table: TableQuality.wavelength_share_floor (1: equal shares)
+    splat_deblur: bool | None = None  # table: TableQuality.splat_deblur (its default when None)
 
     def label(self, random_only=False):
         base = self._label(random_only)
@@ -66,7 +67,15 @@ class Setting:
         if self.wavelength_share_floor is not None:
             floor = self.wavelength_share_floor
             base = f"{base}, {'equal λ shares' if floor >= 1.0 else f'λ share floor {floor:g}'}"
-        return base if self.supersample is None else f"{base} {self.supersample}× grid"
+        if self.supersample is not None:
+            base = f"{base} {self.supersample}× grid"
+        return f"{base}, splats not deblurred" if self.splat_deblur is False else base
+
+    def deblurred(self):
+        """Whether a ``table`` setting takes its splats' blur out (TableQuality.splat_deblur)."""
+        if self.method != "table":
+            return False
+        return TableQuality.splat_deblur if self.splat_deblur is None else bool(self.splat_deblur)
 
     def _label(self, random_only):
         if self.method == "table":
@@ -75,13 +84,13 @@ class Setting:
             grid = _cone_grid_label(self.cone_settings)
             fine, grid = (grid, "") if grid == " fine" else ("", grid)
             nodes = "" if self.cone_wavelengths is None else f" {self.cone_wavelengths} λ"
-            if self.integrator == "cone" and self.cone_kinds is not None:
-                return (f"table cone{fine}{nodes} ({'+'.join(self.cone_kinds)}) {self.table_resolution_deg:g}°{grid} "
-                        f"+ lattice 2^{int(round(np.log2(self.orientations)))}")
-            if self.integrator == "cone":
-                return f"table cone{nodes} {self.table_resolution_deg:g}°{fine}{grid}"
             tiers = "" if self.beam_tiers is None else (" exact" if tuple(self.beam_tiers) == EXACT_TIERS else
                                                        " tiers " + "/".join(str(st) for _, st in self.beam_tiers))
+            if self.integrator == "cone" and self.cone_kinds is not None:
+                return (f"table cone{fine}{nodes} ({'+'.join(self.cone_kinds)}) {self.table_resolution_deg:g}°{grid} "
+                        f"+ lattice 2^{int(round(np.log2(self.orientations)))}{tiers}")
+            if self.integrator == "cone":
+                return f"table cone{nodes} {self.table_resolution_deg:g}°{fine}{grid}"
             exits = "" if self.exit_model is None else f" {self.exit_model} exits"
             return f"table {self.table_resolution_deg:g}° 2^{int(round(np.log2(self.orientations)))}{tiers}{exits}"
         if self.method == "montecarlo":
@@ -114,6 +123,8 @@ class Setting:
             d["lattice_table_resolution_deg"] = float(self.lattice_table_resolution_deg)
         if self.wavelength_share_floor is not None:
             d["wavelength_share_floor"] = float(self.wavelength_share_floor)
+        if self.deblurred():  # (absent: off, as every setting before it existed)
+            d["splat_deblur"] = True
         return d
 
     def quality(self):
@@ -126,6 +137,8 @@ class Setting:
             extra["lattice_table_resolution_deg"] = float(self.lattice_table_resolution_deg)
         if self.wavelength_share_floor is not None:
             extra["wavelength_share_floor"] = float(self.wavelength_share_floor)
+        if self.splat_deblur is not None:
+            extra["splat_deblur"] = bool(self.splat_deblur)
         return TableQuality("bench", float(self.table_resolution_deg), int(self.orientations),
                             self.integrator or "lattice", self.beam_tiers, int(self.lattice_offset or 0),
                             cone_kinds=self.cone_kinds, cone_settings=tuple(self.cone_settings),

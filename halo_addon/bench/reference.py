@@ -55,6 +55,11 @@ INDEPENDENT_DIR = os.environ.get(
 REFERENCE_MAP_VERSION = 8
 #: The version the monochrome references (S1–S5) were built at: nothing since moved them.
 MONOCHROME_MAP_VERSION = 7
+#: The references' splats keep their blur (render_table.TableQuality.splat_deblur, on by default
+#: since 2026-12-25): they were built without it, and their keys, which name it only when on,
+#: still find them. Their 4× grid's blur is part of every figure's error (S6 at the 0.483 %
+#: point: 0.474 % deblurred on 3×, 0.469 % on 2×), a rebuild with it would lower that.
+REFERENCE_SPLAT_DEBLUR = False
 #: Lattice offset of the references built on the scrambled lattice (S3, S6); their check is offset + 1.
 REFERENCE_LATTICE_OFFSET = 1000
 #: Monte Carlo rays per refractive index for the coarse cross-check (monochrome scenes).
@@ -115,20 +120,21 @@ def full_reference_specs():
     """
     specs = {}
     x = EXACT_TIERS  # oriented references thin no beams
-    ss = REFERENCE_SUPERSAMPLE
+    ss = dict(supersample=REFERENCE_SUPERSAMPLE, splat_deblur=REFERENCE_SPLAT_DEBLUR)
     # Lattice offsets of the rebuilt references (S3, S6): no benchmark point shares them, and
     # the check is an independent replicate, so the difference bounds the reference's own error
     # (against its own first half it over-read: S3 1.03 % where a replicate differed by 0.65 %).
     ref_offset, check_offset = REFERENCE_LATTICE_OFFSET, REFERENCE_LATTICE_OFFSET + 1
     for name, (scene, _) in build_scenes().items():
         if is_random_only(scene):
-            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1), Setting("table", 0.5, 1), CROSSCHECK_RAYS,
+            off = dict(splat_deblur=REFERENCE_SPLAT_DEBLUR)  # (no splats: a random profile's pixel means)
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1, **off), Setting("table", 0.5, 1, **off), CROSSCHECK_RAYS,
                                         map_version=MONOCHROME_MAP_VERSION)
         elif scene.optics.spectral:
             # 0.25° tables; the lattice for the plates (2^21 orientations per wavelength, unsplit
             # noise), the cone on a refined polar grid for the columns, the random profile exact.
             n = SPECTRAL_PLATE_ORIENTATIONS_PER_INDEX * S6_WAVELENGTHS
-            mixed = dict(integrator="cone", cone_kinds=("column",), beam_tiers=x, supersample=ss)
+            mixed = dict(integrator="cone", cone_kinds=("column",), beam_tiers=x, **ss)
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, n, cone_settings=FINE_CONE, lattice_offset=ref_offset,
                                                       **mixed),
                                         Setting("table", 0.25, n // 2, lattice_offset=check_offset, **mixed),
@@ -136,24 +142,26 @@ def full_reference_specs():
         elif name == "S3":
             # 2^26: 31 min CPU on this machine (2026-12-15, under load 3), its check 2^24 another 8.
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 26, beam_tiers=x, lattice_offset=ref_offset,
-                                                      supersample=ss),
+                                                      **ss),
                                         Setting("table", 0.25, 1 << 24, beam_tiers=x, lattice_offset=check_offset,
-                                                supersample=ss),
+                                                **ss),
                                         CROSSCHECK_RAYS, map_version=MONOCHROME_MAP_VERSION)
         elif name in PAPER_SCENES:
-            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x, supersample=ss),
-                                        Setting("table", 0.25, 1 << 20, beam_tiers=x, supersample=ss), CROSSCHECK_RAYS,
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 21, beam_tiers=x, **ss),
+                                        Setting("table", 0.25, 1 << 20, beam_tiers=x, **ss), CROSSCHECK_RAYS,
                                         map_version=MONOCHROME_MAP_VERSION)
         else:
-            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 22, beam_tiers=x, supersample=ss),
-                                        Setting("table", 0.25, 1 << 21, beam_tiers=x, supersample=ss), CROSSCHECK_RAYS,
+            specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1 << 22, beam_tiers=x, **ss),
+                                        Setting("table", 0.25, 1 << 21, beam_tiers=x, **ss), CROSSCHECK_RAYS,
                                         map_version=MONOCHROME_MAP_VERSION)
     return specs
 
 
 def quick_reference_spec(name="S2"):
     """The CI reference: 720×360, (2°, 2^15), checked against (2°, 2^14), 2^16 MC rays."""
-    return ReferenceSpec(name, Setting("table", 2.0, 1 << 15), Setting("table", 2.0, 1 << 14), 1 << 16, 720, 360,
+    off = REFERENCE_SPLAT_DEBLUR
+    return ReferenceSpec(name, Setting("table", 2.0, 1 << 15, splat_deblur=off), Setting("table", 2.0, 1 << 14, splat_deblur=off),
+                         1 << 16, 720, 360,
                          map_version=MONOCHROME_MAP_VERSION)
 
 

@@ -44,6 +44,12 @@ DEFAULT_OUT = os.path.join("out", "bench")
 MC_SLOPE_VALID = -0.3
 
 
+#: S6's thinner beam tiers (BEAM_TIERS with 1e-3 … 3e-3 at stride 4 and the faintest at 32 / 128):
+#: against BEAM_TIERS at the 0.483 % point, 0.494 % (0.491 % on a second lattice offset)
+#: for 0.84–0.97× the render's time (two sets of paired rounds on a noisy VM, 2026-12-25).
+THIN_TIERS = ((1e-2, 1), (3e-3, 2), (1e-3, 4), (1e-4, 32), (0.0, 128))
+
+
 def full_plan(name, scene):
     """The full run's settings for one scene (list of :class:`Setting`).
 
@@ -115,7 +121,19 @@ def full_plan(name, scene):
                    for n in (1 << 20, 1 << 21)),
                  Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
                          **dict(cone, cone_settings=(("alpha_band_tol", 0.01), ("column_arc_target_deg", 1.2),
-                                                     ("d_step_deg", 0.125))))]
+                                                     ("d_step_deg", 0.125)))),
+                 # every point above takes its splats' blur out with the disk (TableQuality.
+                 # splat_deblur, 2026-12-25); the 0.483 % point without it, and on the 2× grid the
+                 # deblur makes good enough for S6 (0.469 %, 0.85× the 3×'s time) …
+                 *(Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5,
+                           **dict(cone, cone_settings=(("alpha_band_tol", 0.01), ("column_arc_target_deg", 0.8))), **extra)
+                   for extra in (dict(splat_deblur=False), dict(supersample=2))),
+                 # … there with the 1.2° parts on 0.125° rows, and faint beams thinned further
+                 # (BEAM_TIERS with 1e-3 … 3e-3 at stride 4: 0.84–0.97× the time, +0.011 %)
+                 *(Setting("table", 1.0, 1 << 20, cone_wavelengths=5, lattice_table_resolution_deg=0.5, supersample=2,
+                           **dict(cone, cone_settings=(("alpha_band_tol", 0.01), ("column_arc_target_deg", 1.2),
+                                                       ("d_step_deg", 0.125))), **extra)
+                   for extra in (dict(), dict(beam_tiers=THIN_TIERS)))]
     elif name in PAPER_SCENES:
         table = [Setting("table", 2.0, 1 << 16), Setting("table", 1.0, 1 << 18), Setting("table", 0.5, 1 << 20)]
     else:
@@ -127,7 +145,9 @@ def full_plan(name, scene):
                  # the first-order exit directions of sessions before the exact ones
                  Setting("table", 1.0, 1 << 19, exit_model="linear"), Setting("table", 0.5, 1 << 19, exit_model="linear"),
                  # the map grid (TableQuality.supersample): the former 2× and the references' 4×
-                 Setting("table", 0.5, 1 << 19, supersample=2), Setting("table", 0.5, 1 << 19, supersample=4)]
+                 Setting("table", 0.5, 1 << 19, supersample=2), Setting("table", 0.5, 1 << 19, supersample=4),
+                 # the splats' blur kept (TableQuality.splat_deblur, on by default since 2026-12-25)
+                 Setting("table", 0.5, 1 << 19, splat_deblur=False)]
         if all(p.orientation.kind in ("plate", "column") for p in scene.populations):
             # The opt-in cone integration (no orientation count).
             table += [Setting("table", r, 1, integrator="cone") for r in (1.0, 0.7, 0.5)]

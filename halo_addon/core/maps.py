@@ -81,7 +81,24 @@ def _balance(R, offsets, target):
 APPLY_BLOCK_ROWS = 256
 
 
-def _apply(p, spectra, offsets, omega_row, threads=None, bin_factor=1):
+def _sharpening(H, W, omega_row, a):
+    """Coefficients of :func:`_apply`'s pre-sharpening by ``a``: rows ``(c0, c_up, c_down)``
+    (H,) each and the along-row factor (W//2 + 1,).
+
+    Along a row (periodic, uniform): the taps (−a, 1 + 2a, −a), in Fourier space
+    ``1 + 2a(1 − cos 2πm/W)``. Across rows, in flux form on the masses ``m_r = p_r Ω_r``:
+    ``m'_r = m_r + a Σ_{r' = r ± 1} ω_{rr'} (p_r − p_r')`` with ``ω_{rr'} = (Ω_r + Ω_r')/2``
+    and none beyond the poles, so every flux leaves one row and enters its neighbour (the total
+    is kept exactly) and a constant map stays constant; where Ω is locally uniform these are
+    the taps (−a, 1 + 2a, −a) again. Each axis's taps have variance −2a (pixels²)."""
+    w_pair = 0.5 * (omega_row[:-1] + omega_row[1:])  # between rows r and r + 1
+    up = np.concatenate([[0.0], w_pair]) / omega_row  # neighbour r − 1
+    down = np.concatenate([w_pair, [0.0]]) / omega_row  # neighbour r + 1
+    along = 1.0 + 2.0 * a * (1.0 - np.cos(2.0 * np.pi * np.arange(W // 2 + 1) / W))
+    return 1.0 + a * (up + down), -a * up, -a * down, along
+
+
+def _apply(p, spectra, offsets, omega_row, threads=None, bin_factor=1, sharpen=0.0):
     """q_i = (1/Ω_i) Σ_k S_hat[i, k] * rfft(p)[i + off_k], back to real space.
 
     ``spectra`` holds the real kernel spectra of the northern rows only, (H/2, n_offsets, M)
@@ -103,6 +120,11 @@ def _apply(p, spectra, offsets, omega_row, threads=None, bin_factor=1):
     the box taken and decimated in Fourier space (:func:`_box_decimated_irfft`), one inverse FFT
     of W/k points per block row instead of k of W, and no fine map (S6's 3× grid: 75 MB per
     channel, then binned).
+
+    ``sharpen`` a > 0: ``p`` is first sharpened by three taps per axis, (−a, 1 + 2a, −a) in
+    effect (:func:`_sharpening`: conservative across rows), each block's input rows from their
+    spectra and those of their two neighbours: the kernel is applied to a map whose blur of
+    variance 2a pixels² per axis is taken out to second order.
     """
     H, W = p.shape[:2]
     k_bin = int(bin_factor)
@@ -117,6 +139,9 @@ def _apply(p, spectra, offsets, omega_row, threads=None, bin_factor=1):
     if filled.size:
         reach = max(abs(off) for off in offsets)
         r0, r1 = int(filled[0]), int(filled[-1]) + 1
+        if sharpen:
+            c0, c_up, c_down, along = _sharpening(H, W, omega_row, float(sharpen))
+            r0, r1 = max(0, r0 - 1), min(H, r1 + 1)  # the sharpened map's rows that hold light
         o0, o1 = max(0, r0 - reach), min(H, r1 + reach)
         o0, o1 = o0 // k_bin * k_bin, -(-o1 // k_bin) * k_bin  # whole blocks (H is a multiple of k)
         step = -(-APPLY_BLOCK_ROWS // k_bin) * k_bin
@@ -130,7 +155,19 @@ def _apply(p, spectra, offsets, omega_row, threads=None, bin_factor=1):
             if ib <= ia:
                 return
             tmp = np.empty((b0 - a0, M), dtype=np.complex128)
-            P = np.fft.rfft(pc[:, ia:ib], axis=-1)
+            if sharpen:
+                ja, jb = max(0, ia - 1), min(H, ib + 1)  # the rows and their neighbours
+                R = np.fft.rfft(pc[:, ja:jb], axis=-1)
+                i = ia - ja  # row ia in R
+                n = ib - ia
+                P = R[:, i:i + n] * c0[None, ia:ib, None]
+                lo = 1 if ia == 0 else 0  # row 0 has no neighbour above (c_up 0)
+                P[:, lo:] += R[:, i - 1 + lo:i - 1 + n] * c_up[None, ia + lo:ib, None]
+                hi = n - 1 if ib == H else n
+                P[:, :hi] += R[:, i + 1:i + 1 + hi] * c_down[None, ia:ia + hi, None]
+                P *= along
+            else:
+                P = np.fft.rfft(pc[:, ia:ib], axis=-1)
             Q = np.zeros((pc.shape[0], b0 - a0, M), dtype=np.complex128)
             for c in range(pc.shape[0]):
                 for k, off in enumerate(offsets):
@@ -390,7 +427,13 @@ def clear_kernel_cache():
     _gauss_spectra.cache_clear()
 
 
-def convolve_solar_disk(equirect, disk_diameter_rad, threads=None, bin_factor=1):
+#: Per-axis variance, in pixels², by which a bilinear (tent) splat read as pixel means spreads a
+#: point: the tent's weights about the point, f(1 − f) for a fraction f of a pixel (1/6 on
+#: average), plus the pixel's own box (1/12) that a kernel integrating over pixels reads.
+SPLAT_BLUR_PX2 = 0.25
+
+
+def convolve_solar_disk(equirect, disk_diameter_rad, threads=None, bin_factor=1, splat_blur_px2=0.0):
     """Convolve an equirect map with a uniform disk (the sun) on the sphere.
 
     Parameters
@@ -407,6 +450,13 @@ def convolve_solar_disk(equirect, disk_diameter_rad, threads=None, bin_factor=1)
         (H/k, W/k[, C]), computed without the full-size ``q`` (a supersampled render's last
         step: a 4320 × 2160 map with 60 % of its rows lit onto 1440 × 720, two threads, eight
         alternating rounds, 2026-12-25: 0.13 s against 0.24 s convolved, then binned).
+    splat_blur_px2 : float
+        v > 0: the map was splatted from points and carries their blur, of variance v pixels²
+        per axis (:data:`SPLAT_BLUR_PX2` for bilinear splats); it is taken out first, to second
+        order, by three taps per axis of variance −v (conservative: ``Σ p Ω`` and constants
+        kept exactly), in the same pass as the disk. The disk smooths what the taps leave at
+        higher orders; next to a point-like source the result may dip below zero by up to
+        v/2 of the disk's edge pixels.
 
     Returns
     -------
@@ -437,8 +487,9 @@ def convolve_solar_disk(equirect, disk_diameter_rad, threads=None, bin_factor=1)
     if rho == 0.0:
         return p.copy() if bin_factor == 1 else bin_equirect(p, bin_factor)
     H, W = p.shape[:2]
+    v = _check_angle(splat_blur_px2, "splat_blur_px2")
     spectra, offsets, omega_row = _disk_spectra(H, W, rho)
-    return _apply(p, spectra, offsets, omega_row, threads, bin_factor)
+    return _apply(p, spectra, offsets, omega_row, threads, bin_factor, sharpen=0.5 * v)
 
 
 def gaussian_blur_sphere(equirect, sigma_rad, threads=None):

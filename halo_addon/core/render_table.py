@@ -189,6 +189,18 @@ class TableQuality:
         With ``mix``: the joint lattice's wavelengths take shares of its points by their weight
         in the channels, each at least this fraction of an equal share
         (:data:`WAVELENGTH_SHARE_FLOOR`, the default; 1 splits the points equally).
+    splat_deblur : bool
+        Take the fine grid's splat blur out of the oriented map as the solar disk is convolved
+        (equirect maps with a disk): a bilinear splat read as pixel means spreads every point by
+        ¼ pixel² per axis (:data:`maps.SPLAT_BLUR_PX2`), removed to second order by three
+        conservative taps per axis (:func:`maps.convolve_solar_disk`), at no cost to speak of.
+        The blur is what a coarser fine grid costs: S6 (cone 5 λ on 1° with 0.8° parts and
+        coarse α grids, plates' lattice 2^20 on 0.5°; standard metric against its 4× reference,
+        2026-12-25): 3× grid 0.483 → 0.474 %, 2× grid 0.577 → 0.469 %, the 2× grid 0.85× the
+        3×'s wall time. Against the closed-form subsun of tilted plates (tests/test_closed_form_subsun.py,
+        0.5° tables; lattice at 2^18 / cone): σ 0.5°, sun 10°: 3× 3.37 → 1.17 % / 3.74 → 1.66 %,
+        2× 6.81 → 2.47 %; σ 1°, sun 20°: 3× 1.06 → 0.45 % / 1.32 → 0.92 %. On by default; the
+        benchmark's references (4×) were built without it and keep it off (bench.reference).
     """
 
     name: str = "final"
@@ -205,6 +217,7 @@ class TableQuality:
     random_table_resolution_deg: float | None = None
     lattice_table_resolution_deg: float | None = None
     wavelength_share_floor: float = WAVELENGTH_SHARE_FLOOR
+    splat_deblur: bool = True
 
     def random_resolution_deg(self):
         """The table cell of randomly oriented populations, degrees."""
@@ -237,6 +250,8 @@ class TableQuality:
         f = self.wavelength_share_floor
         if not (isinstance(f, (int, float, np.integer, np.floating)) and 0.0 < f <= 1.0):
             raise ValueError(f"wavelength_share_floor must be in (0, 1], got {f!r}")
+        if not isinstance(self.splat_deblur, (bool, np.bool_)):
+            raise ValueError(f"splat_deblur must be True or False, got {self.splat_deblur!r}")
         if not (isinstance(self.supersample, (int, np.integer)) and 1 <= self.supersample <= 8):
             raise ValueError(f"supersample must be an integer in 1…8, got {self.supersample!r}")
         if self.cone_wavelengths is not None and not (isinstance(self.cone_wavelengths, (int, np.integer))
@@ -535,6 +550,8 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, q.supersample) or projection
+    deblur = splat_deblurs(scene, q, fine)
+    info["splat_deblur"] = deblur
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
     # keys of the tables the oriented populations take (a random one on the same table loads it)
@@ -758,7 +775,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                 tasks.submit(splat, mix_buffers)
             if mix is None:
                 def finish(_, li=li, acc=acc, oriented=oriented):
-                    maps[li] = acc + _finish_oriented(oriented[0], sun, is_equirect, fine, projection)
+                    maps[li] = acc + _finish_oriented(oriented[0], sun, is_equirect, fine, projection, deblur)
 
                 tasks.submit(_nothing, finish)
         if splat_pending:  # the cone's nodes ended after the loop: their splat now
@@ -785,7 +802,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
                     buffers[c] = None
                 oriented = _sum_densities(parts, columns, threads) if parts else None
                 del parts
-                maps[c] += _finish_oriented(oriented, sun, is_equirect, fine, projection)
+                maps[c] += _finish_oriented(oriented, sun, is_equirect, fine, projection, deblur, density=False)
                 del oriented
     t_render = time.perf_counter() - t_start - t_tables
     info["timings"] = {"tables_seconds": t_tables, "render_seconds": t_render}
@@ -868,16 +885,43 @@ def _wavelength_bins(cache, start, m, dims, seeds, n_bins, edges=None):
     return out
 
 
-def _finish_oriented(oriented, sun, is_equirect, fine, projection):
-    """An oriented map on the fine grid → the caller's pixels: solar disk (equirect), binning."""
+def splat_deblurs(scene, quality, fine):
+    """Whether a render of ``scene`` at ``quality`` on the fine grid ``fine`` takes its splats'
+    blur out (TableQuality.splat_deblur): only when every oriented law spreads its crystals by
+    at least a fine pixel (π / height) — a tilt σ, or the σ of each normal axis law. A narrower
+    law (σ = 0, a fixed axis) draws point- or line-like features, not a density smooth at the
+    pixel scale, and the second-order taps ring beside them (σ = 0 plates, 0.5° map on its 3×
+    grid: −0.6 % of the subsun's peak next to it)."""
+    if not quality.splat_deblur:
+        return False
+    pixel_rad = math.pi / fine.height
+    for pop in scene.populations:
+        o = pop.orientation
+        if o.kind == "random":
+            continue
+        widths = [a.sigma_rad for a in o.axes if a.dist == "normal"] if o.kind == "axes" else [o.tilt_sigma_rad]
+        if any(w < pixel_rad for w in widths):
+            return False
+    return True
+
+
+def _finish_oriented(oriented, sun, is_equirect, fine, projection, deblur=False, density=True):
+    """An oriented map on the fine grid → the caller's pixels: solar disk (equirect; with
+    ``deblur``, the splats' blur taken out in the same pass: TableQuality.splat_deblur), binning.
+
+    ``density``: the map is one wavelength's phase function, so the deblurred map's dips below
+    zero beside sharp edges (≤ 1.5e-4 of its peak, :func:`splat_deblurs`) are cut off: light is
+    never negative. A mixed render's colour channels (signed weights) keep their values."""
     if oriented is None:
         return 0.0
     k = fine.width // projection.width
     if is_equirect and sun.disk_diameter_rad > 0.0 and oriented.any():
-        from .maps import convolve_solar_disk
+        from .maps import SPLAT_BLUR_PX2, convolve_solar_disk
 
         # linear: once per map; binned in the same pass (no convolved map on the fine grid)
-        return convolve_solar_disk(oriented, sun.disk_diameter_rad, bin_factor=k)
+        out = convolve_solar_disk(oriented, sun.disk_diameter_rad, bin_factor=k,
+                                  splat_blur_px2=SPLAT_BLUR_PX2 if deblur else 0.0)
+        return np.maximum(out, 0.0, out=out) if deblur and density else out
     if fine is not projection:
         oriented = _bin_to(oriented, fine, projection, k)
     return oriented
