@@ -274,3 +274,24 @@ def test_chart_labels_abbreviate_every_part_of_a_label():
     assert (short_label("table cone 5 λ (column) 1° alpha_band_tol 0.01, column_arc_target_deg 0.8 + lattice "
                         "2^20 on 0.5°, random 0.5°") == "cone 5λ 1° αtol0.01, arc0.8+2^20/0.5° r0.5°")
     assert short_label("table cone 5 λ (column) 1° + lattice 2^20 on 0.5°, random 0.5°, equal λ shares").endswith(" eqλ")
+
+
+def test_chart_series_tell_grids_integrators_and_kept_blur_apart():
+    """Each table point is drawn in exactly one series: a cone point on another map grid gets its
+    own (it was drawn in none before), and in a panel where points took their splats' blur out
+    the ones that kept it are marked; older panels (no point names the deblur) are unchanged."""
+    from halo_addon.bench.chart import series_label
+
+    def pt(**st):
+        return {"method": "table", "setting": st}
+
+    cone = dict(integrator="cone")
+    assert series_label(pt(splat_deblur=True), True) == "table"
+    assert series_label(pt(splat_deblur=True, **cone), True) == "table, cone"
+    assert series_label(pt(splat_deblur=True, supersample=2, **cone), True) == "table, cone, other map grid"
+    assert series_label(pt(splat_deblur=True, supersample=2), True) == "table, other map grid"
+    assert series_label(pt(splat_deblur=True, exit_model="linear"), True) == "table, first-order exits"
+    assert series_label(pt(**cone), True) == "table, splats not deblurred"
+    assert series_label(pt(**cone), False) == "table, cone"
+    assert series_label(pt(supersample=4), False) == "table, other map grid"
+    assert series_label({"method": "paper", "setting": {}}, True) == "paper"

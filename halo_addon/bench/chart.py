@@ -5,27 +5,44 @@ from __future__ import annotations
 import math
 
 STYLE = {"table": ("tab:blue", "o"), "montecarlo": ("tab:red", "s"), "paper": ("tab:green", "D")}
-#: Series drawn from the table/paper points: (method, legend label, which settings, marker or
-#: None for the method's, joined by a line).
+#: Series drawn from the table/paper points: (method, legend label, which points — of their
+#: setting and whether the point kept its splats' blur in a panel where others took it out —,
+#: marker or None for the method's, joined by a line).
 _TABLE_SERIES = (
-    ("table", "table", lambda st: st.get("integrator") != "cone" and st.get("exit_model") != "linear"
+    ("table", "table", lambda st, kept: not kept and st.get("integrator") != "cone" and st.get("exit_model") != "linear"
      and st.get("supersample") is None, None, True),
-    ("table", "table, cone", lambda st: st.get("integrator") == "cone" and st.get("supersample") is None, "^", True),
-    ("table", "table, other map grid", lambda st: st.get("supersample") is not None and st.get("integrator") != "cone",
-     "x", False),
-    ("table", "table, first-order exits", lambda st: st.get("exit_model") == "linear", "o", False),
-    ("paper", "paper", lambda st: True, None, True),
+    ("table", "table, cone", lambda st, kept: not kept and st.get("integrator") == "cone" and st.get("supersample") is None,
+     "^", True),
+    ("table", "table, other map grid", lambda st, kept: not kept and st.get("supersample") is not None
+     and st.get("integrator") != "cone", "x", False),
+    ("table", "table, cone, other map grid", lambda st, kept: not kept and st.get("supersample") is not None
+     and st.get("integrator") == "cone", "v", False),
+    ("table", "table, first-order exits", lambda st, kept: not kept and st.get("exit_model") == "linear", "o", False),
+    ("table", "table, splats not deblurred", lambda st, kept: kept, "P", False),
+    ("paper", "paper", lambda st, kept: True, None, True),
 )
 
 
 #: Label abbreviations on the chart (the JSON and markdown keep the full labels).
 _SHORT = (("table ", ""), (" linear exits", " lin."), (" (column)", ""), (" + lattice ", "+"), (", random ", " r"),
           (", equal λ shares", " eqλ"), (" λ", "λ"), ("alpha_band_tol ", "αtol"), ("column_arc_target_deg ", "arc"),
-          ("column_kernel_tol ", "ktol"), ("grid ", "D×α "), (" on ", "/"))
+          ("column_kernel_tol ", "ktol"), ("grid ", "D×α "), (" on ", "/"), (", splats not deblurred", " blurred"),
+          (" tiers ", " t"))
 
 
 #: Panels with more table points than this label only the points on their error–time front.
 LABEL_ALL_UP_TO = 12
+
+
+def series_label(point, panel_deblurred):
+    """The legend label of the series a table or paper point is drawn in (None: not drawn).
+    ``panel_deblurred``: some table point of its panel took its splats' blur out (settings name
+    ``splat_deblur`` only when on), so a table point without it kept the blur."""
+    kept = panel_deblurred and point["method"] == "table" and not point["setting"].get("splat_deblur")
+    for method, label, keep, _, _ in _TABLE_SERIES:
+        if point["method"] == method and keep(point["setting"], kept):
+            return label
+    return None
 
 
 def short_label(label):
@@ -70,8 +87,11 @@ def write_chart(doc, path, time_key="time_s"):
         # … staggered downwards in order of time, so neighbours on the front do not overprint
         step = 0 if len(named) == len(tables) else 7
         named = {id(p): (3, 3 - step * i) for i, p in enumerate(sorted(named, key=lambda p: p[time_key]))}
-        for method, label, keep, mk, line in _TABLE_SERIES:
-            sel = [p for p in pts if p["method"] == method and keep(p["setting"])]
+        # Settings name the splats' deblur only when on (TableQuality.splat_deblur): in a panel
+        # with deblurred points, a table point without it kept the blur (older runs have none).
+        deblurred = any(p["setting"].get("splat_deblur") for p in tables)
+        for method, label, _, mk, line in _TABLE_SERIES:
+            sel = [p for p in pts if p["method"] == method and series_label(p, deblurred) == label]
             if sel:
                 c, default_mk = STYLE[method]
                 mk = mk or default_mk
