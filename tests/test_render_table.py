@@ -68,10 +68,11 @@ def _scene(h_deg, pops, disk_deg=0.0, path_filter=None, optics=None):
     return Scene(sun, tuple(pops), optics or Optics(N_ICE), path_filter=path_filter)
 
 
-def _render(scene, size=COARSE, orientations=LIGHT_ORIENTATIONS, table_deg=None):
+def _render(scene, size=COARSE, orientations=LIGHT_ORIENTATIONS, table_deg=None, deblur=True):
     table_deg = table_deg or _table_deg(scene.populations[0])
     proj = EquirectProjection(*size)
-    res = render_table.render_table(scene, proj, [N_ICE], quality=TableQuality("test", table_deg, orientations))
+    q = TableQuality("test", table_deg, orientations, splat_deblur=deblur)
+    res = render_table.render_table(scene, proj, [N_ICE], quality=q)
     return proj, res
 
 
@@ -222,39 +223,53 @@ def test_mixed_wavelengths_equal_the_weighted_sum_of_the_per_wavelength_maps(vie
     n_values = [float(refractive_index_Warren2008(w)) for w in optics.wavelengths_nm]
     # equal wavelength shares, as the unmixed render's (mixed, the lattice shares its points by
     # the weights: tests/test_lattice.py)
-    q = TableQuality("test", RANDOM_TABLE_DEG, 1 << 15, wavelength_share_floor=1.0)
+    q = TableQuality("test", RANDOM_TABLE_DEG, 1 << 15, wavelength_share_floor=1.0, splat_deblur=False)
     if view == "equirect":
         proj = EquirectProjection(*COARSE)
     else:
         proj = PinholeProjection(_sun(scene), np.array([0.0, 0.0, 1.0]), math.radians(120.0), 320, 180)
     w = spectral_rgb_weights(np.array(optics.wavelengths_nm))
-    per = render_table.render_table(scene, proj, n_values, quality=q)
-    mixed = render_table.render_table(scene, proj, n_values, quality=q, mix=w)
-    assert mixed.maps.shape == (3,) + per.maps.shape[1:]
-    expected = np.einsum("lhw,lc->chw", per.maps.astype(np.float64), w)
-    scale = np.abs(expected).max()
-    np.testing.assert_allclose(mixed.maps, expected, atol=MIXTURE_TOL * scale)
-    np.testing.assert_array_equal(mixed.forward_fraction, per.forward_fraction)
+    for deblur, tol in ((False, MIXTURE_TOL), (True, DEBLUR_CLIP_TOL)):
+        q = replace(q, splat_deblur=deblur)
+        per = render_table.render_table(scene, proj, n_values, quality=q)
+        mixed = render_table.render_table(scene, proj, n_values, quality=q, mix=w)
+        assert mixed.maps.shape == (3,) + per.maps.shape[1:]
+        expected = np.einsum("lhw,lc->chw", per.maps.astype(np.float64), w)
+        scale = np.abs(expected).max()
+        np.testing.assert_allclose(mixed.maps, expected, atol=tol * scale)
+        np.testing.assert_array_equal(mixed.forward_fraction, per.forward_fraction)
+        if view != "equirect":
+            break  # (the deblur goes with the equirect's disk only)
     with pytest.raises(ValueError, match="mix"):
         render_table.render_table(scene, proj, n_values, quality=q, mix=w[:2])
 
 
 #: Mixing is linear in the normalised weights: only float32 rounding of the maps.
 MIXTURE_TOL = 1e-5
+#: … and with the splats' blur taken out (TableQuality.splat_deblur), a wavelength's map has its
+#: dips below zero cut off, which a sum and its parts do at different pixels: the largest dip the
+#: suite's renders show is 6e-4 of the peak (sun at the zenith, 720 × 360), sums differ by 1e-4.
+DEBLUR_CLIP_TOL = 1e-3
+#: The light cut off moves the integral too: the 0.3/0.7 mixture below 2.4e-5 from its parts'
+#: weighted sum (2e-9 with the blur kept).
+DEBLUR_CLIP_INTEGRAL_REL = 1e-4
 
 
-def test_mixture_weights_are_shares_of_scattered_light():
+@pytest.mark.parametrize("deblur, tol, integral_rel", [(False, MIXTURE_TOL, 1e-5),
+                                                       (True, DEBLUR_CLIP_TOL, DEBLUR_CLIP_INTEGRAL_REL)])
+def test_mixture_weights_are_shares_of_scattered_light(deblur, tol, integral_rel):
     a, b = POPULATIONS["column"], POPULATIONS["plate"]  # (their 1° tables are baked already)
-    proj, ra = _render(_scene(25.0, [a], disk_deg=0.53))
-    _, rb = _render(_scene(25.0, [b], disk_deg=0.53))
+    proj, ra = _render(_scene(25.0, [a], disk_deg=0.53), deblur=deblur)
+    _, rb = _render(_scene(25.0, [b], disk_deg=0.53), deblur=deblur)
     mix = [Population(a.aspect, a.orientation, 3.0), Population(b.aspect, b.orientation, 7.0)]
-    _, rm = _render(_scene(25.0, mix, disk_deg=0.53))
+    _, rm = _render(_scene(25.0, mix, disk_deg=0.53), deblur=deblur)
     expected = 0.3 * ra.maps[0].astype(float) + 0.7 * rb.maps[0].astype(float)
     scale = expected.max()
-    assert np.max(np.abs(rm.maps[0] - expected)) <= MIXTURE_TOL * scale
+    assert np.max(np.abs(rm.maps[0] - expected)) <= tol * scale
     assert float(rm.forward_fraction[0]) == pytest.approx(0.3 * ra.forward_fraction[0] + 0.7 * rb.forward_fraction[0], abs=1e-12)
     # scattered light adds up by the shares
-    assert _integral(proj, rm.maps[0]) == pytest.approx(0.3 * _integral(proj, ra.maps[0]) + 0.7 * _integral(proj, rb.maps[0]), rel=1e-5)
+    assert _integral(proj, rm.maps[0]) == pytest.approx(0.3 * _integral(proj, ra.maps[0]) + 0.7 * _integral(proj, rb.maps[0]),
+                                                        rel=integral_rel)
 
 
 # --- against Monte Carlo -------------------------------------------------------------------
@@ -899,3 +914,35 @@ def test_thread_count_comes_from_the_environment_or_the_cpu_affinity(monkeypatch
         runtime.default_threads()
     monkeypatch.delenv(runtime.THREADS_ENV)
     assert runtime.default_threads() >= 1
+
+
+def test_splat_deblur_only_for_laws_wider_than_a_fine_pixel_and_with_a_disk():
+    """TableQuality.splat_deblur's rule (render_table.splat_deblurs): a law narrower than a fine
+    pixel (σ = 0, a fixed axis) draws point- or line-like features, which the second-order taps
+    would ring beside, so such a render keeps the blur; so does one with a point sun (the taps
+    ride on the disk's convolution) or the setting off. The render says which in its info."""
+    from halo_addon.core.projection import EquirectProjection as Eq
+    from halo_addon.core.scene import AxisLaw
+
+    fine = Eq(4320, 2160)  # pixels of 1/12° (π / 2160)
+    on = TableQuality("test", 1.0, 1 << 12)
+    pixel_deg = 180.0 / 2160
+
+    def scene(*laws, disk_deg=0.53):
+        return _scene(25.0, [Population(0.2, o) for o in laws], disk_deg=disk_deg)
+
+    def plate(sigma_deg):
+        return Orientation("plate", math.radians(sigma_deg))
+
+    assert render_table.splat_deblurs(scene(plate(1.0), Orientation("random")), on, fine)
+    assert render_table.splat_deblurs(scene(plate(1.01 * pixel_deg)), on, fine)
+    assert not render_table.splat_deblurs(scene(plate(0.99 * pixel_deg)), on, fine)
+    assert not render_table.splat_deblurs(scene(plate(1.0), Orientation("column", 0.0)), on, fine)
+    axes = (AxisLaw("uniform"), AxisLaw("normal", 0.0, 0.3), AxisLaw("normal", 0.0, 0.0))
+    assert not render_table.splat_deblurs(scene(Orientation("axes", 0.0, axes)), on, fine)
+    assert render_table.splat_deblurs(scene(Orientation("axes", 0.0, axes[:2] + (AxisLaw("uniform"),))), on, fine)
+    assert not render_table.splat_deblurs(scene(plate(1.0), disk_deg=0.0), on, fine)
+    assert not render_table.splat_deblurs(scene(plate(1.0)), replace(on, splat_deblur=False), fine)
+    s = scene(plate(1.0))
+    assert render_table.render_table(s, Eq(180, 90), [N_ICE], quality=on).info["splat_deblur"] is True
+    assert render_table.render_table(scene(plate(0.0)), Eq(180, 90), [N_ICE], quality=on).info["splat_deblur"] is False

@@ -487,7 +487,9 @@ def convolve_solar_disk(equirect, disk_diameter_rad, threads=None, bin_factor=1,
     if rho == 0.0:
         return p.copy() if bin_factor == 1 else bin_equirect(p, bin_factor)
     H, W = p.shape[:2]
-    v = _check_angle(splat_blur_px2, "splat_blur_px2")
+    v = float(splat_blur_px2)
+    if not (np.isfinite(v) and v >= 0.0):
+        raise ValueError(f"splat_blur_px2 must be a finite variance >= 0 (pixels²), got {splat_blur_px2!r}")
     spectra, offsets, omega_row = _disk_spectra(H, W, rho)
     return _apply(p, spectra, offsets, omega_row, threads, bin_factor, sharpen=0.5 * v)
 

@@ -550,7 +550,7 @@ def render_table(scene, projection, n_values, quality=None, cache=None, mix=None
     per_index = max(q.orientations // n_values.size, min(q.orientations, MIN_ORIENTATIONS_PER_INDEX))
     info["orientations_per_index"] = per_index
     fine = _finer_projection(projection, q.supersample) or projection
-    deblur = splat_deblurs(scene, q, fine)
+    deblur = is_equirect and splat_deblurs(scene, q, fine)
     info["splat_deblur"] = deblur
     any_oriented = any(p.orientation.kind != "random" for p in scene.populations)
     rings = None  # pixel geometry of the random profiles, shared by all wavelengths
@@ -886,13 +886,14 @@ def _wavelength_bins(cache, start, m, dims, seeds, n_bins, edges=None):
 
 
 def splat_deblurs(scene, quality, fine):
-    """Whether a render of ``scene`` at ``quality`` on the fine grid ``fine`` takes its splats'
-    blur out (TableQuality.splat_deblur): only when every oriented law spreads its crystals by
+    """Whether an equirect render of ``scene`` at ``quality`` on the fine grid ``fine`` takes its
+    splats' blur out (TableQuality.splat_deblur): with the solar disk (the taps go with its
+    convolution), and only when every oriented law spreads its crystals by
     at least a fine pixel (π / height) — a tilt σ, or the σ of each normal axis law. A narrower
     law (σ = 0, a fixed axis) draws point- or line-like features, not a density smooth at the
     pixel scale, and the second-order taps ring beside them (σ = 0 plates, 0.5° map on its 3×
     grid: −0.6 % of the subsun's peak next to it)."""
-    if not quality.splat_deblur:
+    if not quality.splat_deblur or not scene.sun.disk_diameter_rad > 0.0:
         return False
     pixel_rad = math.pi / fine.height
     for pop in scene.populations:
