@@ -90,7 +90,10 @@ MIX_BLOCK = 1 << 16
 #: 2^21 orientations, so the benchmark's references, sharing the grid, could not see it. 3×
 #: cost S2 (0.5°, 2^19) 13 % more CPU and 279 → 519 MiB peak with the disk kernel counted
 #: (2026-12-22); 4× (REFERENCE_SUPERSAMPLE) +14 % CPU again and 942 MiB. Pixel-mean maps from the random
-#: profile (:func:`profile_to_projection`) are exact and take no fine grid.
+#: profile (:func:`profile_to_projection`) are exact and take no fine grid. Since 2026-12-25 that
+#: blur is taken out with the disk (TableQuality.splat_deblur): 1.17 / 0.45 % at 3×, 2.47 / 0.77 %
+#: at 2× for the first two cases — 3× stays the default for such narrow laws; S6 (σ 1° laws under
+#: the sun's blur) reads the same on 2× (0.469 against 0.474 %) for 0.85× the time.
 DEFAULT_SUPERSAMPLE = 3
 #: The fine grid of the reference preset and of the benchmark's references (942 MiB peak for S2
 #: at 1440 × 720): the benchmarked points, on DEFAULT_SUPERSAMPLE, carry their grid's error.
@@ -911,7 +914,8 @@ def _finish_oriented(oriented, sun, is_equirect, fine, projection, deblur=False,
     ``deblur``, the splats' blur taken out in the same pass: TableQuality.splat_deblur), binning.
 
     ``density``: the map is one wavelength's phase function, so the deblurred map's dips below
-    zero beside sharp edges (≤ 1.5e-4 of its peak, :func:`splat_deblurs`) are cut off: light is
+    zero beside sharp edges (≤ 1.5e-4 of its peak at 1440 × 720, 6e-4 at 720 × 360 with the sun
+    at the zenith; :func:`splat_deblurs`) are cut off: light is
     never negative. A mixed render's colour channels (signed weights) keep their values."""
     if oriented is None:
         return 0.0
