@@ -55,10 +55,16 @@ INDEPENDENT_DIR = os.environ.get(
 REFERENCE_MAP_VERSION = 8
 #: The version the monochrome references (S1–S5) were built at: nothing since moved them.
 MONOCHROME_MAP_VERSION = 7
-#: The references' splats keep their blur (render_table.TableQuality.splat_deblur, on by default
-#: since 2026-12-25): they were built without it, and their keys, which name it only when on,
-#: still find them. Their 4× grid's blur is part of every figure's error (S6 at the 0.483 %
-#: point: 0.474 % deblurred on 3×, 0.469 % on 2×), a rebuild with it would lower that.
+#: References whose splats' blur is taken out (render_table.TableQuality.splat_deblur, on by
+#: default since 2026-12-25; a key names it only when on). The others were built without it and
+#: keep it off, so their keys still find them, and their 4× grid's blur is part of every figure
+#: against them. Against S2's reference built without it (2026-12-25), the deblurred points
+#: read worse than the blurred ones — (0.5°, 2^19) 0.524 % against 0.504 %, its 4× grid 0.545 %
+#: against the reference's own setting — while the closed-form subsun (the truth) has them
+#: better: the difference was the reference's own blur. S3 (53 min to rebuild) and S6 (21–40)
+#: are left for a later rebuild; S1 and S5 have no deblurred splats (a random profile; fixed axes).
+DEBLURRED_REFERENCES = ("S2", "S4")
+#: The CI reference (quick_reference_spec) and the references not in DEBLURRED_REFERENCES.
 REFERENCE_SPLAT_DEBLUR = False
 #: Lattice offset of the references built on the scrambled lattice (S3, S6); their check is offset + 1.
 REFERENCE_LATTICE_OFFSET = 1000
@@ -126,6 +132,7 @@ def full_reference_specs():
     # (against its own first half it over-read: S3 1.03 % where a replicate differed by 0.65 %).
     ref_offset, check_offset = REFERENCE_LATTICE_OFFSET, REFERENCE_LATTICE_OFFSET + 1
     for name, (scene, _) in build_scenes().items():
+        ss = dict(ss, splat_deblur=name in DEBLURRED_REFERENCES or REFERENCE_SPLAT_DEBLUR)
         if is_random_only(scene):
             off = dict(splat_deblur=REFERENCE_SPLAT_DEBLUR)  # (no splats: a random profile's pixel means)
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1, **off), Setting("table", 0.5, 1, **off), CROSSCHECK_RAYS,
