@@ -61,9 +61,10 @@ MONOCHROME_MAP_VERSION = 7
 #: against them. Against S2's reference built without it (2026-12-25), the deblurred points
 #: read worse than the blurred ones — (0.5°, 2^19) 0.524 % against 0.504 %, its 4× grid 0.545 %
 #: against the reference's own setting — while the closed-form subsun (the truth) has them
-#: better: the difference was the reference's own blur. S3 (53 min to rebuild) and S6 (21–40)
-#: are left for a later rebuild; S1 and S5 have no deblurred splats (a random profile; fixed axes).
-DEBLURRED_REFERENCES = ("S2", "S4")
+#: better: the difference was the reference's own blur. S3's rebuilt too (19 min, its check
+#: included); S6 (21–40 min) is left for a later rebuild; S1 and S5 have no deblurred splats (a
+#: random profile; fixed axes).
+DEBLURRED_REFERENCES = ("S2", "S3", "S4")
 #: The CI reference (quick_reference_spec) and the references not in DEBLURRED_REFERENCES.
 REFERENCE_SPLAT_DEBLUR = False
 #: Lattice offset of the references built on the scrambled lattice (S3, S6); their check is offset + 1.
