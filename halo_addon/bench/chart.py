@@ -5,21 +5,20 @@ from __future__ import annotations
 import math
 
 STYLE = {"table": ("tab:blue", "o"), "montecarlo": ("tab:red", "s"), "paper": ("tab:green", "D")}
-#: Series drawn from the table/paper points: (method, legend label, which points — of their
-#: setting and whether the point kept its splats' blur in a panel where others took it out —,
-#: marker or None for the method's, joined by a line).
+#: Series drawn from the table/paper points: (method, legend label, which settings — None: the
+#: points that kept their splats' blur in a panel where others took it out, :func:`series_label`
+#: —, marker or None for the method's, joined by a line).
 _TABLE_SERIES = (
-    ("table", "table", lambda st, kept: not kept and st.get("integrator") != "cone" and st.get("exit_model") != "linear"
+    ("table", "table", lambda st: st.get("integrator") != "cone" and st.get("exit_model") != "linear"
      and st.get("supersample") is None, None, True),
-    ("table", "table, cone", lambda st, kept: not kept and st.get("integrator") == "cone" and st.get("supersample") is None,
-     "^", True),
-    ("table", "table, other map grid", lambda st, kept: not kept and st.get("supersample") is not None
-     and st.get("integrator") != "cone", "x", False),
-    ("table", "table, cone, other map grid", lambda st, kept: not kept and st.get("supersample") is not None
+    ("table", "table, cone", lambda st: st.get("integrator") == "cone" and st.get("supersample") is None, "^", True),
+    ("table", "table, other map grid", lambda st: st.get("supersample") is not None and st.get("integrator") != "cone",
+     "x", False),
+    ("table", "table, cone, other map grid", lambda st: st.get("supersample") is not None
      and st.get("integrator") == "cone", "v", False),
-    ("table", "table, first-order exits", lambda st, kept: not kept and st.get("exit_model") == "linear", "o", False),
-    ("table", "table, splats not deblurred", lambda st, kept: kept, "P", False),
-    ("paper", "paper", lambda st, kept: True, None, True),
+    ("table", "table, first-order exits", lambda st: st.get("exit_model") == "linear", "o", False),
+    ("table", "table, splats not deblurred", None, "P", False),
+    ("paper", "paper", lambda st: True, None, True),
 )
 
 
@@ -40,7 +39,7 @@ def series_label(point, panel_deblurred):
     ``splat_deblur`` only when on), so a table point without it kept the blur."""
     kept = panel_deblurred and point["method"] == "table" and not point["setting"].get("splat_deblur")
     for method, label, keep, _, _ in _TABLE_SERIES:
-        if point["method"] == method and keep(point["setting"], kept):
+        if point["method"] == method and (kept if keep is None else not kept and keep(point["setting"])):
             return label
     return None
 

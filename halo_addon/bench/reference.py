@@ -127,15 +127,16 @@ def full_reference_specs():
     """
     specs = {}
     x = EXACT_TIERS  # oriented references thin no beams
-    ss = dict(supersample=REFERENCE_SUPERSAMPLE, splat_deblur=REFERENCE_SPLAT_DEBLUR)
+    grid = dict(supersample=REFERENCE_SUPERSAMPLE)
     # Lattice offsets of the rebuilt references (S3, S6): no benchmark point shares them, and
     # the check is an independent replicate, so the difference bounds the reference's own error
     # (against its own first half it over-read: S3 1.03 % where a replicate differed by 0.65 %).
     ref_offset, check_offset = REFERENCE_LATTICE_OFFSET, REFERENCE_LATTICE_OFFSET + 1
     for name, (scene, _) in build_scenes().items():
-        ss = dict(ss, splat_deblur=name in DEBLURRED_REFERENCES or REFERENCE_SPLAT_DEBLUR)
+        off = dict(splat_deblur=name in DEBLURRED_REFERENCES or REFERENCE_SPLAT_DEBLUR)
+        ss = dict(grid, **off)
         if is_random_only(scene):
-            off = dict(splat_deblur=REFERENCE_SPLAT_DEBLUR)  # (no splats: a random profile's pixel means)
+            # (no splats: a random profile's pixel means; ``off`` only keeps its key)
             specs[name] = ReferenceSpec(name, Setting("table", 0.25, 1, **off), Setting("table", 0.5, 1, **off), CROSSCHECK_RAYS,
                                         map_version=MONOCHROME_MAP_VERSION)
         elif scene.optics.spectral:

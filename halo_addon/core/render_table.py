@@ -1817,8 +1817,8 @@ def _sum_densities(parts, mirror_columns, threads=None):
 
 def _bin_to(fine_map, fine, coarse, k):
     """Solid-angle-weighted means of k×k blocks: pixel means of ``coarse`` from ``fine``."""
-    mass = (fine_map * fine.solid_angles()).reshape(coarse.height, k, coarse.width, k).sum(axis=(1, 3))
-    omega = coarse.solid_angles()
+    mass = (fine_map * fine.solid_angles_broadcast()).reshape(coarse.height, k, coarse.width, k).sum(axis=(1, 3))
+    omega = coarse.solid_angles_broadcast()
     return np.where(omega > 0.0, mass / np.where(omega > 0.0, omega, 1.0), 0.0)
 
 
